@@ -1,0 +1,33 @@
+# The README's two commands: `make app` and `make test`.
+PYTHON ?= python3
+PORT ?= 8866
+
+.PHONY: app test install install-test lint format data benchmark
+
+install:
+	$(PYTHON) -m pip install -q -e .
+
+app: install
+	$(PYTHON) -m avpviz.cli app --port $(PORT) --no-browser
+
+install-test:
+	$(PYTHON) -m pip install -q -e ".[test]"
+	@sh scripts/install-browser.sh
+
+test: install-test
+	$(PYTHON) -m ruff check avpviz tests benchmarks
+	$(PYTHON) -m ruff format --check avpviz tests benchmarks
+	$(PYTHON) -m pytest
+
+lint:
+	$(PYTHON) -m ruff check avpviz tests benchmarks
+
+format:
+	$(PYTHON) -m ruff format avpviz tests benchmarks
+	$(PYTHON) -m ruff check --fix avpviz tests benchmarks
+
+data:
+	$(PYTHON) -m avpviz.cli simulate --out data
+
+benchmark:
+	$(PYTHON) benchmarks/bench_evaluate.py

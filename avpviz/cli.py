@@ -1,0 +1,209 @@
+"""The ``avpviz`` command line.
+
+Every subcommand is a thin shell over a library function. Bad input exits
+with status 2 and one line on stderr naming the file and the problem; no
+command prints a traceback (set ``AVPVIZ_DEBUG=1`` to see one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from avpviz.errors import AVPDataError
+
+
+def _json_default(obj):
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _clean(obj):
+    """NaN/inf -> None so the JSON is standard."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def _print_json(obj) -> None:
+    print(json.dumps(_clean(obj), indent=2, default=_json_default))
+
+
+# --------------------------------------------------------------------------- commands
+
+
+def _cmd_audit(args) -> int:
+    from avpviz import dataset
+
+    reports = []
+    for path in args.files:
+        reports.append(dataset.audit(dataset.read_log(path)))
+    if args.json:
+        _print_json(reports if len(reports) > 1 else reports[0])
+    else:
+        print("\n\n".join(dataset.format_audit(r) for r in reports))
+    return 0
+
+
+def _cmd_model(args) -> int:
+    from avpviz import vehicle
+
+    report = vehicle.model_report(vehicle.QCAR_PAPER, convention=args.convention, v_x=args.vx)
+    if args.json:
+        _print_json(report)
+    else:
+        print(vehicle.format_model_report(report))
+    return 0
+
+
+def _cmd_simulate(args) -> int:
+    from avpviz import simulate
+
+    rows = dict(simulate.DEFAULT_ROWS)
+    for kind, value in (
+        ("normal", args.normal_rows),
+        ("attack1", args.attack1_rows),
+        ("attack2", args.attack2_rows),
+    ):
+        if value is not None:
+            if value < 2:
+                raise AVPDataError(f"--{kind}-rows must be at least 2, not {value}", "simulate")
+            rows[kind] = value
+    paths = simulate.write_dataset(
+        args.out, seed=args.seed, rows=rows, compress=not args.no_compress
+    )
+    for kind, path in paths.items():
+        print(f"{kind:8} {rows[kind]:>7,} rows  {path}")
+    return 0
+
+
+def _cmd_compare(args) -> int:
+    from avpviz import realism
+
+    rows = realism.compare_files(args.sim, args.real)
+    if args.json:
+        _print_json(rows)
+    else:
+        print(realism.format_comparison(rows))
+    return 0 if all(r["ok"] for r in rows) else 1
+
+
+def _cmd_fetch(args) -> int:
+    from avpviz import fetch
+
+    paths = fetch.fetch_real(directory=args.dir, progress=not args.quiet)
+    for name, path in paths.items():
+        print(f"{name}  {path}")
+    return 0
+
+
+def _cmd_reproduce(args) -> int:
+    from avpviz import reproduce
+
+    return reproduce.main(args)
+
+
+def _cmd_app(args) -> int:
+    from avpviz import serve
+
+    return serve.main(args)
+
+
+# --------------------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="avpviz",
+        description="Anomaly Behavior Analysis of AV perception attacks (AVP-Dataset).",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    p = sub.add_parser("audit", help="report what is in AVP log files")
+    p.add_argument("files", nargs="+", metavar="FILE", help="CSV files (plain or .gz)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=_cmd_audit)
+
+    p = sub.add_parser("model", help="print the QCar lateral state-space model")
+    p.add_argument("--convention", choices=("paper", "textbook"), default="paper")
+    p.add_argument("--vx", type=float, default=None, help="longitudinal speed [m/s] (default 1)")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=_cmd_model)
+
+    p = sub.add_parser("simulate", help="write simulated QCar logs in the AVP format")
+    p.add_argument("--out", required=True, type=Path, help="output folder")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: the bundled one)")
+    p.add_argument("--normal-rows", type=int, default=None)
+    p.add_argument("--attack1-rows", type=int, default=None)
+    p.add_argument("--attack2-rows", type=int, default=None)
+    p.add_argument("--no-compress", action="store_true", help="write plain .csv, not .csv.gz")
+    p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("compare", help="compare a simulated log with a real one")
+    p.add_argument("sim", type=Path, metavar="SIM")
+    p.add_argument("real", type=Path, metavar="REAL")
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=_cmd_compare)
+
+    p = sub.add_parser("fetch", help="download the real AVP-Dataset files")
+    p.add_argument("--dir", type=Path, default=None, help="target folder (default: user cache)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_fetch)
+
+    p = sub.add_parser("reproduce", help="run the paper's evaluation protocol")
+    _add_reproduce_args(p)
+    p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("app", help="serve the app with Voila")
+    p.add_argument("--port", type=int, default=8866)
+    p.add_argument("--no-browser", action="store_true", help="do not open a browser")
+    p.set_defaults(func=_cmd_app)
+    return parser
+
+
+def _add_reproduce_args(p: argparse.ArgumentParser) -> None:
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--data", type=Path, help="folder with the three real AVP files")
+    src.add_argument("--simulated", action="store_true", help="the bundled simulated dataset")
+    p.add_argument("--models", default="lr,rf,xgb,knn,svc,mlp,nb", help="comma-separated keys")
+    p.add_argument("--features", default="paper", help="paper, physics or all")
+    p.add_argument("--cv", default="stratified,blocked", help="stratified, blocked or both")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", type=Path, default=None, metavar="OUT", help="write JSON")
+    p.add_argument("--scores", type=Path, default=None, metavar="OUT.csv", help="write scores")
+    p.add_argument("--no-cache", action="store_true", help="recompute, do not use the cache")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except AVPDataError as exc:
+        print(f"avpviz {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"avpviz {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as exc:  # never a traceback for users
+        if os.environ.get("AVPVIZ_DEBUG"):
+            raise
+        msg = " ".join(str(exc).split()) or type(exc).__name__
+        print(f"avpviz {args.command}: internal error: {msg}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
