@@ -40,6 +40,7 @@ from avpviz.errors import AVPDataError
 __all__ = [
     "CONVENTIONS",
     "METHODS",
+    "PARAM_UNITS",
     "QCAR_PAPER",
     "QCAR_PHYSICAL",
     "V_X_SINGULAR",
@@ -78,6 +79,9 @@ _UNITS = {
     "v_nominal": "m/s",
     "delta_max": "rad",
 }
+
+#: Unit of each VehicleParams field (for labels and reports).
+PARAM_UNITS: dict[str, str] = _UNITS
 
 
 @dataclass(frozen=True)
@@ -213,7 +217,7 @@ def _check_speed(v_x: np.ndarray) -> None:
         where = f" at index {idx}" if v_x.ndim else ""
         raise AVPDataError(
             f"v_x must be finite and at least {V_X_SINGULAR} m/s for the dynamic model "
-            f"(singular at zero speed), got {v_x.ravel()[idx]!r}{where}; "
+            f"(singular at zero speed), got {float(v_x.ravel()[idx])!r}{where}; "
             "use kinematic_states at low speed"
         )
 
@@ -235,13 +239,14 @@ def _matrices(params: VehicleParams, v_x: np.ndarray, convention: str):
         B[..., 0] = -Cf / (m * v_x)
         B[..., 1] = -lf * Cf / Iz
     else:
-        # Rajamani (2nd ed.) eq. 2.31 with axle stiffnesses.
+        # Rajamani (2nd ed.) section 2.3, with axle (not per-tyre) stiffnesses.
         A[..., 0, 0] = -(Cf + Cr) / (m * v_x)
         A[..., 0, 1] = -v_x - (lf * Cf - lr * Cr) / (m * v_x)
         A[..., 1, 0] = -(lf * Cf - lr * Cr) / (Iz * v_x)
         A[..., 1, 1] = -(lf**2 * Cf + lr**2 * Cr) / (Iz * v_x)
         B[..., 0] = Cf / m
         B[..., 1] = lf * Cf / Iz
+    A += 0.0  # -0.0 -> 0.0, for tidy printing
     return A, B
 
 
@@ -278,9 +283,11 @@ def state_space(
     Returns
     -------
     A : ndarray, shape (2, 2) (or ``v_x.shape + (2, 2)``)
-        State matrix [1/s, m/rad... mixed units].
+        State matrix; textbook units ``[[1/s, m/s], [1/(m s), 1/s]]`` (the
+        paper's B, C and E entries do not have these units, one more sign of
+        the beta / v_y mix).
     B : ndarray, shape (2,) (or ``v_x.shape + (2,)``)
-        Input vector [m/s^2/rad, 1/s^2/rad].
+        Input vector, textbook units ``[m/s^2/rad, 1/s^2]``.
 
     Raises
     ------
@@ -360,7 +367,9 @@ def _expm_stack(M: np.ndarray) -> np.ndarray:
     X2 = X @ X
     X4 = X2 @ X2
     X6 = X4 @ X2
-    U = X @ (X6 @ (b[13] * X6 + b[11] * X4 + b[9] * X2) + b[7] * X6 + b[5] * X4 + b[3] * X2 + b[1] * eye)
+    U = X @ (
+        X6 @ (b[13] * X6 + b[11] * X4 + b[9] * X2) + b[7] * X6 + b[5] * X4 + b[3] * X2 + b[1] * eye
+    )
     V = X6 @ (b[12] * X6 + b[10] * X4 + b[8] * X2) + b[6] * X6 + b[4] * X4 + b[2] * X2 + b[0] * eye
     R = np.linalg.solve(V - U, V + U)
     for i in range(int(s.max())):
@@ -369,9 +378,87 @@ def _expm_stack(M: np.ndarray) -> np.ndarray:
     return R
 
 
+def _bmul(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """Product of stacks of block matrices ``[[P, p], [0, s]]`` (P 2x2).
+
+    Stored component-major, shape (7, N): P = (a, b, c, d) row by row,
+    p = (e, f), s. Elementwise arithmetic over N is far faster than numpy's
+    matmul over a stack of tiny matrices.
+    """
+    a1, b1, c1, d1, e1, f1, s1 = X
+    a2, b2, c2, d2, e2, f2, s2 = Y
+    return np.stack(
+        [
+            a1 * a2 + b1 * c2,
+            a1 * b2 + b1 * d2,
+            c1 * a2 + d1 * c2,
+            c1 * b2 + d1 * d2,
+            a1 * e2 + b1 * f2 + e1 * s2,
+            c1 * e2 + d1 * f2 + f1 * s2,
+            s1 * s2,
+        ]
+    )
+
+
+_BEYE = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0])[:, None]
+
+
+def _expm_aug2(F: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``expm([[F, g], [0, 0]])`` for stacks F (N, 2, 2), g (N, 2).
+
+    The Pade-13 scaling-and-squaring method of :func:`_expm_stack`, written
+    for the block-triangular augmented matrix of a 2-state, 1-input system.
+    Returns the blocks ``(exp(F), phi1(F) g)``.
+    """
+    N = F.shape[0]
+    M = np.stack([F[:, 0, 0], F[:, 0, 1], F[:, 1, 0], F[:, 1, 1], g[:, 0], g[:, 1], np.zeros(N)])
+    norm = np.maximum.reduce(
+        [np.abs(M[0]) + np.abs(M[2]), np.abs(M[1]) + np.abs(M[3]), np.abs(M[4]) + np.abs(M[5])]
+    )
+    with np.errstate(divide="ignore"):
+        s = np.where(norm > _THETA13, np.ceil(np.log2(norm / _THETA13)), 0.0)
+    s = s.astype(np.int64)
+    X = M * np.ldexp(1.0, -s)
+    b = _PADE13
+    X2 = _bmul(X, X)
+    X4 = _bmul(X2, X2)
+    X6 = _bmul(X4, X2)
+    U = _bmul(
+        X,
+        _bmul(X6, b[13] * X6 + b[11] * X4 + b[9] * X2)
+        + b[7] * X6
+        + b[5] * X4
+        + b[3] * X2
+        + b[1] * _BEYE,
+    )
+    V = (
+        _bmul(X6, b[12] * X6 + b[10] * X4 + b[8] * X2)
+        + b[6] * X6
+        + b[4] * X4
+        + b[2] * X2
+        + b[0] * _BEYE
+    )
+    # Inverse of the block-triangular denominator W = V - U.
+    wa, wb, wc, wd, we, wf, ws = V - U
+    det = wa * wd - wb * wc
+    ia, ib, ic, id_ = wd / det, -wb / det, -wc / det, wa / det
+    inv = np.stack(
+        [ia, ib, ic, id_, -(ia * we + ib * wf) / ws, -(ic * we + id_ * wf) / ws, 1.0 / ws]
+    )
+    R = _bmul(inv, V + U)
+    for i in range(int(s.max(initial=0))):
+        sel = s > i
+        R[:, sel] = _bmul(R[:, sel], R[:, sel])
+    Ad = np.stack([R[0], R[1], R[2], R[3]], axis=-1).reshape(N, 2, 2)
+    Bd = np.stack([R[4], R[5]], axis=-1)
+    return Ad, Bd
+
+
 def _zoh(A: np.ndarray, B: np.ndarray, dt: np.ndarray):
     """ZOH of stacks A (N, n, n), B (N, n), dt (N,)."""
     N, n, _ = A.shape
+    if n == 2:  # the bicycle model: fast path
+        return _expm_aug2(A * dt[:, None, None], B * dt[:, None])
     M = np.zeros((N, n + 1, n + 1))
     M[:, :n, :n] = A * dt[:, None, None]
     M[:, :n, n] = B * dt[:, None]
@@ -379,7 +466,9 @@ def _zoh(A: np.ndarray, B: np.ndarray, dt: np.ndarray):
     return E[:, :n, :n], E[:, :n, n]
 
 
-def discretize(A: np.ndarray, B: np.ndarray, dt: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def discretize(
+    A: np.ndarray, B: np.ndarray, dt: float | np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation.
 
     ``X[k+1] = Ad X[k] + Bd u[k]`` with ``Ad = exp(A dt)`` and
@@ -413,8 +502,11 @@ def discretize(A: np.ndarray, B: np.ndarray, dt: float | np.ndarray) -> tuple[np
     n = A.shape[-1]
     if B.shape[-1:] != (n,):
         raise AVPDataError(f"B must have shape (..., {n}) to match A {A.shape}, got {B.shape}")
-    if not np.all(np.isfinite(dt) & (dt > 0)):
-        raise AVPDataError(f"dt must be finite and positive [s], got {dt.ravel()[0]!r}")
+    bad = ~(np.isfinite(dt) & (dt > 0))
+    if np.any(bad):
+        raise AVPDataError(
+            f"dt must be finite and positive [s], got {float(dt.ravel()[np.argmax(bad.ravel())])!r}"
+        )
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
         raise AVPDataError("A and B must be finite")
     try:
@@ -564,7 +656,9 @@ def _column(x: object, name: str, n: int) -> np.ndarray:
     if arr.ndim == 0:
         return np.full(n, float(arr))
     if arr.ndim != 1 or arr.shape[0] != n:
-        raise AVPDataError(f"{name} must be a 1-D array of length {n} (as t), got shape {arr.shape}")
+        raise AVPDataError(
+            f"{name} must be a 1-D array of length {n} (as t), got shape {arr.shape}"
+        )
     return arr
 
 
@@ -673,7 +767,9 @@ def one_step_ahead(
     if run is not None:
         run = np.asarray(run)
         if run.shape != (n,):
-            raise AVPDataError(f"run must be a 1-D array of length {n} (as t), got shape {run.shape}")
+            raise AVPDataError(
+                f"run must be a 1-D array of length {n} (as t), got shape {run.shape}"
+            )
         valid = run[1:] == run[:-1]
     with np.errstate(invalid="ignore"):
         backwards = valid & (dt <= 0)

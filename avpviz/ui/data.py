@@ -1,0 +1,198 @@
+"""Data panel: choose, upload or download AVP subsets, and audit what is loaded."""
+
+from __future__ import annotations
+
+import html
+
+import ipywidgets as W
+
+from avpviz import dataset as ds
+from avpviz.ui.common import STYLE, Panel, html_table
+from avpviz.ui.upload import UPLOAD_LIMIT, Uploader
+
+
+def audit_rows(dataset: ds.Dataset) -> list[list]:
+    """One audit row per subset (what the panel's table shows)."""
+    rows = []
+    for s in dataset:
+        a = ds.audit(s.frame, s.name)
+        d = a["derived"]
+        empty_d = a["empty"].get("d_obs", 0) + a["zero"].get("d_obs", 0)
+        rows.append(
+            [
+                s.name,
+                "attack" if s.label else "normal",
+                s.provenance.get("origin", "?"),
+                f"{a['rows']:,}",
+                f"{a['duration_s']:.1f}",
+                f"{a['median_rate_hz']:.0f}",
+                a["runs"],
+                f"{empty_d / max(a['rows'], 1):.0%}",
+                "computed" if d["computed"] else "not simply computed",
+            ]
+        )
+    return rows
+
+
+AUDIT_HEADER = [
+    "subset",
+    "label",
+    "origin",
+    "rows",
+    "duration [s]",
+    "rate [Hz]",
+    "runs",
+    "distance 0/empty",
+    "v_y, psi, r",
+]
+
+
+class DataPanel(Panel):
+    """Load data: the bundled simulated set, uploads, or the real AVP files.
+
+    CSS classes: ``avp-dataset`` (what is in use), ``avp-upload`` (file
+    picker), ``avp-upload-label`` (normal/attack), ``avp-audit`` (audit
+    table), ``avp-fetch`` (download button), ``avp-error``.
+    """
+
+    title = "1 · Data"
+
+    def __init__(self, state, **kwargs):
+        super().__init__(state, **kwargs)
+        self.in_use = W.HTML()
+        self.in_use.add_class("avp-dataset")
+        self.bundled_button = W.Button(description="Use bundled data", icon="database")
+        self.bundled_button.add_class("avp-bundled")
+        self.clear_button = W.Button(description="Clear", icon="trash")
+        self.upload_label = W.ToggleButtons(
+            options=[("normal", "normal"), ("attack", "attack"), ("from file", "auto")],
+            value="auto",
+            description="Upload as",
+            tooltips=[
+                "normal driving",
+                "attack data",
+                "use the file's DataType column",
+            ],
+        )
+        self.upload_label.add_class("avp-upload-label")
+        self.uploader = Uploader()
+        self.uploader.add_class("avp-upload")
+        self.fetch_button = W.Button(description="Download real AVP files", icon="download")
+        self.fetch_button.add_class("avp-fetch")
+        self.fetch_progress = W.FloatProgress(
+            min=0, max=1, layout=W.Layout(width="300px", display="none")
+        )
+        self.warning = W.HTML()
+        self.audit = W.HTML()
+        self.audit.add_class("avp-audit")
+
+        self.bundled_button.on_click(self.guard(lambda _b: self.use_bundled()))
+        self.clear_button.on_click(self.guard(lambda _b: self.clear()))
+        self.fetch_button.on_click(self.guard(lambda _b: self.fetch()))
+        self.uploader.on_file(self.guard(self._on_file))
+        state.observe(self.guard(lambda _c: self.refresh()), names="dataset")
+
+        self.children = [
+            STYLE,
+            W.HBox(
+                [self.bundled_button, self.clear_button, self.fetch_button, self.fetch_progress]
+            ),
+            W.HBox([self.upload_label, self.uploader]),
+            W.HTML(
+                f"<small>CSV or CSV.gz with the AVP header, the paper's Table I names or "
+                f"avpviz's names; at most {UPLOAD_LIMIT / 2**20:.0f} MiB per file.</small>"
+            ),
+            self.error,
+            self.in_use,
+            self.warning,
+            self.audit,
+        ]
+        self.refresh()
+
+    # ------------------------------------------------------------------ actions
+
+    def use_bundled(self) -> None:
+        self.clear_error()
+        self.state.set_dataset(ds.bundled_dataset(), "bundled simulated QCar data")
+        self.state.load_shipped_results()
+
+    def clear(self) -> None:
+        self.clear_error()
+        self.state.set_dataset(ds.Dataset(), "")
+
+    def load_bytes(self, name: str, data: bytes, label: str | None = None) -> None:
+        """Add a file to the dataset in use; on error nothing changes."""
+        label = None if label in (None, "auto") else label
+        subset = ds.read_subset(data, label=label, name=name)  # raises before any change
+        label_now = self.state.dataset_label
+        what = (
+            label_now
+            if "uploaded" in label_now
+            else " + ".join(filter(None, [label_now, "uploaded"]))
+        )
+        self.clear_error()
+        self.state.set_dataset(self.state.dataset.add(subset), what)
+
+    def _on_file(self, name: str, data: bytes | None, refused: str | None) -> None:
+        if refused:
+            self.show_error(refused)
+            return
+        self.load_bytes(name, data, self.upload_label.value)
+
+    def fetch(self) -> None:
+        """Download the real AVP files (internet needed) and load them."""
+        from avpviz import fetch
+
+        self.clear_error()
+        bar = self.fetch_progress
+        bar.layout.display = None
+        files = list(fetch.REAL_FILES)
+
+        def progress(name, done, total):
+            i = files.index(name) if name in files else 0
+            part = done / total if total else 0.0
+            bar.value = (i + part) / len(files)
+            bar.description = name.replace("AVP-", "").replace(".csv", "")
+
+        try:
+            paths = fetch.fetch_real(progress=progress)
+        finally:
+            bar.layout.display = "none"
+        new = ds.Dataset()
+        for name, path in paths.items():
+            new = new.add(ds.read_subset(path, label=fetch.REAL_FILES[name]["label"], name=name))
+        self.state.set_dataset(new, "real AVP-Dataset")
+
+    # ------------------------------------------------------------------ view
+
+    def refresh(self) -> None:
+        dataset = self.state.dataset
+        if not len(dataset):
+            self.in_use.value = "<b>No data loaded.</b> Use the bundled data or upload files."
+            self.audit.value = ""
+            self.warning.value = ""
+            return
+        subsets = ", ".join(
+            f"{html.escape(s.name)} ({'attack' if s.label else 'normal'}, {s.rows:,} rows)"
+            for s in dataset
+        )
+        self.in_use.value = (
+            f"<b>In use:</b> {html.escape(self.state.dataset_label)} "
+            f"&mdash; {dataset.rows:,} rows: {subsets}"
+        )
+        warnings = []
+        if dataset.mixed:
+            warnings.append(
+                "Real and simulated subsets are mixed: a classifier can learn which source a "
+                "sample came from instead of whether it is an attack."
+            )
+        labels = {s.label for s in dataset}
+        if labels != {0, 1}:
+            warnings.append("Training needs at least one normal and one attack subset.")
+        self.warning.value = "".join(f'<div class="avp-warn">{w}</div>' for w in warnings)
+        self.audit.value = (
+            html_table(audit_rows(dataset), AUDIT_HEADER)
+            + "<small>'computed': lateral speed, yaw angle and yaw rate follow "
+            "|v_x tan δ|, atan(v_x tan δ) and k·diff(ψ) on ≥ 99 % of rows, i.e. they are "
+            "derived from speed and steering, not sensed (true of the released AVP files).</small>"
+        )

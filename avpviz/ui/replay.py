@@ -1,0 +1,190 @@
+"""Replay panel: one run's score over time, the alarms, the laser, detection delays."""
+
+from __future__ import annotations
+
+import html
+
+import ipywidgets as W
+import numpy as np
+
+from avpviz import charts
+from avpviz import threshold as th
+from avpviz.ui.common import STYLE, Panel, chart_widget, html_table
+from avpviz.ui.threshold import model_options
+
+
+def run_options(result) -> list[tuple[str, int]]:
+    """Dropdown options: runs that were scored, with subset and length."""
+    options = []
+    for run in np.unique(result.run):
+        mask = result.run == run
+        subset = str(result.subset[mask][0])
+        t = result.t[mask]
+        options.append((f"run {int(run)} · {subset} · {t[-1] - t[0]:.1f} s", int(run)))
+    return options
+
+
+class ReplayPanel(Panel):
+    """Play a run back with its attack score, the threshold and the alarms.
+
+    CSS classes: ``avp-replay-model``, ``avp-run``, ``avp-play``,
+    ``avp-kofn``, ``avp-events``, ``avp-error``.
+    """
+
+    title = "5 · Replay"
+
+    def __init__(self, state, **kwargs):
+        super().__init__(state, **kwargs)
+        self.model = W.Dropdown(description="Model", layout=W.Layout(width="560px"))
+        self.model.add_class("avp-replay-model")
+        self.run = W.Dropdown(description="Run", layout=W.Layout(width="560px"))
+        self.run.add_class("avp-run")
+        self.play = W.Play(value=0, min=0, max=100, step=1, interval=100, description="Play")
+        self.play.add_class("avp-play")
+        self.cursor = W.IntSlider(value=0, min=0, max=100, description="Step", readout=False)
+        W.jslink((self.play, "value"), (self.cursor, "value"))
+        self.k = W.BoundedIntText(
+            value=1, min=1, max=100, description="k", layout=W.Layout(width="130px")
+        )
+        self.n = W.BoundedIntText(
+            value=1, min=1, max=100, description="of n", layout=W.Layout(width="130px")
+        )
+        kofn = W.HBox(
+            [self.k, self.n, W.HTML("<small>alarm when k of the last n samples exceed T</small>")]
+        )
+        kofn.add_class("avp-kofn")
+        self.events = W.HTML()
+        self.events.add_class("avp-events")
+        self.chart_box = W.VBox()
+        self._chart = None
+        self._t = np.zeros(1)
+
+        self.model.observe(self.guard(lambda _c: self._on_model()), names="value")
+        self.run.observe(self.guard(lambda _c: self.show_run()), names="value")
+        self.cursor.observe(self._on_cursor, names="value")
+        for w in (self.k, self.n):
+            w.observe(self.guard(lambda _c: self.show_run()), names="value")
+        state.observe(self.guard(lambda _c: self._on_results()), names="results")
+        state.observe(self._on_threshold, names="threshold")
+
+        self.children = [
+            STYLE,
+            self.model,
+            self.run,
+            W.HBox([self.play, self.cursor]),
+            kofn,
+            self.error,
+            self.chart_box,
+            self.events,
+        ]
+        self._on_results()
+
+    def _on_results(self) -> None:
+        options = model_options(self.state.results)
+        current = self.model.value
+        self.model.options = options
+        values = [v for _, v in options]
+        if values:
+            self.model.value = current if current in values else values[0]
+        else:
+            self.run.options = []
+            self.chart_box.children = []
+            self.events.value = "Train a model first (panel 3)."
+
+    def _on_model(self) -> None:
+        if not self.model.value:
+            return
+        label, _key = self.model.value
+        result = self.state.results[label]
+        options = run_options(result)
+        current = self.run.value
+        self.run.options = options
+        runs = [v for _, v in options]
+        # Default: the first run with a laser episode, where there is something to see.
+        if result.laser is not None:
+            laser_runs = [r for r in runs if np.any(result.laser[result.run == r] == 1)]
+        else:
+            laser_runs = [r for r in runs if np.any(result.y[result.run == r] == 1)]
+        default = laser_runs[0] if laser_runs else runs[0]
+        self.run.value = current if current in runs else default
+        self.show_run()
+
+    def show_run(self) -> None:
+        if not self.model.value or self.run.value is None:
+            return
+        label, key = self.model.value
+        result = self.state.results[label]
+        mask = (result.run == self.run.value) & np.isfinite(result.scores[key])
+        t = result.t[mask]
+        score = result.scores[key][mask]
+        laser = result.laser[mask] if result.laser is not None else None
+        T = self.state.threshold
+        k, n = int(self.k.value), int(self.n.value)
+        if k > n:
+            raise ValueError(f"k ({k}) cannot exceed n ({n})")
+        intervals = None
+        if laser is not None:
+            intervals = [(t[a], t[b]) for a, b in th.episodes(laser, t)]
+        alarms = th.k_of_n(score > T, k, n)
+        self._t = t
+        self.play.max = self.cursor.max = max(len(t) - 1, 1)
+        step = max(1, len(t) // 200)  # about 200 frames per run
+        self.play.step = self.cursor.step = step
+        self._chart = chart_widget(
+            charts.replay_chart(
+                t, score, alarms, laser_intervals=intervals, threshold=T, cursor=float(t[0])
+            )
+        )
+        self.chart_box.children = [self._chart]
+        self.show_events(result, key)
+
+    def show_events(self, result, key) -> None:
+        mask = np.isfinite(result.scores[key])
+        sel = mask & (result.run == self.run.value)
+        laser = result.laser[sel] if result.laser is not None else None
+        ev = th.event_metrics(
+            result.t[sel],
+            result.y[sel],
+            result.scores[key][sel],
+            self.state.threshold,
+            laser=laser,
+            run=result.run[sel],
+            k=int(self.k.value),
+            n=int(self.n.value),
+        )
+        if ev["episodes"] is None:
+            self.events.value = (
+                "<small>No per-row laser ground truth in this data (the real files label "
+                "whole files), so no detection delays.</small>"
+            )
+            return
+        rows = [
+            [
+                i + 1,
+                f"{e['t_on']:.2f}",
+                f"{e['t_off']:.2f}",
+                "yes" if e["detected"] else "missed",
+                f"{e['delay_s']:.3f}" if e["detected"] else "-",
+            ]
+            for i, e in enumerate(ev["per_episode"])
+        ]
+        fa = ev["false_alarms_per_min"]
+        self.events.value = html_table(
+            rows, ["episode", "laser on [s]", "laser off [s]", "detected", "delay [s]"]
+        ) + html.escape(
+            f"False alarms: {ev['false_alarm_onsets']} onsets in {ev['normal_duration_min']:.2f} min "
+            f"of normal driving in this run" + (f" ({fa:.2f} per minute)." if fa == fa else ".")
+        )
+
+    def _on_cursor(self, change) -> None:
+        if self._chart is not None and len(self._t):
+            i = min(int(change["new"]), len(self._t) - 1)
+            self._chart.params.cursor = float(self._t[i])
+
+    def _on_threshold(self, change) -> None:
+        # The chart follows T through its param; alarms and delays follow on release.
+        if self._chart is not None:
+            try:
+                self._chart.params.threshold = change["new"]
+            except Exception as exc:
+                self.show_error(str(exc))
