@@ -7,7 +7,12 @@ The library behind the Voila app ``app.ipynb``. Modules, in import order
     -> threshold -> charts -> ui
 """
 
-from avpviz.errors import AVPDataError
+from avpviz._imports import skip_slow_iri_validator
+
+# Before anything imports altair (and with it jsonschema): saves 2-4 s of kernel start-up.
+skip_slow_iri_validator()
+
+from avpviz.errors import AVPDataError  # noqa: E402
 
 __version__ = "0.1.0"
 

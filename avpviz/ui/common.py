@@ -16,8 +16,11 @@ log = logging.getLogger("avpviz.ui")
 _offline = False
 
 
-def chart_widget(chart):
-    """An ``alt.JupyterChart`` for ``chart``, with the Vega bundle served offline."""
+def chart_widget(chart, css: str | None = None):
+    """An ``alt.JupyterChart`` for ``chart``, with the Vega bundle served offline.
+
+    SVG rendering keeps text crisp and lets tests and benchmarks observe updates.
+    """
     import altair as alt
 
     global _offline
@@ -25,7 +28,11 @@ def chart_widget(chart):
         # Classroom networks may block CDNs: inline the Vega bundle once.
         alt.JupyterChart.enable_offline()
         _offline = True
-    return alt.JupyterChart(chart)
+    widget = alt.JupyterChart(chart, embed_options={"renderer": "svg", "actions": False})
+    widget.add_class("avp-chart")
+    if css:
+        widget.add_class(css)
+    return widget
 
 
 def one_line(exc: BaseException) -> str:

@@ -205,7 +205,8 @@ class ThresholdPanel(Panel):
             charts.roc_chart(v.roc, threshold=T),
             charts.pr_chart(v.pr, threshold=T),
         ]
-        self._charts = [chart_widget(c) for c in built]
+        css = ("avp-hist-chart", "avp-rates-chart", "avp-roc-chart", "avp-pr-chart")
+        self._charts = [chart_widget(c, name) for c, name in zip(built, css, strict=True)]
         self.charts.children = self._charts
         self.update(T)
         self.show_margin()

@@ -1,0 +1,96 @@
+"""Helpers for the browser tests and benchmarks: serve the app, drive Chromium.
+
+Chromium: Debian's ``/usr/bin/chromium`` when present (this machine and CI),
+else playwright's own browser (``python -m playwright install chromium`` on a
+user's machine). Tests skip when neither is available.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+ARTIFACTS = REPO / "test-artifacts"
+
+CHROMIUM_FLAGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
+
+
+def chromium_path() -> str | None:
+    """Debian's Chromium, if installed."""
+    for name in ("chromium", "chromium-browser"):
+        found = shutil.which(name)
+        if found:
+            return found
+    return None
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def wait_http(url: str, timeout: float = 60.0, proc=None) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc is not None and proc.poll() is not None:
+            raise RuntimeError(f"server exited with {proc.returncode}")
+        try:
+            with urllib.request.urlopen(url, timeout=2) as r:
+                if r.status < 500:
+                    return
+        except OSError:
+            time.sleep(0.2)
+    raise TimeoutError(f"{url} did not answer within {timeout} s")
+
+
+@contextlib.contextmanager
+def serve(notebook: Path | None = None, port: int | None = None, env: dict | None = None):
+    """Run ``avpviz app`` (Voila standalone) on a free port; yield the base URL."""
+    port = port or free_port()
+    run_env = {**os.environ, **(env or {})}
+    if notebook is not None:
+        run_env["AVPVIZ_APP"] = str(notebook)
+    log = (ARTIFACTS / f"voila-{port}.log").open("w") if ARTIFACTS.is_dir() else subprocess.DEVNULL
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "avpviz.cli", "app", "--port", str(port), "--no-browser"],
+        cwd=REPO,
+        env=run_env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    url = f"http://127.0.0.1:{port}/"
+    try:
+        wait_http(url, proc=proc)
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+def launch(playwright):
+    """A headless Chromium through playwright."""
+    path = chromium_path()
+    if path:
+        return playwright.chromium.launch(executable_path=path, args=CHROMIUM_FLAGS)
+    return playwright.chromium.launch(args=CHROMIUM_FLAGS)
