@@ -1,0 +1,1013 @@
+"""Closed-loop simulator of the QCar testbed, writing logs in the AVP format.
+
+The real AVP-Dataset cannot be shipped (no licence), so the bundled default
+dataset comes from this simulator. It reproduces what the one real attack file
+on hand shows (see ``data/DATA.md`` for the measured comparison):
+
+- **Log clock.** Rows at about 600 Hz with the real step mix (1.0, 1.6, 1.7,
+  2.0 ms); many runs per file separated by gaps of 9-21 s.
+- **Perception-gated speed command** (read off the real log, where
+  ``SystemCmdSpeed`` is 0 exactly when ``ObstacleDistance`` is 0): a ramp
+  ``v_ramp = min(v_set, v_0 + a_ramp t)`` that is passed on only while the
+  depth camera holds a valid reading, ``v_cmd = v_ramp [d_obs > 0]``; the
+  desired speed slows in curves, ``v_des = v_cmd (1 - 1.414 |delta_cmd|^1.5)``. A reading
+  of 0 (obstacle nearer than the camera's minimum range, nothing in range, or a
+  blinded camera) therefore brakes the car to a stop.
+- **Longitudinal.** PI throttle ``u = kp e + ki int e``, ``e = v_des - v``,
+  clipped; a motor with first-order lag, ``da/dt = (K u - a) / tau``;
+  ``dv/dt = a - c v - a_roll sign(v)`` with a breakaway (static friction)
+  dead band at rest and occasional stiction twitches of a parked, armed car.
+- **Lateral.** Steering command from a line follower (track curvature plus
+  jitter), updated every ~8.4 ms and clipped at +/-0.5 rad; a servo with rate
+  limit and lag gives the road-wheel angle; the true states ``v_y_true``,
+  ``r_true`` follow the textbook dynamic bicycle model
+  (:func:`avpviz.vehicle.state_space`, :data:`avpviz.vehicle.QCAR_PHYSICAL`),
+  discretised exactly (zero-order hold), with the kinematic model below
+  ``SimConfig.kinematic_below``.
+- **Sensors.** Wheel-encoder speed with noise; a depth camera at ~100 Hz that
+  reads the scene depth with noise inside its valid window (0.95-2.45 m) and 0
+  outside it; signals held between updates in the 600 Hz log.
+- **Released-data conventions.** ``LateralSpeed = |v_x tan(delta)|``,
+  ``YawAngle = atan(v_x tan(delta))``, ``YawRate = 602.41 diff(YawAngle)``
+  across the whole file, first row 0, as in the real files.
+- **Attack.** Laser blinding of the depth camera in on/off bursts: while on,
+  each frame is blinded (0, or an empty reading) with the burst's intensity,
+  else a spurious short reading or the true one. Subset ``attack1`` attacks a
+  driving car (cruise, obstacle braking, following); ``attack2`` a parked,
+  disarmed car (``ArmDisarm`` 0), like the paper's subset 3.
+
+Everything is numpy; one seed gives the same rows (and the same file bytes).
+"""
+
+from __future__ import annotations
+
+import bisect
+import gzip
+import io
+import math
+import os
+from dataclasses import dataclass, field, fields
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from avpviz import schema, vehicle
+from avpviz.errors import AVPDataError
+
+__all__ = [
+    "DEFAULT_ROWS",
+    "DEFAULT_SEED",
+    "FILE_NAMES",
+    "KINDS",
+    "SIM_VERSION",
+    "LaserConfig",
+    "SimConfig",
+    "derived_columns",
+    "simulate_dataset",
+    "simulate_subset",
+    "write_dataset",
+]
+
+#: Version of the simulator; changes whenever the same seed gives other rows.
+SIM_VERSION = "1.0"
+
+#: Seed of the bundled dataset in ``data/``.
+DEFAULT_SEED = 2023
+
+#: Subset kinds, in file order.
+KINDS: tuple[str, ...] = ("normal", "attack1", "attack2")
+
+#: Rows per subset: the sizes of the paper's subsets 1, 2 and 3.
+DEFAULT_ROWS: dict[str, int] = {"normal": 45001, "attack1": 16119, "attack2": 27856}
+
+#: File names. They must not match ``AVP-*Dataset*.csv``, which .gitignore
+#: keeps out of the repository to protect the real (unlicensed) files.
+FILE_NAMES: dict[str, str] = {
+    "normal": "sim-normal.csv.gz",
+    "attack1": "sim-attack-1.csv.gz",
+    "attack2": "sim-attack-2.csv.gz",
+}
+
+#: Factor of the released files' yaw rate, ``YawRate = 602.41 diff(YawAngle)``
+#: [1/s] (a fixed step of 1.66 ms, whatever the real step).
+YAW_RATE_FACTOR = 602.41
+
+#: Columns of a simulated frame, in file order: the real ones, then the extras.
+COLUMNS: tuple[str, ...] = schema.CANONICAL + tuple(c.name for c in schema.SIM_COLUMNS)
+
+_SCENARIOS = ("cruise", "obstacle", "follow", "parked")
+
+
+def _pair(value: tuple[float, float], name: str, lo: float = 0.0) -> None:
+    if len(value) != 2 or not (lo <= value[0] <= value[1]) or not all(map(math.isfinite, value)):
+        raise AVPDataError(
+            f"SimConfig.{name} must be a range (low, high) with {lo} <= low <= high, got {value!r}"
+        )
+
+
+@dataclass(frozen=True)
+class LaserConfig:
+    """Laser-blinding attack on the depth camera.
+
+    The laser is switched on and off in bursts: first onset after ``onset``
+    seconds of a run, then on for ``on_duration``, off for ``off_duration``,
+    and so on; a burst blinds fully (``full_share``) or draws its ``intensity``. While on, a camera frame is
+    blinded with probability ``intensity`` (read 0, or empty with probability
+    ``empty_share``); otherwise it is a spurious short reading with probability
+    ``spurious_share`` (uniform between the camera's minimum range and the true
+    depth) or the true reading.
+
+    Parameters
+    ----------
+    onset : (float, float)
+        Range of the first onset after a run starts [s].
+    on_duration, off_duration : (float, float)
+        Ranges of burst and pause lengths [s].
+    intensity : (float, float)
+        Range of the blinded-frame probability of a partial burst [-], within
+        [0, 1] (the beam wanders off the lens now and then: the car lurches).
+    full_share : float
+        Share of bursts that blind every frame [-] (the car stands still).
+    empty_share : float
+        Share of blinded frames logged empty (NaN) rather than 0 [-].
+    spurious_share : float
+        Share of unblinded frames during a burst that read short [-].
+    """
+
+    onset: tuple[float, float] = (0.2, 1.5)
+    on_duration: tuple[float, float] = (2.0, 8.0)
+    off_duration: tuple[float, float] = (0.3, 1.5)
+    intensity: tuple[float, float] = (0.6, 0.95)
+    full_share: float = 0.7
+    empty_share: float = 0.01
+    spurious_share: float = 0.8
+
+    def __post_init__(self) -> None:
+        for name in ("onset", "on_duration", "off_duration"):
+            _pair(getattr(self, name), f"laser.{name}")
+        if self.on_duration[0] <= 0 or self.off_duration[0] <= 0:
+            raise AVPDataError("SimConfig laser on/off durations must be positive [s]")
+        _pair(self.intensity, "laser.intensity")
+        if self.intensity[1] > 1:
+            raise AVPDataError(f"laser intensity must lie in [0, 1], got {self.intensity!r}")
+        for name in ("empty_share", "spurious_share", "full_share"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise AVPDataError(f"laser {name} must lie in [0, 1], got {getattr(self, name)!r}")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Every parameter of the simulator, in SI units.
+
+    Defaults are calibrated to the real attack file (subset 2) where it shows
+    the quantity (marked *measured*) and are assumptions otherwise.
+
+    Parameters
+    ----------
+    dt_choices : tuple of float
+        Log time steps [s] (*measured*: 1.0, 1.6, 1.7, 2.0 ms).
+    dt_weights : tuple of float
+        Their frequencies [-] (*measured*).
+    run_seconds : (float, float)
+        Range of run durations [s] (real runs: 1.3-12 s).
+    gap : (float, float)
+        Range of the pauses between runs [s] (*measured*: 9-21 s).
+    start_time : (float, float)
+        Range of the first timestamp of a file [s].
+    params : VehicleParams
+        Vehicle (default :data:`avpviz.vehicle.QCAR_PHYSICAL`, 65 N/rad axle
+        cornering stiffness).
+    kinematic_below : float
+        Speed below which the kinematic model replaces the dynamic one [m/s].
+    motor_gain : float
+        Acceleration per unit throttle ``K`` [m/s^2] (*measured*: 7.5-9.3).
+    brake_gain : float
+        The same when the throttle opposes the motion [m/s^2] (*measured*: ~15).
+    motor_lag : float
+        Motor time constant ``tau`` [s].
+    drag : float
+        Linear drag ``c`` [1/s] (*measured* fit: 0.23).
+    rolling : float
+        Rolling resistance ``a_roll`` [m/s^2] (*measured* fit: 0.64, which
+        also holds some braking; 0.4 here).
+    breakaway : float
+        Motor acceleration needed to move a car at rest [m/s^2] (dead band).
+    kp, ki : float
+        PI gains of the throttle, [1/(m/s)] and [1/m] (*measured* kp 0.45).
+        The integrator resets when the speed command drops to 0 and while
+        the car stands (the real log holds a small negative constant there
+        instead, unique to each stop: a per-stop fingerprint a classifier
+        memorises, left out).
+    throttle_range : (float, float)
+        Throttle clip [-] (*measured*: -0.54 to 0.77).
+    integral_limit : float
+        Largest throttle share of the integral term [-] (anti-windup).
+    ramp_start, ramp_rate : float
+        Speed ramp start [m/s] and rate [m/s^2] (*measured*: 0.42, 1.0).
+    corner_gain, corner_power : float
+        Slow-down in curves, ``v_des = v_cmd (1 - g |delta_cmd|^p)`` [-]
+        (*measured* fit: g = 1.414, p = 1.5; 0.5 at the 0.5 rad clip).
+    cruise_speeds : tuple of float
+        Set speeds a run picks from, equally likely [m/s] (real: 1.75 in
+        every attack run; the normal runs drive 'at different velocities').
+    twitch_rate : float
+        Rate of stiction twitches of a car at rest and armed [1/s].
+    twitch_speed : (float, float)
+        Range of a twitch's speed kick [m/s] (real: spikes to 0.3 m/s).
+    encoder_noise, encoder_noise_rel : float
+        Encoder speed noise, ``sigma = a + b |v|`` [m/s], [-].
+    steer_period : float
+        Steering command update period [s] (*measured*: 8.4 ms).
+    track : tuple of (float, float)
+        The testbed's closed track as segments (length [m], steering that
+        follows it [rad]); runs start at a random place on it. The default's
+        steering distribution matches the real log's (median 0.17 rad,
+        5th-95th percentile -0.13 to 0.26 rad).
+    steer_tau : float
+        Time constant of the steering's approach to the curvature [s].
+    steer_noise, steer_memory : float
+        Line-follower jitter, an AR(1) process ``a[j] = phi a[j-1] + e[j]``:
+        innovation standard deviation [rad] and ``phi`` [-] (real steps:
+        median 0.007 rad; the level wanders by a few 0.01 rad).
+    steer_jump_prob, steer_jump : float
+        Probability [-] and size (standard deviation) [rad] of single-update
+        corrections (real steps: 99th percentile 0.12 rad).
+    steer_limit : float
+        Steering clip [rad] (*measured*: 0.5).
+    servo_rate, servo_lag : float
+        Servo rate limit [rad/s] and time constant [s].
+    camera_period : float
+        Depth camera frame period [s] (*measured*: 10 ms).
+    camera_drop : float
+        Probability that a frame is skipped and the last value held [-].
+    depth_min, depth_max : float
+        Valid depth window [m] (*measured*: 0.96-2.44 m); outside, 0.
+    depth_noise : float
+        Depth noise, ``sigma = k d^2`` [1/m].
+    depth_empty : float
+        Probability of an empty (NaN) frame without attack [-].
+    view : (float, float)
+        Range of the depth of a newly seen object [m].
+    view_empty : float
+        Probability that a new view has nothing in range [-].
+    view_rate_cruise, view_rate_obstacle : float
+        Rate at which the view changes with travel [1/m] when cruising (the
+        track turns, the car rarely gets near anything) and in obstacle runs
+        (an obstacle stays in view until the car stops before it).
+    dwell : (float, float)
+        Range of the wait before a blocked or empty view changes (obstacle
+        removed, someone walks by) [s].
+    lead_speed : (float, float)
+        Range of the lead object's speed in following runs [m/s].
+    parked_change_rate : float
+        Rate of view changes around a parked car [1/s].
+    parked_views : tuple of float
+        Depths of the scene at the lab's parking spots [m] (inf: nothing in
+        range); a parked run starts at one and returns to them.
+    normal_mix, attack1_mix : tuple of (str, float)
+        Scenario weights of normal and moving-attack runs; ``attack2`` runs
+        are parked.
+    laser_moving, laser_parked : LaserConfig
+        Attack on a driving car (``attack1``) and on a parked one (``attack2``).
+    """
+
+    dt_choices: tuple[float, ...] = (0.0010, 0.0016, 0.0017, 0.0020)
+    dt_weights: tuple[float, ...] = (0.107, 0.226, 0.453, 0.214)
+    run_seconds: tuple[float, float] = (1.5, 7.0)
+    gap: tuple[float, float] = (9.0, 21.0)
+    start_time: tuple[float, float] = (5.0, 40.0)
+    params: vehicle.VehicleParams = vehicle.QCAR_PHYSICAL
+    kinematic_below: float = 0.3
+    motor_gain: float = 8.5
+    brake_gain: float = 15.0
+    motor_lag: float = 0.03
+    drag: float = 0.23
+    rolling: float = 0.4
+    breakaway: float = 0.9
+    kp: float = 0.45
+    ki: float = 1.0
+    throttle_range: tuple[float, float] = (-0.55, 0.8)
+    integral_limit: float = 0.2
+    ramp_start: float = 0.42
+    ramp_rate: float = 1.0
+    corner_gain: float = 1.414
+    corner_power: float = 1.5
+    cruise_speeds: tuple[float, ...] = (1.0, 1.25, 1.5, 1.75, 1.75, 1.75, 1.75, 1.75)
+    twitch_rate: float = 0.05
+    twitch_speed: tuple[float, float] = (0.03, 0.3)
+    encoder_noise: float = 0.003
+    encoder_noise_rel: float = 0.01
+    steer_period: float = 0.0084
+    track: tuple[tuple[float, float], ...] = (
+        (2.0, 0.02), (1.5, 0.26), (1.0, 0.18), (1.5, -0.2), (2.0, 0.22), (1.0, 0.28), (1.5, 0.10),
+    )  # fmt: skip
+    steer_tau: float = 0.25
+    steer_noise: float = 0.01
+    steer_memory: float = 0.97
+    steer_jump_prob: float = 0.03
+    steer_jump: float = 0.15
+    steer_limit: float = 0.5
+    servo_rate: float = 6.0
+    servo_lag: float = 0.02
+    camera_period: float = 0.010
+    camera_drop: float = 0.05
+    depth_min: float = 0.95
+    depth_max: float = 2.45
+    depth_noise: float = 0.005
+    depth_empty: float = 0.0005
+    view: tuple[float, float] = (1.0, 2.2)
+    view_empty: float = 0.15
+    view_rate_cruise: float = 3.0
+    view_rate_obstacle: float = 0.15
+    dwell: tuple[float, float] = (0.5, 4.0)
+    lead_speed: tuple[float, float] = (0.0, 1.2)
+    parked_change_rate: float = 1.0
+    parked_views: tuple[float, ...] = (
+        1.05,
+        1.3,
+        1.6,
+        1.9,
+        2.2,
+        math.inf,
+        math.inf,
+        math.inf,
+        math.inf,
+        math.inf,
+    )
+    normal_mix: tuple[tuple[str, float], ...] = (
+        ("cruise", 0.25),
+        ("obstacle", 0.2),
+        ("follow", 0.2),
+        ("parked", 0.35),
+    )
+    attack1_mix: tuple[tuple[str, float], ...] = (
+        ("cruise", 0.35),
+        ("obstacle", 0.35),
+        ("follow", 0.3),
+    )
+    laser_moving: LaserConfig = field(default_factory=LaserConfig)
+    laser_parked: LaserConfig = field(
+        default_factory=lambda: LaserConfig(
+            intensity=(0.2, 0.8), full_share=0.2, empty_share=0.2, spurious_share=0.9
+        )
+    )
+
+    def __post_init__(self) -> None:
+        if len(self.dt_choices) != len(self.dt_weights) or not self.dt_choices:
+            raise AVPDataError(
+                "SimConfig.dt_choices and dt_weights must have the same, non-zero length"
+            )
+        if min(self.dt_choices) <= 0 or min(self.dt_weights) < 0 or sum(self.dt_weights) <= 0:
+            raise AVPDataError(
+                "SimConfig.dt_choices must be positive [s] and dt_weights non-negative"
+            )
+        for name in (
+            "run_seconds",
+            "gap",
+            "start_time",
+            "twitch_speed",
+            "view",
+            "dwell",
+            "lead_speed",
+        ):
+            _pair(getattr(self, name), name)
+        if not self.track or any(len(s) != 2 or not s[0] > 0 for s in self.track):
+            raise AVPDataError(
+                f"SimConfig.track must be (length [m] > 0, steering [rad]) segments, got {self.track!r}"
+            )
+        if self.run_seconds[0] <= 0:
+            raise AVPDataError("SimConfig.run_seconds must be positive [s]")
+        positive = (
+            "kinematic_below", "motor_gain", "motor_lag", "breakaway", "integral_limit",
+            "ramp_rate", "steer_period", "steer_tau", "steer_limit",
+            "servo_rate", "servo_lag", "camera_period", "depth_min",
+        )  # fmt: skip
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise AVPDataError(
+                    f"SimConfig.{name} must be positive, got {getattr(self, name)!r}"
+                )
+        if not self.depth_min < self.depth_max:
+            raise AVPDataError("SimConfig.depth_min must be below depth_max [m]")
+        for name in ("camera_drop", "depth_empty", "view_empty", "steer_jump_prob", "steer_memory"):
+            if not 0 <= getattr(self, name) < 1:
+                raise AVPDataError(
+                    f"SimConfig.{name} must lie in [0, 1), got {getattr(self, name)!r}"
+                )
+        for name in ("normal_mix", "attack1_mix"):
+            mix = getattr(self, name)
+            if (
+                not mix
+                or any(s not in _SCENARIOS or w < 0 for s, w in mix)
+                or sum(w for _, w in mix) <= 0
+            ):
+                raise AVPDataError(
+                    f"SimConfig.{name} must pair scenarios from {_SCENARIOS} with weights >= 0, got {mix!r}"
+                )
+        if not self.throttle_range[0] < 0 < self.throttle_range[1]:
+            raise AVPDataError(
+                f"SimConfig.throttle_range must be (negative, positive), got {self.throttle_range!r}"
+            )
+        if not self.cruise_speeds or min(self.cruise_speeds) <= 0:
+            raise AVPDataError("SimConfig.cruise_speeds must be positive [m/s]")
+
+
+# --------------------------------------------------------------------------- lateral model
+
+
+@lru_cache(maxsize=8)
+def _lateral_table(
+    params: vehicle.VehicleParams, dts: tuple[float, ...], v_lo: float, v_hi: float, step: float
+) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Exact ZOH matrices of the textbook model on a speed grid, per log step.
+
+    Returns ``Ad[j, i]``, ``Bd[j, i]`` for step ``dts[j]`` and speed
+    ``v_lo + i step``; the simulator uses the nearest grid speed (the matrices
+    change by under 1 % per 0.01 m/s above ``v_lo``).
+    """
+    grid = np.arange(v_lo, v_hi + step / 2, step)
+    A, B = vehicle.state_space(params, grid, convention="textbook")
+    Ad = np.empty((len(dts), grid.size, 2, 2))
+    Bd = np.empty((len(dts), grid.size, 2))
+    for j, dt in enumerate(dts):
+        Ad[j], Bd[j] = vehicle.discretize(A, B, dt)
+    return Ad, Bd, v_lo, step
+
+
+@lru_cache(maxsize=8)
+def _lateral_lists(
+    params: vehicle.VehicleParams, dts: tuple[float, ...], v_lo: float
+) -> tuple[list[list[tuple[float, ...]]], float, float]:
+    """:func:`_lateral_table` as nested lists of (a00, a01, a10, a11, b0, b1), for the loop."""
+    step = 0.01
+    Ad, Bd, v_lo, step = _lateral_table(params, dts, v_lo, 2.5, step)
+    flat = np.concatenate([Ad.reshape(*Ad.shape[:2], 4), Bd], axis=-1)
+    return [[tuple(row) for row in per_dt.tolist()] for per_dt in flat], v_lo, step
+
+
+# --------------------------------------------------------------------------- one run
+
+
+def _scenario_draw(rng: np.random.Generator, mix: tuple[tuple[str, float], ...]) -> str:
+    names = [s for s, _ in mix]
+    w = np.array([w for _, w in mix], dtype=float)
+    return names[int(rng.choice(len(names), p=w / w.sum()))]
+
+
+def _laser_schedule(
+    rng: np.random.Generator, duration: float, laser: LaserConfig
+) -> list[tuple[float, float, float]]:
+    """Bursts (start [s], end [s], intensity) covering a run of ``duration``."""
+    bursts = []
+    t = rng.uniform(*laser.onset)
+    while t < duration:
+        on = rng.uniform(*laser.on_duration)
+        full = rng.random() < laser.full_share
+        bursts.append((t, t + on, 1.0 if full else rng.uniform(*laser.intensity)))
+        t += on + rng.uniform(*laser.off_duration)
+    return bursts
+
+
+def _simulate_run(
+    rng: np.random.Generator,
+    dt: np.ndarray,
+    dt_index: np.ndarray,
+    scenario: str,
+    laser: LaserConfig | None,
+    cfg: SimConfig,
+) -> dict[str, np.ndarray]:
+    """Simulate one contiguous run; ``dt[k]`` is the step into row ``k`` (dt[0] unused).
+
+    A plain Python loop over rows with local floats: the closed loop (camera
+    gate -> speed command -> throttle -> speed -> distance) cannot be
+    vectorised, and scalar numpy operations would be ten times slower.
+    """
+    n = dt.size
+    tau = np.concatenate([[0.0], np.cumsum(dt[1:])])  # time since run start [s]
+    params = cfg.params
+    wheelbase, lr = params.wheelbase, params.lr
+    table, v_lo, v_step = _lateral_lists(params, tuple(cfg.dt_choices), cfg.kinematic_below)
+    n_grid = len(table[0])
+
+    armed = scenario != "parked"
+    v_set = float(rng.choice(cfg.cruise_speeds))
+    # How often the view changes with travel [1/m]: the track turns, or not.
+    view_per_m = {"cruise": cfg.view_rate_cruise, "obstacle": cfg.view_rate_obstacle}.get(
+        scenario, 0.0
+    )
+    lead = scenario == "follow"
+    parked_rate = cfg.parked_change_rate if scenario == "parked" else 0.0
+    spots = cfg.parked_views
+
+    # Pre-drawn randomness, one block per stream.
+    u = rng.random((n, 4)).tolist()
+    enc = rng.standard_normal(n).tolist()
+    n_steer = int(tau[-1] / cfg.steer_period) + 3
+    # Line-follower jitter: AR(1) wander plus rare single-update corrections.
+    eps = rng.standard_normal(n_steer) * cfg.steer_noise
+    wander = np.empty(n_steer)
+    level = rng.standard_normal() * cfg.steer_noise / math.sqrt(1.0 - cfg.steer_memory**2)
+    for j, e in enumerate(eps.tolist()):
+        level = cfg.steer_memory * level + e
+        wander[j] = level
+    spikes = np.where(
+        rng.random(n_steer) < cfg.steer_jump_prob,
+        rng.standard_normal(n_steer) * cfg.steer_jump,
+        0.0,
+    )
+    steer_add = (wander + spikes).tolist()
+    n_cam = int(tau[-1] / cfg.camera_period) + 3
+    cam_u = rng.random((n_cam, 4)).tolist()
+    cam_noise = rng.standard_normal(n_cam).tolist()
+    bursts = _laser_schedule(rng, float(tau[-1]), laser) if laser is not None else []
+    bursts.append((math.inf, math.inf, 0.0))  # sentinel
+    empty_share = laser.empty_share if laser is not None else 0.0
+    spurious_share = laser.spurious_share if laser is not None else 0.0
+
+    view_lo, view_hi = cfg.view
+    view_empty = cfg.view_empty
+
+    def new_view() -> float:
+        # Depth of the next thing in view [m]; inf when nothing is in range.
+        if rng.random() < view_empty:
+            return math.inf
+        return rng.uniform(view_lo, view_hi)
+
+    # Parameters as locals (attribute look-ups dominate a Python loop).
+    lo, hi = cfg.depth_min, cfg.depth_max
+    depth_noise, camera_drop, depth_empty, cam_period = (
+        cfg.depth_noise, cfg.camera_drop, cfg.depth_empty, cfg.camera_period,
+    )  # fmt: skip
+    steer_period, steer_gain, steer_limit = (
+        cfg.steer_period,
+        min(1.0, cfg.steer_period / cfg.steer_tau),
+        cfg.steer_limit,
+    )
+    seg_ends = np.cumsum([s[0] for s in cfg.track]).tolist()
+    seg_steer = [s[1] for s in cfg.track]
+    loop = seg_ends[-1]
+    s0 = rng.uniform(0.0, loop)  # where on the track the run starts [m]
+    kp, ki = cfg.kp, cfg.ki
+    thr_lo, thr_hi = cfg.throttle_range
+    i_max = cfg.integral_limit
+    ramp_rate, gain, brake_gain, lag = cfg.ramp_rate, cfg.motor_gain, cfg.brake_gain, cfg.motor_lag
+    corner_gain, corner_power = cfg.corner_gain, cfg.corner_power
+    drag, rolling, breakaway = cfg.drag, cfg.rolling, cfg.breakaway
+    twitch_rate, (tw_lo, tw_hi) = cfg.twitch_rate, cfg.twitch_speed
+    enc_a, enc_b = cfg.encoder_noise, cfg.encoder_noise_rel
+    servo_rate, servo_lag = cfg.servo_rate, cfg.servo_lag
+    lead_lo, lead_hi = cfg.lead_speed
+    dwell_lo, dwell_hi = cfg.dwell
+    dts = dt.tolist()
+    taus = tau.tolist()
+    idx = dt_index.tolist()
+
+    # States.
+    x = 0.0  # travelled distance [m]
+    obj = rng.uniform(view_lo, view_hi) if lead else new_view()  # object position [m]
+    if scenario == "parked":
+        obj = float(rng.choice(spots))
+    lead_v = rng.uniform(lead_lo, lead_hi) if lead else 0.0
+    blocked_since = -1.0  # time the view became blocked or empty [s]; -1: it is not
+    dwell = rng.uniform(dwell_lo, dwell_hi)
+    v = 0.0  # true speed [m/s]
+    acc = 0.0  # motor acceleration [m/s^2]
+    integ = 0.0  # PI integrator [m]
+    v_meas = 0.0
+    # Half the runs start with the drive (ramp from its start), half are cut
+    # from a drive already at its set speed.
+    ramp = cfg.ramp_start if rng.random() < 0.5 else v_set
+    v_cmd = v_des = thr = 0.0
+    base = seg_steer[bisect.bisect_right(seg_ends, s0) % len(seg_steer)]
+    delta_cmd = min(steer_limit, max(-steer_limit, base)) if armed else 0.0
+    delta_w = delta_cmd  # road-wheel angle [rad]
+    vy = r = 0.0
+    d_held = 0.0
+    gate = False
+    next_cam = next_steer = 0.0
+    i_cam = i_steer = i_burst = 0
+    burst = bursts[0]
+
+    o_vdes, o_vx, o_d, o_delta, o_vcmd, o_thr, o_laser, o_vy, o_r = ([0.0] * n for _ in range(9))
+
+    for k in range(n):
+        h = dts[k] if k else 0.0
+        t = taus[k]
+        uk = u[k]
+        # --- scene: the lead moves; the view changes with travel or after a dwell
+        if lead:
+            if uk[0] < 0.5 * h:  # the lead changes speed about every 2 s
+                lead_v = rng.uniform(lead_lo, lead_hi)
+            if obj - x > hi - 0.15:
+                lead_v = 0.0  # the lead waits rather than leave the view
+            obj += lead_v * h
+        elif uk[0] < parked_rate * h:
+            # The scene around a parked car: one of the lab's few parking spots
+            # (shared by normal and attack runs), or someone walking by.
+            obj = x + (float(rng.choice(spots)) if uk[1] < 0.7 else new_view())
+        if view_per_m and uk[3] < view_per_m * (v if v > 0 else -v) * h:
+            obj = x + new_view()  # the track turns: something else comes into view
+        d_true = obj - x
+        if lo <= d_true <= hi:
+            blocked_since = -1.0
+        elif blocked_since < 0:
+            blocked_since = t
+        elif t - blocked_since > dwell:  # obstacle removed, or something comes into view
+            obj = x + (rng.uniform(view_lo, view_hi) if lead else new_view())
+            blocked_since = -1.0
+            dwell = rng.uniform(dwell_lo, dwell_hi)
+        # --- laser state at this row
+        while t >= burst[1]:
+            i_burst += 1
+            burst = bursts[i_burst]
+        on = t >= burst[0]
+        # --- depth camera frame (~100 Hz), held in the log between frames
+        if t >= next_cam:
+            cu = cam_u[i_cam]
+            if cu[0] >= camera_drop:  # else the frame is skipped and the value held
+                d_true = obj - x
+                if d_true < 2.0 * hi:
+                    reading = d_true + depth_noise * d_true * d_true * cam_noise[i_cam]
+                else:
+                    reading = 0.0
+                valid = lo <= reading <= hi
+                if not valid:
+                    reading = 0.0  # out of the valid window: the camera reports 0
+                if on:
+                    if cu[1] < burst[2]:
+                        reading = math.nan if cu[2] < empty_share else 0.0
+                    elif cu[2] < spurious_share:
+                        reading = lo + ((reading if valid else hi) - lo) * cu[3] * cu[3]
+                elif cu[1] < depth_empty:
+                    reading = math.nan
+                d_held = reading
+                if reading == reading:  # an empty frame leaves the gate as it was
+                    gate = reading > 0.0
+            i_cam += 1
+            next_cam += cam_period
+        # --- steering command (line follower), ~8.4 ms
+        if t >= next_steer:
+            track = seg_steer[bisect.bisect_right(seg_ends, (s0 + x) % loop) % len(seg_steer)]
+            base += (track - base) * steer_gain
+            raw = base + steer_add[i_steer]
+            delta_cmd = (
+                steer_limit if raw > steer_limit else (-steer_limit if raw < -steer_limit else raw)
+            )
+            if not armed:
+                delta_cmd = 0.0  # disarmed: the line follower is off, the servo centred (assumed)
+            i_steer += 1
+            next_steer += steer_period
+        # --- speed command and PI throttle
+        if armed:
+            ramp += ramp_rate * h
+            if ramp > v_set:
+                ramp = v_set
+            if gate:
+                v_cmd = ramp
+            else:
+                if v_cmd > 0.0 or v_meas == 0.0:
+                    integ = 0.0  # the controller resets when the command drops, and at rest
+                v_cmd = 0.0
+            v_des = v_cmd * (
+                1.0 - corner_gain * (delta_cmd if delta_cmd > 0 else -delta_cmd) ** corner_power
+            )
+            e = v_des - v_meas
+            thr = kp * e + ki * (integ + e * h)
+            if thr >= thr_hi:
+                thr = thr_hi
+            elif thr <= thr_lo:
+                thr = thr_lo
+            else:
+                integ += e * h  # anti-windup: integrate only when not saturated
+                if ki * integ > i_max:
+                    integ = i_max / ki
+                elif ki * integ < -i_max:
+                    integ = -i_max / ki
+        # --- motor, friction, stiction
+        # The speed controller brakes harder than it drives (measured: ~15 vs ~8.5 m/s^2).
+        acc += ((brake_gain if thr * v < 0.0 else gain) * thr - acc) * (h / lag if h < lag else 1.0)
+        if v == 0.0:
+            if acc > breakaway or acc < -breakaway:
+                v = (acc - math.copysign(rolling, acc)) * h
+            elif armed and uk[1] < twitch_rate * h:
+                v = tw_lo + (tw_hi - tw_lo) * uk[2]
+        else:
+            v_new = v + (acc - drag * v - math.copysign(rolling, v)) * h
+            if v_new * v <= 0.0:
+                v_new = 0.0  # braked to a stop: the drive lets go, friction holds
+                acc = 0.0
+            v = v_new
+        x += v * h
+        # --- servo and lateral dynamics (true states)
+        step = (delta_cmd - delta_w) * (h / servo_lag if h < servo_lag else 1.0)
+        max_step = servo_rate * h
+        delta_w += max_step if step > max_step else (-max_step if step < -max_step else step)
+        if v >= v_lo:
+            i = int((v - v_lo) / v_step + 0.5)
+            a00, a01, a10, a11, b0, b1 = table[idx[k]][i if i < n_grid else n_grid - 1]
+            vy, r = a00 * vy + a01 * r + b0 * delta_w, a10 * vy + a11 * r + b1 * delta_w
+        else:  # kinematic fallback: the dynamic model is singular as v_x -> 0
+            r = v * math.tan(delta_w) / wheelbase
+            vy = lr * r
+        # --- wheel encoder
+        v_meas = v + (enc_a + enc_b * (v if v > 0 else -v)) * enc[k] if v != 0.0 else 0.0
+        o_vdes[k] = v_des
+        o_vx[k] = v_meas
+        o_d[k] = d_held
+        o_delta[k] = delta_cmd
+        o_vcmd[k] = v_cmd
+        o_thr[k] = thr
+        o_laser[k] = 1.0 if on else 0.0
+        o_vy[k] = vy
+        o_r[k] = r
+    out = {
+        "v_des": o_vdes, "v_x": o_vx, "d_obs": o_d, "delta": o_delta, "v_cmd": o_vcmd,
+        "throttle": o_thr, "laser": o_laser, "v_y_true": o_vy, "r_true": o_r,
+    }  # fmt: skip
+    out = {key: np.asarray(val, dtype=float) for key, val in out.items()}
+    out["armed"] = np.full(n, 1.0 if armed else 0.0)
+    return out
+
+
+# --------------------------------------------------------------------------- subsets
+
+
+def derived_columns(
+    v_x: np.ndarray, delta: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``LateralSpeed``, ``YawAngle`` and ``YawRate`` as the released files compute them.
+
+    ``v_y = |v_x tan(delta)|``, ``psi = atan(v_x tan(delta))``,
+    ``r[k] = 602.41 (psi[k] - psi[k-1])`` over the whole file (across run
+    gaps), with 0 on the first row of all three.
+
+    Parameters
+    ----------
+    v_x : array_like
+        Logged longitudinal speed [m/s].
+    delta : array_like
+        Logged steering [rad].
+
+    Returns
+    -------
+    v_y : ndarray
+        "Lateral speed" [m/s] (not a physical lateral velocity).
+    psi : ndarray
+        "Yaw angle" [rad].
+    r : ndarray
+        "Yaw rate" [rad/s].
+    """
+    prod = np.asarray(v_x, float) * np.tan(np.asarray(delta, float))
+    v_y = np.abs(prod)
+    psi = np.arctan(prod)
+    if psi.size:
+        v_y[0] = 0.0
+        psi[0] = 0.0
+    r = np.zeros_like(psi)
+    r[1:] = YAW_RATE_FACTOR * np.diff(psi)
+    return v_y, psi, r
+
+
+def _check_kind_rows_seed(kind: str, rows: int, seed: int) -> None:
+    if kind not in KINDS:
+        raise AVPDataError(
+            f"unknown subset kind {kind!r}; expected one of {', '.join(KINDS)}", "simulate"
+        )
+    if isinstance(rows, bool) or not isinstance(rows, (int, np.integer)) or rows < 2:
+        raise AVPDataError(
+            f"rows for {kind} must be an integer of at least 2, got {rows!r}", "simulate"
+        )
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise AVPDataError(f"seed must be a non-negative integer, got {seed!r}", "simulate")
+
+
+def simulate_subset(
+    kind: str, rows: int, seed: int = DEFAULT_SEED, config: SimConfig = SimConfig()
+) -> pd.DataFrame:
+    """Simulate one subset file: many runs separated by gaps.
+
+    Parameters
+    ----------
+    kind : {"normal", "attack1", "attack2"}
+        ``normal``: cruise, obstacle braking, following and parked runs;
+        ``attack1``: laser attack on a driving car; ``attack2``: on a parked,
+        disarmed car.
+    rows : int
+        Number of rows, at least 2.
+    seed : int
+        Random seed (non-negative). Each kind draws from its own stream, so a
+        subset does not depend on the others' sizes.
+    config : SimConfig
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns :data:`COLUMNS` (canonical names, SI units; ``label`` is 0 for
+        normal and 1 on every row of an attack subset, like ``DataType``;
+        ``laser`` is the per-row ground truth).
+
+    Raises
+    ------
+    AVPDataError
+        Unknown kind, too few rows or a bad seed.
+    """
+    _check_kind_rows_seed(kind, rows, seed)
+    if not isinstance(config, SimConfig):
+        raise AVPDataError(f"config must be a SimConfig, got {type(config).__name__}", "simulate")
+    rng = np.random.default_rng([int(seed), KINDS.index(kind)])
+    cfg = config
+    w = np.asarray(cfg.dt_weights, float)
+    dt_index = rng.choice(len(cfg.dt_choices), size=rows, p=w / w.sum())
+    dt = np.asarray(cfg.dt_choices, float)[dt_index]
+    mean_dt = float(np.dot(w / w.sum(), cfg.dt_choices))
+
+    parts: list[dict[str, np.ndarray]] = []
+    starts: list[int] = []
+    k = 0
+    while k < rows:
+        n = int(rng.uniform(*cfg.run_seconds) / mean_dt)
+        n = max(2, min(n, rows - k))
+        if rows - k - n < 2:  # never leave a 1-row run at the end
+            n = rows - k
+        if kind == "normal":
+            scenario, laser = _scenario_draw(rng, cfg.normal_mix), None
+        elif kind == "attack1":
+            scenario, laser = _scenario_draw(rng, cfg.attack1_mix), cfg.laser_moving
+        else:
+            scenario, laser = "parked", cfg.laser_parked
+        parts.append(_simulate_run(rng, dt[k : k + n], dt_index[k : k + n], scenario, laser, cfg))
+        starts.append(k)
+        k += n
+
+    steps = dt.copy()
+    steps[0] = 0.0
+    for s in starts[1:]:
+        steps[s] = rng.uniform(*cfg.gap)
+    t = rng.uniform(*cfg.start_time) + np.cumsum(steps)
+    t = np.round(t, 4)  # the real log's resolution (0.1 ms)
+
+    col = {c: np.concatenate([p[c] for p in parts]) for c in parts[0]}
+    v_x = col["v_x"]
+    delta = col["delta"]
+    v_y, psi, r = derived_columns(v_x, delta)
+    frame = pd.DataFrame(
+        {
+            "t": t,
+            "armed": col["armed"].astype(np.int8),
+            "v_des": col["v_des"],
+            "v_x": v_x,
+            "v_y": v_y,
+            "v": v_x.copy(),  # MeasuredSpeed equals LongitudinalSpeed in the real files
+            "d_obs": col["d_obs"],
+            "delta": delta,
+            "v_cmd": col["v_cmd"],
+            "delta_cmd": delta.copy(),  # Steering equals SystemCmdSteering
+            "psi": psi,
+            "r": r,
+            "throttle": col["throttle"],
+            "label": np.full(rows, 0 if kind == "normal" else 1, dtype=np.int8),
+            "laser": col["laser"].astype(np.int8),
+            "v_y_true": col["v_y_true"],
+            "r_true": col["r_true"],
+        }
+    )
+    frame.attrs.update(kind=kind, seed=int(seed), sim_version=SIM_VERSION)
+    return frame
+
+
+def _seed(seed: int | None) -> int:
+    return DEFAULT_SEED if seed is None else seed
+
+
+def simulate_dataset(
+    seed: int | None = DEFAULT_SEED,
+    rows: dict[str, int] | None = None,
+    config: SimConfig = SimConfig(),
+) -> dict[str, pd.DataFrame]:
+    """Simulate the three subsets.
+
+    Parameters
+    ----------
+    seed : int, optional
+        Random seed (default :data:`DEFAULT_SEED`, the bundled data).
+    rows : dict, optional
+        Rows per kind (default :data:`DEFAULT_ROWS`); missing kinds take the default.
+    config : SimConfig
+
+    Returns
+    -------
+    dict of str to pandas.DataFrame
+        By kind, see :func:`simulate_subset`.
+    """
+    rows = _rows(rows)
+    return {kind: simulate_subset(kind, rows[kind], _seed(seed), config) for kind in KINDS}
+
+
+def _rows(rows: dict[str, int] | None) -> dict[str, int]:
+    merged = dict(DEFAULT_ROWS)
+    if rows:
+        unknown = set(rows) - set(KINDS)
+        if unknown:
+            raise AVPDataError(
+                f"unknown subset kind(s) {sorted(unknown)}; expected {', '.join(KINDS)}", "simulate"
+            )
+        merged.update(rows)
+    return merged
+
+
+# --------------------------------------------------------------------------- files
+
+
+def _format(values: np.ndarray, fmt: str) -> list[str]:
+    cells = list(map(fmt.format, (values + 0.0).tolist()))  # + 0.0 turns -0.0 into 0.0
+    for i in np.flatnonzero(np.isnan(values)).tolist():
+        cells[i] = ""  # empty cell, as in the real files
+    return cells
+
+
+def to_csv_bytes(frame: pd.DataFrame) -> bytes:
+    """The CSV text of a simulated frame: real header + extras, CRLF, fixed formats.
+
+    Timestamps with 4 decimals, flags as integers, other values with 6
+    significant digits (like the real files); empty cells for NaN.
+    """
+    headers = list(schema.REAL_HEADER) + [c.real_header for c in schema.SIM_COLUMNS]
+    cells = []
+    for name in COLUMNS:
+        values = frame[name].to_numpy()
+        if name in ("armed", "label", "laser"):
+            cells.append(list(map(str, values.astype(np.int64).tolist())))
+        elif name == "t":
+            cells.append(_format(values.astype(float), "{:.4f}"))
+        else:
+            cells.append(_format(values.astype(float), "{:.6g}"))
+    lines = [",".join(headers)]
+    lines.extend(",".join(row) for row in zip(*cells, strict=True))
+    return ("\r\n".join(lines) + "\r\n").encode("ascii")
+
+
+def write_dataset(
+    out_dir: str | os.PathLike,
+    seed: int | None = DEFAULT_SEED,
+    rows: dict[str, int] | None = None,
+    compress: bool = True,
+    config: SimConfig = SimConfig(),
+) -> dict[str, Path]:
+    """Simulate the three subsets and write them as AVP-format CSV files.
+
+    Same seed, rows and config give the same bytes: gzip members carry no file
+    name and a zero modification time.
+
+    Parameters
+    ----------
+    out_dir : path
+        Folder, created when missing.
+    seed : int, optional
+        Random seed (default :data:`DEFAULT_SEED`).
+    rows : dict, optional
+        Rows per kind (default :data:`DEFAULT_ROWS`).
+    compress : bool
+        gzip (``.csv.gz``, :data:`FILE_NAMES`) or plain ``.csv``.
+    config : SimConfig
+
+    Returns
+    -------
+    dict of str to Path
+        Written file by kind.
+
+    Raises
+    ------
+    AVPDataError
+        Bad arguments, or the folder cannot be written.
+    """
+    frames = simulate_dataset(seed, rows, config)
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise AVPDataError(
+            f"cannot create output folder {out}: {exc.strerror}", "simulate"
+        ) from None
+    paths: dict[str, Path] = {}
+    for kind, frame in frames.items():
+        data = to_csv_bytes(frame)
+        name = FILE_NAMES[kind] if compress else FILE_NAMES[kind].removesuffix(".gz")
+        path = out / name
+        if compress:
+            buf = io.BytesIO()
+            with gzip.GzipFile(filename="", mode="wb", fileobj=buf, compresslevel=6, mtime=0) as gz:
+                gz.write(data)
+            data = buf.getvalue()
+        try:
+            path.write_bytes(data)
+        except OSError as exc:
+            raise AVPDataError(f"cannot write {path}: {exc.strerror}", "simulate") from None
+        paths[kind] = path
+    return paths
+
+
+def config_dict(config: SimConfig = SimConfig()) -> dict:
+    """A plain dict of a configuration (for provenance and the data card)."""
+    return {f.name: getattr(config, f.name) for f in fields(config)}

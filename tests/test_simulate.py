@@ -1,0 +1,355 @@
+"""Simulator: physics invariants, file format, determinism, bundled data, separability."""
+
+from __future__ import annotations
+
+import dataclasses
+import gzip
+import re
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from avpviz import schema, simulate, vehicle
+from avpviz.dataset import read_log
+from avpviz.errors import AVPDataError
+
+REPO = Path(__file__).resolve().parents[1]
+DATA = REPO / "data"
+SMALL = {"normal": 6000, "attack1": 4000, "attack2": 3000}
+
+
+@pytest.fixture(scope="module")
+def small() -> dict[str, pd.DataFrame]:
+    return simulate.simulate_dataset(seed=7, rows=SMALL)
+
+
+# --------------------------------------------------------------------------- shape, columns
+
+
+@pytest.mark.parametrize("kind", simulate.KINDS)
+def test_rows_and_columns(small, kind):
+    frame = small[kind]
+    assert len(frame) == SMALL[kind]
+    assert tuple(frame.columns) == simulate.COLUMNS
+    assert set(schema.CANONICAL) <= set(frame.columns)
+
+
+def test_labels_are_per_file_and_laser_only_in_attack_files(small):
+    assert (small["normal"]["label"] == 0).all()
+    assert (small["normal"]["laser"] == 0).all()
+    for kind in ("attack1", "attack2"):
+        frame = small[kind]
+        assert (frame["label"] == 1).all()
+        laser = frame["laser"]
+        # laser-off stretches too, like the real experiment
+        assert 0.2 < laser.mean() < 0.98
+
+
+def test_parked_attack_is_disarmed_and_still(small):
+    frame = small["attack2"]
+    assert (frame["armed"] == 0).all()
+    for col in ("v_x", "v", "v_des", "v_cmd", "throttle", "psi", "r", "v_y"):
+        assert (frame[col] == 0).all(), col
+
+
+def test_normal_data_mixes_armed_driving_and_parked(small):
+    armed = small["normal"]["armed"]
+    # ArmDisarm alone must not give the label away
+    assert 0 < armed.mean() < 1
+
+
+# --------------------------------------------------------------------------- physics
+
+
+@pytest.mark.parametrize("kind", simulate.KINDS)
+def test_speed_and_steering_bounds(small, kind):
+    frame = small[kind]
+    assert frame["v_x"].between(-0.5, 2.1).all()
+    assert frame["delta"].abs().max() <= 0.5
+    cfg = simulate.SimConfig()
+    assert frame["throttle"].between(*cfg.throttle_range).all()
+
+
+@pytest.fixture(scope="module")
+def big_normal() -> pd.DataFrame:
+    return simulate.simulate_subset("normal", 20000, seed=3)
+
+
+def test_steering_is_clipped_at_half_a_radian(big_normal):
+    frame = big_normal
+    assert frame["delta"].abs().max() == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("kind", simulate.KINDS)
+def test_released_conventions(small, kind):
+    frame = small[kind]
+    assert (frame["v"] == frame["v_x"]).all()
+    assert (frame["delta_cmd"] == frame["delta"]).all()
+    prod = frame["v_x"] * np.tan(frame["delta"])
+    np.testing.assert_allclose(frame["v_y"].iloc[1:], np.abs(prod).iloc[1:], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(
+        frame["psi"].iloc[1:], np.arctan(prod).iloc[1:], rtol=1e-12, atol=1e-15
+    )
+    np.testing.assert_allclose(
+        frame["r"].iloc[1:], 602.41 * np.diff(frame["psi"]), rtol=1e-12, atol=1e-12
+    )
+    assert frame[["v_y", "psi", "r"]].iloc[0].tolist() == [0.0, 0.0, 0.0]
+
+
+def test_speed_command_is_gated_by_a_valid_distance(small):
+    for kind in ("normal", "attack1"):
+        frame = small[kind]
+        frame = frame[frame["armed"] == 1]  # disarmed: no command at all
+        d = frame["d_obs"].to_numpy()
+        assert (frame["v_cmd"].to_numpy()[d == 0] == 0).all()
+        assert (frame["v_cmd"].to_numpy()[d > 0] > 0).all()
+
+
+def test_valid_distances_lie_in_the_camera_window(small):
+    cfg = simulate.SimConfig()
+    for frame in small.values():
+        d = frame["d_obs"].to_numpy()
+        valid = d[d > 0]
+        assert valid.size
+        assert valid.min() >= cfg.depth_min and valid.max() <= cfg.depth_max
+
+
+def test_signals_hold_between_sensor_updates(small):
+    frame = small["normal"]
+    run = read_log_runs(frame)
+    t = frame["t"].to_numpy()
+    for col, period in (("delta", 0.0084), ("d_obs", 0.010)):
+        x = np.nan_to_num(frame[col].to_numpy(), nan=-1.0)
+        change = np.flatnonzero((np.diff(x) != 0) & (np.diff(run) == 0)) + 1
+        gaps = np.diff(t[change])[np.diff(run[change]) == 0]
+        # never faster than the sensor (within one log step of jitter)
+        assert gaps.min() >= period - 0.0021, col
+        assert np.median(gaps) == pytest.approx(period, abs=0.002), col
+
+
+def read_log_runs(frame: pd.DataFrame) -> np.ndarray:
+    from avpviz.dataset import segment_runs
+
+    return segment_runs(frame["t"].to_numpy())
+
+
+def test_true_lateral_states_follow_the_kinematic_limit_when_slow(small):
+    frame = small["normal"]
+    cfg = simulate.SimConfig()
+    # Well below the dynamic model's range the simulator uses the kinematic
+    # model with the road-wheel angle; at rest the true states are zero.
+    still = frame["v_x"] == 0
+    assert (frame.loc[still, "r_true"] == 0).all()
+    assert (frame.loc[still, "v_y_true"] == 0).all()
+    # v_y = lr r holds exactly in the kinematic model
+    slow = (frame["v_x"].abs() > 0.01) & (frame["v_x"].abs() < cfg.kinematic_below * 0.5)
+    assert slow.any()
+    np.testing.assert_allclose(
+        frame.loc[slow, "v_y_true"],
+        cfg.params.lr * frame.loc[slow, "r_true"],
+        rtol=1e-9,
+        atol=1e-12,
+    )
+
+
+def test_true_yaw_rate_is_near_the_steady_state_when_cruising(big_normal):
+    frame = big_normal
+    params = simulate.SimConfig().params
+    fast = frame["v_x"] > 1.0
+    assert fast.sum() > 100
+    # Cornering at ~1 m/s the dynamic model's yaw rate is about v tan(delta)/L
+    # (neutral steer, small slip); a sign or scale error would break this.
+    kin = frame.loc[fast, "v_x"] * np.tan(frame.loc[fast, "delta"]) / params.wheelbase
+    corr = np.corrcoef(kin, frame.loc[fast, "r_true"])[0, 1]
+    assert corr > 0.8
+
+
+def test_dynamic_states_use_the_exact_discretisation():
+    # One step of the simulator's lookup table equals vehicle.discretize.
+    cfg = simulate.SimConfig()
+    table, v_lo, step = simulate._lateral_lists(
+        cfg.params, tuple(cfg.dt_choices), cfg.kinematic_below
+    )
+    A, B = vehicle.state_space(cfg.params, v_lo + 50 * step, convention="textbook")
+    Ad, Bd = vehicle.discretize(A, B, cfg.dt_choices[2])
+    np.testing.assert_allclose(table[2][50], [*Ad.ravel(), *Bd], rtol=1e-12)
+
+
+def test_attack_blinds_the_camera():
+    frame = simulate.simulate_subset("attack1", 8000, seed=11)
+    on = frame["laser"] == 1
+    no_reading = ~(frame["d_obs"] > 0)
+    assert no_reading[on].mean() > no_reading[~on].mean() + 0.3
+
+
+def test_runs_are_separated_by_gaps(small):
+    for kind, frame in small.items():
+        runs = read_log_runs(frame)
+        assert runs.max() >= 1, kind
+        gaps = np.diff(frame["t"].to_numpy())[np.diff(runs) != 0]
+        assert gaps.min() >= simulate.SimConfig().gap[0]
+
+
+# --------------------------------------------------------------------------- determinism
+
+
+def test_same_seed_same_rows_different_seed_different_rows():
+    a = simulate.simulate_subset("attack1", 3000, seed=5)
+    b = simulate.simulate_subset("attack1", 3000, seed=5)
+    c = simulate.simulate_subset("attack1", 3000, seed=6)
+    pd.testing.assert_frame_equal(a, b)
+    assert not a["v_x"].equals(c["v_x"])
+
+
+def test_subset_does_not_depend_on_the_other_sizes():
+    a = simulate.simulate_dataset(seed=5, rows={"normal": 2000, "attack1": 2000, "attack2": 2000})
+    b = simulate.simulate_dataset(seed=5, rows={"normal": 3000, "attack1": 2000, "attack2": 500})
+    pd.testing.assert_frame_equal(a["attack1"], b["attack1"])
+
+
+def test_seed_none_is_the_default_seed(tmp_path):
+    a = simulate.write_dataset(
+        tmp_path / "a", seed=None, rows={"normal": 500, "attack1": 500, "attack2": 500}
+    )
+    b = simulate.write_dataset(
+        tmp_path / "b",
+        seed=simulate.DEFAULT_SEED,
+        rows={"normal": 500, "attack1": 500, "attack2": 500},
+    )
+    for kind in simulate.KINDS:
+        assert a[kind].read_bytes() == b[kind].read_bytes()
+
+
+# --------------------------------------------------------------------------- files
+
+
+def test_written_files_read_back_like_real_ones(tmp_path):
+    rows = {"normal": 6000, "attack1": 5000, "attack2": 5000}
+    paths = simulate.write_dataset(tmp_path, seed=7, rows=rows)
+    for kind, path in paths.items():
+        assert path.name == simulate.FILE_NAMES[kind]
+        assert not re.fullmatch(r"AVP-.*Dataset.*\.csv", path.name)
+        raw = gzip.decompress(path.read_bytes())
+        header = raw.split(b"\r\n", 1)[0].decode()
+        assert header.split(",")[: len(schema.REAL_HEADER)] == list(schema.REAL_HEADER)
+        assert header.split(",")[len(schema.REAL_HEADER) :] == ["laser", "v_y_true", "r_true"]
+        frame = read_log(path)
+        assert len(frame) == rows[kind]
+        assert frame["run"].max() >= 1
+        sim = simulate.simulate_subset(kind, rows[kind], seed=7)
+        np.testing.assert_allclose(frame["v_x"], sim["v_x"], rtol=1e-5, atol=1e-9)
+        np.testing.assert_array_equal(frame["laser"], sim["laser"])
+        # empty cells where the camera gave no reading
+        assert np.isnan(frame["d_obs"]).sum() == np.isnan(sim["d_obs"]).sum()
+
+
+def test_gzip_header_has_no_name_or_time(tmp_path):
+    paths = simulate.write_dataset(tmp_path, rows={"normal": 300, "attack1": 300, "attack2": 300})
+    data = paths["normal"].read_bytes()
+    assert data[:2] == b"\x1f\x8b"
+    assert data[4:8] == b"\x00\x00\x00\x00"  # mtime 0
+    assert data[3] & 0x08 == 0  # no FNAME
+
+
+def test_plain_csv_when_not_compressed(tmp_path):
+    paths = simulate.write_dataset(
+        tmp_path, rows={"normal": 300, "attack1": 300, "attack2": 300}, compress=False
+    )
+    for kind, path in paths.items():
+        assert path.name == simulate.FILE_NAMES[kind].removesuffix(".gz")
+        assert path.read_bytes().startswith(b"Timestamp (s),ArmDisarm,")
+
+
+def test_bundled_data_regenerates_byte_for_byte(tmp_path):
+    paths = simulate.write_dataset(tmp_path, seed=simulate.DEFAULT_SEED)
+    for kind, path in paths.items():
+        shipped = (DATA / simulate.FILE_NAMES[kind]).read_bytes()
+        # The CSV text is the contract; the gzip bytes also depend on the zlib build
+        # (data/ was written with zlib 1.2.13; zlib-ng compresses differently).
+        assert gzip.decompress(path.read_bytes()) == gzip.decompress(shipped), kind
+        assert path.read_bytes() == shipped, (
+            f"{kind}: same CSV but different gzip bytes with zlib {zlib.ZLIB_RUNTIME_VERSION}"
+        )
+
+
+def test_data_card_names_the_seed_and_version():
+    card = DATA / "DATA.md"
+    text = card.read_text()
+    assert f"avpviz simulate --out data --seed {simulate.DEFAULT_SEED}" in text
+    assert f"SIM_VERSION {simulate.SIM_VERSION}" in text
+
+
+# --------------------------------------------------------------------------- errors
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda: simulate.simulate_subset("attack3", 100), "unknown subset kind 'attack3'"),
+        (lambda: simulate.simulate_subset("normal", 1), "at least 2"),
+        (lambda: simulate.simulate_subset("normal", 10.5), "at least 2"),
+        (lambda: simulate.simulate_subset("normal", 100, seed=-1), "non-negative integer"),
+        (lambda: simulate.simulate_subset("normal", 100, config="x"), "must be a SimConfig"),
+        (lambda: simulate.simulate_dataset(rows={"attack9": 5}), "unknown subset kind"),
+        (lambda: simulate.SimConfig(gap=(5.0, 1.0)), r"gap must be a range"),
+        (lambda: simulate.SimConfig(depth_min=3.0), "depth_min must be below depth_max"),
+        (lambda: simulate.SimConfig(camera_drop=1.5), r"camera_drop must lie in \[0, 1\)"),
+        (
+            lambda: simulate.SimConfig(normal_mix=(("flying", 1.0),)),
+            "normal_mix must pair scenarios",
+        ),
+        (lambda: simulate.SimConfig(motor_gain=0.0), "motor_gain must be positive"),
+        (lambda: simulate.SimConfig(throttle_range=(0.1, 0.8)), "throttle_range must be"),
+        (lambda: simulate.SimConfig(dt_choices=(0.001,)), "same, non-zero length"),
+        (lambda: simulate.LaserConfig(intensity=(0.5, 1.5)), r"intensity must lie in \[0, 1\]"),
+        (lambda: simulate.LaserConfig(on_duration=(0.0, 1.0)), "durations must be positive"),
+    ],
+)
+def test_bad_arguments_raise(call, message):
+    with pytest.raises(AVPDataError, match=message):
+        call()
+
+
+def test_unwritable_folder_raises(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(AVPDataError, match="cannot create output folder"):
+        simulate.write_dataset(
+            blocker / "sub", rows={"normal": 100, "attack1": 100, "attack2": 100}
+        )
+
+
+def test_config_is_frozen():
+    cfg = simulate.SimConfig()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.kp = 1.0  # type: ignore[misc]
+
+
+# --------------------------------------------------------------------------- separability
+
+FEATURES = ["armed", "v_des", "v_x", "v_y", "v", "d_obs", "delta", "psi", "r", "throttle"]
+
+
+@pytest.mark.slow
+def test_default_data_is_not_trivially_separable():
+    """RF and naive Bayes on the paper's columns: realistic, not perfect (DATA.md)."""
+    from sklearn.ensemble import RandomForestClassifier
+    from sklearn.model_selection import StratifiedKFold, cross_val_score
+    from sklearn.naive_bayes import GaussianNB
+
+    frames = simulate.simulate_dataset(seed=simulate.DEFAULT_SEED)
+    data = pd.concat(frames.values(), ignore_index=True)
+    X = data[FEATURES].fillna({"d_obs": 0.0}).to_numpy()
+    y = data["label"].to_numpy()
+    cv = StratifiedKFold(5, shuffle=True, random_state=0)
+    nb = cross_val_score(GaussianNB(), X, y, cv=cv, scoring="f1").mean()
+    # 3 folds of the 5 keep the test under a minute on 2 cores; the data card
+    # reports the full 5-fold figure.
+    rf = RandomForestClassifier(n_estimators=100, random_state=0, n_jobs=2)
+    folds = list(cv.split(X, y))[:3]
+    rf_scores = cross_val_score(rf, X, y, cv=folds, scoring="f1")
+    assert 0.75 <= rf_scores.mean() <= 0.97
+    assert 0.5 <= nb < rf_scores.mean()
