@@ -176,10 +176,60 @@ def _real_header(canon: str) -> str:
     return canon
 
 
+def _fast_numbers(
+    text: str, header: list[str], mapping: dict[str, str], lines: np.ndarray, name: str
+) -> dict[str, np.ndarray] | None:
+    """All columns as float through pandas' C parser; None when a cell is not a number."""
+    try:
+        raw = pd.read_csv(
+            io.StringIO(text),
+            header=0,
+            names=header,
+            dtype=np.float64,
+            na_values=["", "nan", "NaN"],
+            keep_default_na=False,
+            skipinitialspace=True,
+        )
+    except (ValueError, pd.errors.ParserError):
+        return None
+    if len(raw) != len(lines):
+        return None
+    columns = {}
+    for h in header:
+        values = raw[h].to_numpy()
+        bad = np.isinf(values)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise AVPDataError(
+                f"column '{h}' has a non-finite value '{values[i]}' on line {lines[i]}", name
+            )
+        if mapping[h] in NO_EMPTY and np.isnan(values).any():
+            i = int(np.argmax(np.isnan(values)))
+            raise AVPDataError(f"column '{h}' has an empty value on line {lines[i]}", name)
+        columns[mapping[h]] = values
+    return columns
+
+
 def _to_numbers(
     values: np.ndarray, column: str, header: str, lines: np.ndarray, name: str
 ) -> np.ndarray:
     """Parse one column of strings to float, with messages naming the first bad line."""
+    try:  # fast path: every cell a number or 'nan'
+        parsed = values.astype(np.float64)
+    except ValueError:
+        parsed = None
+    if parsed is not None:
+        if np.isinf(parsed).any():
+            i = int(np.argmax(np.isinf(parsed)))
+            raise AVPDataError(
+                f"column '{header}' has a non-finite value '{values[i].strip()[:30]}' "
+                f"on line {lines[i]}",
+                name,
+            )
+        if column in NO_EMPTY and np.isnan(parsed).any():
+            i = int(np.argmax(np.isnan(parsed)))
+            raise AVPDataError(f"column '{header}' has an empty value on line {lines[i]}", name)
+        return parsed
     stripped = np.char.strip(values.astype(str))
     parsed = pd.to_numeric(pd.Series(stripped), errors="coerce").to_numpy(dtype=float)
     # An empty cell or a literal 'nan' (what the real files write) is a missing reading.
@@ -271,10 +321,13 @@ def read_log(
     text = _decode(data, name, max_bytes)
     header, rows, lines = _split_rows(text, name)
     mapping = _map_header(header, name)
-    table = np.array(rows, dtype=object)
-    columns: dict[str, np.ndarray] = {}
-    for j, h in enumerate(header):
-        columns[mapping[h]] = _to_numbers(table[:, j], mapping[h], h, lines, name)
+    columns = _fast_numbers(text, header, mapping, lines, name)
+    if columns is None:  # something did not parse: find it, with its line, the slow way
+        table = np.array(rows, dtype=str)
+        columns = {
+            mapping[h]: _to_numbers(table[:, j], mapping[h], h, lines, name)
+            for j, h in enumerate(header)
+        }
     t = columns["t"]
     back = np.flatnonzero(np.diff(t) < 0)
     if back.size:
