@@ -998,7 +998,9 @@ def replay_chart(
         td, sd = downsample(tt, s, max_points=max_points)
         ad = None
     data = pd.DataFrame({"t": td, "score": sd})
-    x = alt.X("t:Q", title=TIME_TITLE, scale=alt.Scale(domain=[float(tt[0]), float(tt[-1])]))
+    # One explicit time scale for every layer: a rect layer alone would pull in zero.
+    xs = alt.Scale(domain=[float(tt[0]), float(tt[-1])], zero=False, nice=False)
+    x = alt.X("t:Q", title=TIME_TITLE, scale=xs)
     in_unit = bool(np.nanmin(s) >= 0 and np.nanmax(s) <= 1)
     y = alt.Y(
         "score:Q", title=score_title, scale=alt.Scale(domain=[0, 1]) if in_unit else alt.Undefined
@@ -1023,7 +1025,7 @@ def replay_chart(
         layers.append(
             _chart(laser, "laser intervals")
             .mark_rect(opacity=0.3)
-            .encode(x=alt.X("t0:Q"), x2="t1:Q", color=colour)
+            .encode(x=alt.X("t0:Q", scale=xs, title=TIME_TITLE), x2="t1:Q", color=colour)
         )
     base = _chart(data, "replay_chart")
     layers.append(
@@ -1044,7 +1046,7 @@ def replay_chart(
     layers.append(
         ticks.transform_calculate(what="'Alarm'")
         .mark_tick(**tick)
-        .encode(x="t:Q", y=alt.value(height - 5), color=colour)
+        .encode(x=alt.X("t:Q", scale=xs), y=alt.value(height - 5), color=colour)
     )
     layers.append(_threshold_rule(threshold, orient="horizontal"))
     cur = alt.Chart(pd.DataFrame({"a": [0]})).transform_calculate(
@@ -1052,12 +1054,12 @@ def replay_chart(
     )
     layers.append(
         cur.mark_rule(color=PALETTE["true"], strokeWidth=2)
-        .encode(x="tc:Q")
+        .encode(x=alt.X("tc:Q", scale=xs))
         .add_params(_param("cursor", cursor))
     )
     layers.append(
         cur.mark_text(align="left", baseline="top", dx=4, dy=2, color=PALETTE["true"]).encode(
-            x="tc:Q", y=alt.value(0), text="label:N"
+            x=alt.X("tc:Q", scale=xs), y=alt.value(0), text="label:N"
         )
     )
     chart = alt.layer(*layers).properties(**_size(width, height))

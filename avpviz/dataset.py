@@ -664,8 +664,12 @@ def derived_findings(
     same_run = np.concatenate([[False], run[1:] == run[:-1]])
     use = same_run & np.isfinite(dpsi) & np.isfinite(r)
     denom = float(np.sum(dpsi[use] ** 2))
-    k = float(np.sum(r[use] * dpsi[use]) / denom) if denom > 0 else float("nan")
-    r_share = _share(close(r, k * dpsi, r_atol), use) if np.isfinite(k) else float("nan")
+    if denom > 0:
+        k = float(np.sum(r[use] * dpsi[use]) / denom)
+        r_share = _share(close(r, k * dpsi, r_atol), use)
+    else:  # psi never changes (a parked car): r = k diff(psi) holds for any k where r = 0
+        k = float("nan")
+        r_share = _share(np.abs(r) <= r_atol, use)
     dt = np.diff(frame["t"].to_numpy(float))
     dt = dt[same_run[1:] & (dt > 0)]
     rate = float(1.0 / np.median(dt)) if dt.size else float("nan")

@@ -25,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from browser import launch, serve  # noqa: E402
+from browser import launch, serve
 
 WATCH_JS = """
 () => {
@@ -90,7 +90,8 @@ def kernel_rss_mb() -> float:
                 continue
             start = (proc / "stat").read_text().split()[21]
             rss = next(
-                int(line.split()[1]) for line in (proc / "status").read_text().splitlines()
+                int(line.split()[1])
+                for line in (proc / "status").read_text().splitlines()
                 if line.startswith("VmRSS")
             )
         except (OSError, StopIteration):
@@ -113,15 +114,40 @@ def main():
         browser = launch(pw)
         with tempfile.TemporaryDirectory() as tmp:
             one = Path(tmp) / "one.ipynb"
-            one.write_text(json.dumps({
-                "cells": [{"cell_type": "code", "execution_count": None, "metadata": {},
-                           "outputs": [], "source": ["import ipywidgets as W\n", "W.Button(description='ok')"]}],
-                "metadata": {"kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}},
-                "nbformat": 4, "nbformat_minor": 5}))
+            one.write_text(
+                json.dumps(
+                    {
+                        "cells": [
+                            {
+                                "cell_type": "code",
+                                "execution_count": None,
+                                "metadata": {},
+                                "outputs": [],
+                                "source": [
+                                    "import ipywidgets as W\n",
+                                    "W.Button(description='ok')",
+                                ],
+                            }
+                        ],
+                        "metadata": {
+                            "kernelspec": {
+                                "name": "python3",
+                                "display_name": "Python 3",
+                                "language": "python",
+                            }
+                        },
+                        "nbformat": 4,
+                        "nbformat_minor": 5,
+                    }
+                )
+            )
             with serve(notebook=one) as url:
                 base = [page_load(browser, url, ".widget-button") for _ in range(args.loads)]
         with serve() as url:
-            app = [page_load(browser, url, ".avp-export", ".avp-hist-chart svg") for _ in range(args.loads)]
+            app = [
+                page_load(browser, url, ".avp-export", ".avp-hist-chart svg")
+                for _ in range(args.loads)
+            ]
             page = browser.new_page(viewport={"width": 1280, "height": 900})
             page.goto(url, timeout=180_000)
             page.wait_for_selector(".avp-hist-chart svg", timeout=180_000)
@@ -129,8 +155,12 @@ def main():
             # memory after training all seven paper models (cached results are fine:
             # the kernel holds them and their scores as a user's would)
             page.locator(".avp-models select").select_option(
-                label=[o for o in page.locator(".avp-models option").all_inner_texts() if o.endswith(
-                    ("(lr)", "(rf)", "(xgb)", "(knn)", "(svc)", "(mlp)", "(nb)"))])
+                label=[
+                    o
+                    for o in page.locator(".avp-models option").all_inner_texts()
+                    if o.endswith(("(lr)", "(rf)", "(xgb)", "(knn)", "(svc)", "(mlp)", "(nb)"))
+                ]
+            )
             t0 = time.perf_counter()
             page.locator(".avp-train").click()
             page.wait_for_function(

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -75,17 +76,20 @@ def serve(notebook: Path | None = None, port: int | None = None, env: dict | Non
         env=run_env,
         stdout=log,
         stderr=subprocess.STDOUT,
+        start_new_session=True,  # so teardown can end Voila and its kernels together
     )
     url = f"http://127.0.0.1:{port}/"
     try:
         wait_http(url, proc=proc)
         yield url
     finally:
-        proc.terminate()
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
         try:
             proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
-            proc.kill()
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
 
 
 def launch(playwright):

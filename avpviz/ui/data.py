@@ -68,6 +68,7 @@ class DataPanel(Panel):
             options=[("normal", "normal"), ("attack", "attack"), ("from file", "auto")],
             value="auto",
             description="Upload as",
+            style={"button_width": "80px"},
             tooltips=[
                 "normal driving",
                 "attack data",
@@ -77,7 +78,9 @@ class DataPanel(Panel):
         self.upload_label.add_class("avp-upload-label")
         self.uploader = Uploader()
         self.uploader.add_class("avp-upload")
-        self.fetch_button = W.Button(description="Download real AVP files", icon="download")
+        self.fetch_button = W.Button(
+            description="Download real AVP files", icon="download", layout=W.Layout(width="auto")
+        )
         self.fetch_button.add_class("avp-fetch")
         self.fetch_progress = W.FloatProgress(
             min=0, max=1, layout=W.Layout(width="300px", display="none")

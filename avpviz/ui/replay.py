@@ -53,6 +53,8 @@ class ReplayPanel(Panel):
             [self.k, self.n, W.HTML("<small>alarm when k of the last n samples exceed T</small>")]
         )
         kofn.add_class("avp-kofn")
+        self.redraw = W.Button(description="Redraw at current T", icon="refresh")
+        self.redraw.add_class("avp-redraw")
         self.events = W.HTML()
         self.events.add_class("avp-events")
         self.chart_box = W.VBox()
@@ -62,6 +64,7 @@ class ReplayPanel(Panel):
         self.model.observe(self.guard(lambda _c: self._on_model()), names="value")
         self.run.observe(self.guard(lambda _c: self.show_run()), names="value")
         self.cursor.observe(self._on_cursor, names="value")
+        self.redraw.on_click(self.guard(lambda _b: self.show_run()))
         for w in (self.k, self.n):
             w.observe(self.guard(lambda _c: self.show_run()), names="value")
         state.observe(self.guard(lambda _c: self._on_results()), names="results")
@@ -125,7 +128,9 @@ class ReplayPanel(Panel):
         intervals = None
         if laser is not None:
             intervals = [(t[a], t[b]) for a, b in th.episodes(laser, t)]
-        alarms = th.k_of_n(score > T, k, n)
+        # Plain alarms (1 of 1) are drawn in Vega from the threshold param, so they follow
+        # the slider; a k-of-n filter is computed here and redrawn on demand.
+        alarms = None if (k, n) == (1, 1) else th.k_of_n(score > T, k, n)
         self._t = t
         self.play.max = self.cursor.max = max(len(t) - 1, 1)
         step = max(1, len(t) // 200)  # about 200 frames per run
@@ -168,13 +173,17 @@ class ReplayPanel(Panel):
             ]
             for i, e in enumerate(ev["per_episode"])
         ]
-        fa = ev["false_alarms_per_min"]
-        self.events.value = html_table(
-            rows, ["episode", "laser on [s]", "laser off [s]", "detected", "delay [s]"]
-        ) + html.escape(
-            f"False alarms: {ev['false_alarm_onsets']} onsets in {ev['normal_duration_min']:.2f} min "
-            f"of normal driving in this run" + (f" ({fa:.2f} per minute)." if fa == fa else ".")
-        )
+        if ev["normal_duration_min"] > 0:
+            false_alarms = (
+                f"False alarms: {ev['false_alarm_onsets']} alarm onsets in "
+                f"{ev['normal_duration_min']:.2f} min of normal driving in this run "
+                f"({ev['false_alarms_per_min']:.2f} per minute)."
+            )
+        else:
+            false_alarms = "No normal driving in this run (attack file), so no false-alarm rate."
+        header = ["episode", "laser on [s]", "laser off [s]", "detected", "delay [s]"]
+        table = html_table(rows, header) if rows else "No laser episode in this run. "
+        self.events.value = table + html.escape(false_alarms)
 
     def _on_cursor(self, change) -> None:
         if self._chart is not None and len(self._t):
@@ -182,7 +191,7 @@ class ReplayPanel(Panel):
             self._chart.params.cursor = float(self._t[i])
 
     def _on_threshold(self, change) -> None:
-        # The chart follows T through its param; alarms and delays follow on release.
+        # The chart follows T through its param; k-of-n alarms and delays on Redraw.
         if self._chart is not None:
             try:
                 self._chart.params.threshold = change["new"]

@@ -1,0 +1,530 @@
+"""The paper's seven classifiers and normal-only detectors, as a registry.
+
+:data:`MODELS` maps a short key to a :class:`ModelSpec`; :func:`make_model`
+builds a fresh scikit-learn-compatible estimator for a key. Supervised models
+(``fit(X, y)``, ``predict_proba``) are pipelines that scale their input where the
+method needs it. Normal-only models are :class:`Detector` objects: the paper's
+``D = (f, M)`` (section III-A), with ``M`` learnt from normal data only
+(``fit(X_normal)``), ``f = score(X)`` in [0, 1] and ``alarm(X, T) = f > T``.
+
+Each key has a fast default (what the app and ``avpviz reproduce`` use) and an
+exact variant (``exact=True``, each library's textbook estimator). Where they
+differ, :attr:`ModelSpec.note` says how, and every results table repeats it.
+The benchmark in ``benchmarks/`` measures both on the bundled data.
+
+Mapping of normal-only raw scores to [0, 1]: ``f(x) = F_n(s(x))`` with ``F_n``
+the empirical distribution function of the raw scores ``s`` of the normal
+training samples, so ``T = 1 - a`` raises alarms on a share ``a`` of normal
+data like the training data (up to sampling error).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from sklearn.base import BaseEstimator, ClassifierMixin, clone
+from sklearn.calibration import CalibratedClassifierCV
+from sklearn.ensemble import IsolationForest, RandomForestClassifier
+from sklearn.kernel_approximation import Nystroem
+from sklearn.linear_model import LogisticRegression, SGDClassifier, SGDOneClassSVM
+from sklearn.naive_bayes import GaussianNB
+from sklearn.neighbors import KNeighborsClassifier
+from sklearn.neural_network import MLPClassifier
+from sklearn.pipeline import Pipeline, make_pipeline
+from sklearn.preprocessing import StandardScaler
+from sklearn.svm import SVC
+from sklearn.utils.validation import check_is_fitted
+from xgboost import XGBClassifier
+
+from avpviz.errors import AVPDataError
+
+__all__ = [
+    "MODELS",
+    "MULTITHREADED",
+    "NORMAL_ONLY_MODELS",
+    "PAPER_MODELS",
+    "Detector",
+    "HoldoutCalibratedClassifier",
+    "IsolationForestDetector",
+    "ModelSpec",
+    "OneClassSVMDetector",
+    "PhysicsResidualDetector",
+    "SupervisedDetector",
+    "attack_scores",
+    "describe_model",
+    "make_model",
+    "model_params",
+]
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """One entry of the model registry.
+
+    Attributes
+    ----------
+    key : str
+        Short key (``"rf"``).
+    name : str
+        Display name (``"Random Forest"``).
+    exact : bool
+        True when the default (fast) variant is the library's exact method
+        with default settings, so the fast and exact results coincide.
+    note : str
+        Honest label of any approximation in the default variant ("" when none).
+    normal_only : bool
+        True for detectors trained on normal data only (no attack labels).
+    """
+
+    key: str
+    name: str
+    exact: bool
+    note: str
+    normal_only: bool = False
+
+
+#: Nystroem components of the fast SVC and one-class SVM.
+NYSTROEM_COMPONENTS = 300
+
+MODELS: dict[str, ModelSpec] = {
+    s.key: s
+    for s in (
+        ModelSpec("lr", "Logistic Regression", True, ""),
+        ModelSpec(
+            "rf",
+            "Random Forest",
+            False,
+            "50 trees, each on a bootstrap sample of half the training fold "
+            "(library default: 100 trees on full-size bootstraps)",
+        ),
+        ModelSpec("xgb", "XGBoost", True, ""),
+        ModelSpec("knn", "K-Nearest Neighbors", True, ""),
+        ModelSpec(
+            "svc",
+            "Support Vector Classifier",
+            False,
+            f"RBF kernel approximated by {NYSTROEM_COMPONENTS} Nystroem components and a linear "
+            "SVM (SGD, hinge loss), sigmoid-calibrated on a 20 % holdout of the training fold "
+            "(exact: libsvm RBF SVC, 5-fold sigmoid calibration)",
+        ),
+        ModelSpec(
+            "mlp",
+            "Multi-Layer Perceptron",
+            False,
+            "two hidden layers of 64 (library default: one of 100), batches of 1,024 at "
+            "learning rate 0.02, at most 20 epochs (default: batches of 200 at 0.001, up to 200)",
+        ),
+        ModelSpec("nb", "Naive Bayes", True, ""),
+        ModelSpec(
+            "iforest",
+            "Isolation Forest (normal only)",
+            True,
+            "trained on normal samples only; score = empirical CDF of normal training scores",
+            normal_only=True,
+        ),
+        ModelSpec(
+            "ocsvm",
+            "One-class SVM (normal only)",
+            False,
+            f"SGD one-class SVM on {NYSTROEM_COMPONENTS} Nystroem components, nu = 0.05 "
+            "(exact: libsvm OneClassSVM); trained on normal samples only",
+            normal_only=True,
+        ),
+        ModelSpec(
+            "physres",
+            "Physics residual distance (normal only)",
+            True,
+            "Mahalanobis distance of the model-residual and depth-consistency features from "
+            "their normal mean (all columns when the feature set has none); normal samples only",
+            normal_only=True,
+        ),
+    )
+}
+
+#: The seven classifiers of the paper's Table III, in its column order.
+PAPER_MODELS: tuple[str, ...] = ("lr", "rf", "xgb", "knn", "svc", "mlp", "nb")
+
+#: Detectors trained on normal data only.
+NORMAL_ONLY_MODELS: tuple[str, ...] = ("iforest", "ocsvm", "physres")
+
+#: Models that run on several threads themselves (fitted one fold at a time).
+MULTITHREADED: frozenset[str] = frozenset({"rf", "knn"})
+
+
+def describe_model(key: str) -> ModelSpec:
+    """The :class:`ModelSpec` of ``key`` (raises AVPDataError when unknown)."""
+    _check_key(key)
+    return MODELS[key]
+
+
+def _check_key(key: str) -> None:
+    if key not in MODELS:
+        raise AVPDataError(f"unknown model '{key}'; choose from {', '.join(MODELS)}", "models")
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _supervised(key: str, seed: int, exact: bool):
+    if key == "lr":
+        return make_pipeline(StandardScaler(), LogisticRegression(max_iter=1000, random_state=seed))
+    if key == "rf":
+        if exact:
+            return RandomForestClassifier(random_state=seed, n_jobs=-1)
+        return RandomForestClassifier(
+            n_estimators=50, max_samples=0.5, random_state=seed, n_jobs=-1
+        )
+    if key == "xgb":
+        # One thread: the same trees (hist is deterministic), and no spin-waiting of
+        # idle threads on a shared or single-CPU machine.
+        return XGBClassifier(random_state=seed, n_jobs=None if exact else 1, verbosity=0)
+    if key == "knn":
+        if exact:
+            return make_pipeline(StandardScaler(), KNeighborsClassifier())
+        # A k-d tree answers 5-neighbour queries in 10-30 dimensions in well under a
+        # second per fold here, so the exact method is the fast one too.
+        return make_pipeline(StandardScaler(), KNeighborsClassifier(algorithm="kd_tree", n_jobs=-1))
+    if key == "svc":
+        if exact:
+            return make_pipeline(
+                StandardScaler(),
+                CalibratedClassifierCV(SVC(random_state=seed), ensemble=False),
+            )
+        # gamma = 1 / p on standardised data is SVC's gamma="scale"; alpha = 1 / (C n)
+        # with C = 1 at n ~ 70,000 training rows is about 1.4e-5, of the order used.
+        return Pipeline(
+            [
+                ("scale", StandardScaler()),
+                ("rbf", _ScaledNystroem(n_components=NYSTROEM_COMPONENTS, random_state=seed)),
+                (
+                    "svm",
+                    HoldoutCalibratedClassifier(
+                        SGDClassifier(loss="hinge", alpha=1e-5, random_state=seed),
+                        random_state=seed,
+                    ),
+                ),
+            ]
+        )
+    if key == "mlp":
+        if exact:
+            return make_pipeline(StandardScaler(), MLPClassifier(random_state=seed))
+        return make_pipeline(
+            StandardScaler(),
+            MLPClassifier(
+                hidden_layer_sizes=(64, 64),
+                batch_size=1024,
+                learning_rate_init=0.02,
+                max_iter=20,
+                random_state=seed,
+            ),
+        )
+    if key == "nb":
+        return GaussianNB()
+    raise AssertionError(key)  # pragma: no cover
+
+
+class HoldoutCalibratedClassifier(ClassifierMixin, BaseEstimator):
+    """A classifier fitted once on part of the data and sigmoid-calibrated on the rest.
+
+    ``CalibratedClassifierCV(ensemble=False)`` fits ``cv + 1`` models; this fits one,
+    on a stratified ``1 - holdout`` share, and calibrates it with
+    ``CalibratedClassifierCV(FrozenEstimator(model), method)`` on the held-out share
+    (Platt scaling, ``p = 1 / (1 + exp(a f + b))``).
+
+    Parameters
+    ----------
+    estimator : classifier with ``decision_function``
+    holdout : float
+        Share of rows for the calibration, in (0, 1).
+    method : {"sigmoid", "isotonic"}
+    random_state : int
+    """
+
+    def __init__(
+        self, estimator=None, holdout: float = 0.2, method: str = "sigmoid", random_state: int = 0
+    ):
+        self.estimator = estimator
+        self.holdout = holdout
+        self.method = method
+        self.random_state = random_state
+
+    def fit(self, X, y):
+        from sklearn.frozen import FrozenEstimator
+        from sklearn.model_selection import train_test_split
+
+        y = np.asarray(y)
+        fit_idx, cal_idx = train_test_split(
+            np.arange(y.size), test_size=self.holdout, stratify=y, random_state=self.random_state
+        )
+        base = clone(self.estimator).fit(X[fit_idx], y[fit_idx])
+        self.calibrated_ = CalibratedClassifierCV(FrozenEstimator(base), method=self.method)
+        self.calibrated_.fit(X[cal_idx], y[cal_idx])
+        self.classes_ = self.calibrated_.classes_
+        return self
+
+    def predict_proba(self, X):
+        check_is_fitted(self, "calibrated_")
+        return self.calibrated_.predict_proba(X)
+
+    def predict(self, X):
+        return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
+
+
+class _ScaledNystroem(Nystroem):
+    """Nystroem RBF map with ``gamma = 1 / n_features`` (SVC's ``"scale"`` on standardised data)."""
+
+    def __init__(self, n_components: int = 100, random_state: int | None = None):
+        super().__init__(kernel="rbf", n_components=n_components, random_state=random_state)
+
+    def fit(self, X, y=None):
+        self.gamma = 1.0 / max(1, np.asarray(X).shape[1])
+        return super().fit(X, y)
+
+
+# --------------------------------------------------------------------------- detectors
+
+
+class Detector(BaseEstimator):
+    """The paper's detector ``D = (f, M)``: memory of normal behaviour, score, alarm.
+
+    Subclasses implement :meth:`_fit_raw` (learn ``M`` from normal samples) and
+    :meth:`_raw` (raw abnormality, larger is more abnormal). :meth:`score`
+    maps the raw value through the empirical CDF of the normal training scores,
+    ``f(x) = #{i : s_i <= s(x)} / n``, so ``f`` is in [0, 1] and an alarm at
+    ``f > 1 - a`` fires on about a share ``a`` of normal data.
+    """
+
+    normal_only = True
+
+    def fit(self, X, y=None, feature_names=None):
+        """Learn normal behaviour from ``X``.
+
+        Parameters
+        ----------
+        X : array_like, shape (n, p)
+            Normal samples only. When ``y`` is given, only rows with ``y == 0``
+            are used (so a detector can sit where a classifier would).
+        y : array_like, optional
+            Labels (0 normal, 1 attack).
+        feature_names : list of str, optional
+            Column names, for detectors that pick columns.
+        """
+        X = np.asarray(X, dtype=np.float64)
+        if y is not None:
+            X = X[np.asarray(y) == 0]
+        if X.ndim != 2 or X.shape[0] < 2:
+            raise AVPDataError("a detector needs at least 2 normal samples to fit", "models")
+        self.feature_names_ = list(feature_names) if feature_names is not None else None
+        self._fit_raw(X)
+        self.train_scores_ = np.sort(self._raw(X))
+        return self
+
+    def raw_score(self, X) -> np.ndarray:
+        """Raw abnormality (larger is more abnormal), unscaled."""
+        check_is_fitted(self, "train_scores_")
+        return self._raw(np.asarray(X, dtype=np.float64))
+
+    def score(self, X) -> np.ndarray:  # type: ignore[override]
+        """Degree of abnormality ``f`` in [0, 1] (empirical CDF of normal training scores)."""
+        s = self.raw_score(X)
+        ref = self.train_scores_
+        return np.searchsorted(ref, s, side="right") / ref.size
+
+    def alarm(self, X, T: float) -> np.ndarray:
+        """``f(x) > T`` (boolean)."""
+        T = float(T)
+        if not 0.0 <= T <= 1.0:
+            raise AVPDataError(f"threshold T must lie in [0, 1], got {T!r}", "models")
+        return self.score(X) > T
+
+    def predict_proba(self, X) -> np.ndarray:
+        """``[1 - f, f]`` so detectors and classifiers share :func:`attack_scores`."""
+        f = self.score(X)
+        return np.column_stack([1.0 - f, f])
+
+    def _fit_raw(self, X):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _raw(self, X):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class IsolationForestDetector(Detector):
+    """Isolation forest on normal data; raw score ``-score_samples`` (path-length based)."""
+
+    def __init__(self, n_estimators: int = 100, random_state: int = 0):
+        self.n_estimators = n_estimators
+        self.random_state = random_state
+
+    def _fit_raw(self, X):
+        self.forest_ = IsolationForest(
+            n_estimators=self.n_estimators, random_state=self.random_state, n_jobs=1
+        ).fit(X)
+
+    def _raw(self, X):
+        return -self.forest_.score_samples(X)
+
+
+class OneClassSVMDetector(Detector):
+    """One-class SVM on normal data; raw score ``-decision_function``.
+
+    ``exact=False``: linear SGD one-class SVM on a Nystroem approximation of the
+    RBF kernel (linear in the number of rows). ``exact=True``: libsvm's
+    :class:`sklearn.svm.OneClassSVM` (quadratic or worse in the rows).
+    """
+
+    def __init__(self, nu: float = 0.05, exact: bool = False, random_state: int = 0):
+        self.nu = nu
+        self.exact = exact
+        self.random_state = random_state
+
+    def _fit_raw(self, X):
+        if self.exact:
+            from sklearn.svm import OneClassSVM
+
+            self.model_ = make_pipeline(StandardScaler(), OneClassSVM(nu=self.nu))
+        else:
+            self.model_ = make_pipeline(
+                StandardScaler(),
+                _ScaledNystroem(n_components=NYSTROEM_COMPONENTS, random_state=self.random_state),
+                SGDOneClassSVM(nu=self.nu, random_state=self.random_state, tol=1e-4),
+            )
+        self.model_.fit(X)
+
+    def _raw(self, X):
+        return -self.model_.decision_function(X)
+
+
+#: Prefixes of the features the physics-residual detector uses.
+RESIDUAL_PREFIXES: tuple[str, ...] = ("res_", "rms_res_", "d_motion_res", "d_jump", "d_flicker")
+
+
+class PhysicsResidualDetector(Detector):
+    """Distance of the behaviour-model residuals from their normal distribution.
+
+    Raw score: squared Mahalanobis distance ``(z - mu)^T S^-1 (z - mu)`` of the
+    residual columns ``z`` (names starting with :data:`RESIDUAL_PREFIXES`), with
+    ``mu``, ``S`` the mean and covariance of normal training data (``S``
+    regularised by ``1e-6`` times its mean diagonal). Without named residual
+    columns (the ``"paper"`` set) all columns are used.
+    """
+
+    def __init__(self, prefixes: tuple[str, ...] = RESIDUAL_PREFIXES):
+        self.prefixes = prefixes
+
+    def _fit_raw(self, X):
+        names = self.feature_names_
+        cols = np.arange(X.shape[1])
+        if names is not None:
+            picked = [i for i, n in enumerate(names) if n.startswith(tuple(self.prefixes))]
+            if picked:
+                cols = np.asarray(picked)
+        self.columns_ = cols
+        Z = X[:, cols]
+        self.mean_ = Z.mean(axis=0)
+        cov = np.atleast_2d(np.cov(Z, rowvar=False))
+        ridge = 1e-6 * max(float(np.mean(np.diag(cov))), 1e-12)
+        self.precision_ = np.linalg.pinv(cov + ridge * np.eye(cov.shape[0]))
+
+    def _raw(self, X):
+        Z = X[:, self.columns_] - self.mean_
+        return np.einsum("ij,jk,ik->i", Z, self.precision_, Z)
+
+
+class SupervisedDetector(Detector):
+    """A trained classifier as a detector: ``f`` = its attack probability.
+
+    Parameters
+    ----------
+    estimator : classifier
+        Fitted or not; :meth:`fit` fits a clone with labels.
+    """
+
+    normal_only = False
+
+    def __init__(self, estimator=None):
+        self.estimator = estimator
+
+    def fit(self, X, y=None, feature_names=None):
+        if y is None:
+            raise AVPDataError("a supervised detector needs labels to fit", "models")
+        self.model_ = clone(self.estimator).fit(X, y)
+        self.train_scores_ = np.empty(0)
+        return self
+
+    def score(self, X) -> np.ndarray:  # type: ignore[override]
+        check_is_fitted(self, "model_")
+        return attack_scores(self.model_, X)
+
+    def raw_score(self, X) -> np.ndarray:
+        return self.score(X)
+
+
+# --------------------------------------------------------------------------- factory
+
+
+def make_model(key: str, seed: int = 0, exact: bool = False):
+    """A fresh, unfitted model for a registry key.
+
+    Parameters
+    ----------
+    key : str
+        One of :data:`MODELS`.
+    seed : int
+        Seed of every random step (bootstrap, initial weights, subsample, kernel
+        components).
+    exact : bool
+        The library's exact / default method instead of the fast variant
+        (see :attr:`ModelSpec.note`).
+
+    Returns
+    -------
+    estimator
+        Supervised: a scikit-learn classifier or pipeline (``fit(X, y)``,
+        ``predict_proba``). Normal-only: a :class:`Detector`
+        (``fit(X_normal)``, ``score``, ``alarm``).
+    """
+    _check_key(key)
+    seed = int(seed)
+    if key == "iforest":
+        return IsolationForestDetector(random_state=seed)
+    if key == "ocsvm":
+        return OneClassSVMDetector(exact=exact, random_state=seed)
+    if key == "physres":
+        return PhysicsResidualDetector()
+    return _supervised(key, seed, exact)
+
+
+#: Parameters that change speed or logging, never results (left out of cache keys).
+_NOT_RESULTS = ("n_jobs", "nthread", "verbose", "verbosity")
+
+
+def model_params(model) -> str:
+    """A stable text of a model's parameters that affect its results (for cache keys)."""
+    params = model.get_params(deep=True)
+    items = []
+    for k in sorted(params):
+        if k.split("__")[-1] in _NOT_RESULTS:
+            continue
+        v = params[k]
+        if isinstance(v, BaseEstimator):
+            v = type(v).__name__
+        elif isinstance(v, list | tuple) and any(isinstance(e, tuple) for e in v):
+            v = [e[0] if isinstance(e, tuple) else e for e in v]
+        items.append(f"{k}={v!r}")
+    return f"{type(model).__name__}(" + ",".join(items) + ")"
+
+
+def attack_scores(model, X) -> np.ndarray:
+    """Attack-class score in [0, 1] for each row of ``X``.
+
+    ``predict_proba(X)[:, 1]`` (the column of class 1) for classifiers,
+    :meth:`Detector.score` for detectors.
+    """
+    if isinstance(model, Detector):
+        return np.asarray(model.score(X), dtype=float)
+    proba = model.predict_proba(X)
+    classes = list(getattr(model, "classes_", [0, 1]))
+    col = classes.index(1) if 1 in classes else proba.shape[1] - 1
+    return np.clip(np.asarray(proba[:, col], dtype=float), 0.0, 1.0)

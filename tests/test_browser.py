@@ -1,0 +1,137 @@
+"""The app in a real browser: Voila serves app.ipynb, playwright drives Chromium.
+
+One page is loaded for the module (each load starts a kernel) and the steps
+run in order; each saves a screenshot under ``test-artifacts/``.
+"""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+playwright_sync = pytest.importorskip("playwright.sync_api")
+
+from browser import ARTIFACTS, chromium_path, launch, serve  # noqa: E402
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+TIMEOUT = 120_000  # ms; a cold kernel on a busy 2-core machine
+
+
+@pytest.fixture(scope="module")
+def page():
+    ARTIFACTS.mkdir(exist_ok=True)
+    with playwright_sync.sync_playwright() as pw:
+        try:
+            browser = launch(pw)
+        except Exception as exc:  # no browser on this machine
+            pytest.skip(f"no Chromium for playwright ({chromium_path() or 'not installed'}): {exc}")
+        with serve() as url:
+            # Tall enough that a whole panel fits: Voila scrolls an inner container.
+            page = browser.new_page(viewport={"width": 1280, "height": 2400})
+            page.set_default_timeout(TIMEOUT)
+            page.goto(url, timeout=TIMEOUT)
+            page.wait_for_selector(".avp-export", timeout=TIMEOUT)
+            yield page
+        browser.close()
+
+
+def shot(page, name, panel: int | None = None):
+    """Save a screenshot: one panel (0-based, in page order) or the viewport."""
+    path = str(ARTIFACTS / f"{name}.png")
+    if panel is None:
+        page.screenshot(path=path)
+    else:
+        page.locator(".avp-panel").nth(panel).screenshot(path=path)
+
+
+def text(page, css):
+    return page.locator(css).first.inner_text()
+
+
+def test_1_page_renders_every_panel(page):
+    for css in (
+        ".avp-dataset",
+        ".avp-audit table",
+        ".avp-convention",
+        ".avp-models",
+        ".avp-train",
+        ".avp-threshold",
+        ".avp-fpfn",
+        ".avp-margin",
+        ".avp-run",
+        ".avp-export",
+    ):
+        assert page.locator(css).count() >= 1, css
+    assert "sim-normal" in text(page, ".avp-dataset")
+    assert page.locator(".vega-embed").count() >= 2  # charts rendered
+    shot(page, "1-loaded")
+
+
+def test_2_convention_badge(page):
+    page.locator(".avp-convention button", has_text="textbook").click()
+    page.wait_for_function("document.querySelector('.avp-matrices').innerText.includes('textbook')")
+    assert "unstable" in text(page, ".avp-matrices")  # the paper row stays, flagged
+    assert "stable" in text(page, ".avp-matrices")
+    shot(page, "2-model", panel=1)
+
+
+def test_3_training_fills_the_metrics_table(page):
+    page.locator(".avp-models select").select_option(label="Naive Bayes (nb)")
+    page.locator(".avp-cv select").select_option(label="blocked by run (honest)")
+    page.locator(".avp-train").click()
+    page.wait_for_function(
+        "document.querySelector('.avp-progress-text').innerText.startsWith('done')",
+        timeout=TIMEOUT,
+    )
+    table = text(page, ".avp-metrics")
+    assert "F1 score" in table and "Naive Bayes" in table
+    assert re.search(r"0\.\d{3} ± 0\.\d{3}", table)
+    shot(page, "3-trained", panel=2)
+
+
+def _set_threshold(page, value: float):
+    readout = page.locator(".avp-threshold .widget-readout")
+    readout.click()
+    readout.fill(f"{value}")
+    readout.press("Enter")
+    page.wait_for_function(
+        f"document.querySelector('.avp-fpfn').innerText.includes('T = {value:.3f}')"
+    )
+
+
+def test_4_threshold_readout_matches_the_library(page):
+    from avpviz import dataset, evaluate
+    from avpviz import threshold as th
+
+    select = page.locator(".avp-model-select select")
+    option = select.locator("option", has_text="blocked CV").first.inner_text()
+    assert "Naive Bayes" in option.replace("\xa0", " ")  # ipywidgets writes nbsp
+    select.select_option(label=option)
+    for T in (0.3, 0.75):
+        _set_threshold(page, T)
+        shown = text(page, ".avp-fpfn")
+        result = evaluate.cross_validate(
+            dataset.bundled_dataset(), models=["nb"], feature_set="paper", cv="blocked", seed=0
+        )
+        mask = result.fold >= 0
+        r = th.sweep(result.y[mask], result.scores["nb"][mask]).at(T)
+        assert f"FP = {r.fp:,}" in shown
+        assert f"FN = {r.fn:,}" in shown
+        assert f"FP rate = {r.fpr:.4f}" in shown
+        assert f"FN rate = {r.fnr:.4f}" in shown
+    shot(page, "4-threshold", panel=3)
+
+
+def test_5_malformed_upload_shows_error_and_keeps_data(page, tmp_path):
+    before = text(page, ".avp-dataset")
+    bad = tmp_path / "broken.csv"
+    bad.write_text("Timestamp (s),ArmDisarm\n1,2,3\n")
+    page.locator(".avp-upload input[type=file]").set_input_files(str(bad))
+    page.wait_for_selector(".avp-error .avp-error-text")
+    message = text(page, ".avp-error .avp-error-text")
+    assert message.startswith("broken.csv: ")
+    assert "Traceback" not in page.content()
+    assert text(page, ".avp-dataset") == before
+    shot(page, "5-bad-upload", panel=0)

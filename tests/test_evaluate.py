@@ -1,0 +1,312 @@
+"""Cross-validation: split invariants, determinism, metrics, cache, tables, shipped results."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from sklearn.metrics import f1_score, precision_score, recall_score
+
+from avpviz import evaluate, simulate
+from avpviz.dataset import bundled_dataset
+from avpviz.errors import AVPDataError
+from avpviz.evaluate import CVResult, cross_validate, fold_metrics, make_splits, table_iii
+
+SMALL_ROWS = {"normal": 2400, "attack1": 1200, "attack2": 1200}
+FAST = ["lr", "nb"]
+
+
+@pytest.fixture(scope="module")
+def small_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("sim")
+    simulate.write_dataset(d, seed=7, rows=SMALL_ROWS)
+    return d
+
+
+@pytest.fixture(scope="module")
+def small(small_dir):
+    return bundled_dataset(small_dir)
+
+
+def _labels_runs(seed=0):
+    rng = np.random.default_rng(seed)
+    lengths = rng.integers(80, 400, size=12)
+    run = np.repeat(np.arange(lengths.size), lengths)
+    y = np.repeat(np.r_[np.zeros(6, int), np.ones(6, int)], lengths)
+    return y, run
+
+
+# --------------------------------------------------------------------------- splits
+
+
+@pytest.mark.parametrize("scheme", evaluate.CV_SCHEMES)
+def test_test_sets_partition_and_are_stratified(scheme):
+    y, run = _labels_runs()
+    splits = make_splits(y, run, scheme, n_splits=5, seed=3, gap=10)
+    test = np.concatenate([te for _, te in splits])
+    np.testing.assert_array_equal(np.sort(test), np.arange(y.size))
+    share = y.mean()
+    for tr, te in splits:
+        assert np.intersect1d(tr, te).size == 0
+        assert abs(y[te].mean() - share) < 0.01
+        for c in (0, 1):  # each fold holds about a fifth of each class
+            assert abs(np.sum(y[te] == c) - np.sum(y == c) / 5) <= 1
+
+
+@pytest.mark.parametrize("scheme", evaluate.CV_SCHEMES)
+def test_splits_deterministic(scheme):
+    y, run = _labels_runs()
+    a = make_splits(y, run, scheme, seed=11, gap=5)
+    b = make_splits(y, run, scheme, seed=11, gap=5)
+    for (tr1, te1), (tr2, te2) in zip(a, b, strict=True):
+        np.testing.assert_array_equal(tr1, tr2)
+        np.testing.assert_array_equal(te1, te2)
+    c = make_splits(y, run, scheme, seed=12, gap=5)
+    assert any(not np.array_equal(x[1], z[1]) for x, z in zip(a, c, strict=True))
+
+
+@pytest.mark.parametrize("gap", [0, 1, 7, 60])
+@pytest.mark.parametrize("blocks", [1, 3])
+def test_blocked_gap_separates_train_and_test(gap, blocks):
+    """No training sample lies within `gap` samples of a test sample of the same run."""
+    y, run = _labels_runs(1)
+    idx = np.arange(y.size)
+    for tr, te in make_splits(y, run, "blocked", seed=0, gap=gap, blocks_per_fold=blocks):
+        test_mask = np.zeros(y.size, bool)
+        test_mask[te] = True
+        for i in tr:
+            lo, hi = max(0, i - gap), min(y.size, i + gap + 1)
+            near = idx[lo:hi][run[lo:hi] == run[i]]
+            assert not test_mask[near].any()
+        # and the gap is the only thing left out
+        left_out = np.setdiff1d(idx, np.union1d(tr, te))
+        for i in left_out:
+            lo, hi = max(0, i - gap), min(y.size, i + gap + 1)
+            assert test_mask[idx[lo:hi][run[lo:hi] == run[i]]].any()
+
+
+def test_blocked_blocks_are_contiguous_per_class():
+    y, run = _labels_runs(2)
+    for _, te in make_splits(y, run, "blocked", seed=4, gap=0):
+        for c in (0, 1):
+            pos = np.flatnonzero(y == c)
+            rank = np.searchsorted(pos, te[y[te] == c])
+            assert np.all(np.diff(rank) == 1)  # one contiguous block of class c
+
+
+def test_blocked_gap_does_not_cross_runs():
+    # four runs of 100 samples, two per class: with 2 folds each run is one block
+    y = np.repeat([0, 0, 1, 1], 100)
+    run = np.repeat([0, 1, 2, 3], 100)
+    for tr, te in make_splits(y, run, "blocked", n_splits=2, seed=0, gap=30):
+        tested_runs = set(np.unique(run[te]))
+        assert len(tested_runs) == 2
+        # whole runs are tested, so no sample of the other runs is dropped,
+        # not even the neighbours across a run boundary
+        np.testing.assert_array_equal(tr, np.flatnonzero(~np.isin(run, list(tested_runs))))
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [
+        (dict(scheme="random"), "cv scheme must be one of"),
+        (dict(n_splits=1), "n_splits must be at least 2"),
+        (dict(gap=-1), "gap must be 0 or more"),
+        (dict(blocks_per_fold=0), "blocks_per_fold must be at least 1"),
+        (dict(y=np.zeros(50, int)), "needs normal and attack samples"),
+        (dict(y=np.r_[np.zeros(47, int), np.ones(3, int)]), "only 3 attack samples for 5 folds"),
+        (dict(run=np.zeros(10, int)), "same length"),
+    ],
+)
+def test_split_errors(args, match):
+    kw = dict(y=np.r_[np.zeros(25, int), np.ones(25, int)], run=np.zeros(50, int), scheme="blocked")
+    kw.update(args)
+    with pytest.raises(AVPDataError, match=match):
+        make_splits(kw.pop("y"), kw.pop("run"), kw.pop("scheme"), **kw)
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+def test_fold_metrics_match_sklearn():
+    rng = np.random.default_rng(0)
+    y = (rng.random(500) < 0.4).astype(int)
+    s = np.clip(0.3 * y + rng.random(500) * 0.7, 0, 1)
+    m = fold_metrics(y, s, 0.5)
+    pred = (s > 0.5).astype(int)
+    assert m["precision"] == pytest.approx(precision_score(y, pred))
+    assert m["recall"] == pytest.approx(recall_score(y, pred))
+    assert m["f1"] == pytest.approx(f1_score(y, pred))
+    assert m["tp"] + m["fp"] + m["fn"] + m["tn"] == 500
+
+
+def test_fold_metrics_one_class_gives_nan_auc():
+    m = fold_metrics(np.zeros(10, int), np.linspace(0, 1, 10))
+    assert np.isnan(m["roc_auc"]) and np.isnan(m["recall"])
+
+
+# --------------------------------------------------------------------------- cross_validate
+
+
+@pytest.mark.parametrize("cv", evaluate.CV_SCHEMES)
+def test_same_seed_same_numbers(small, cv):
+    a = cross_validate(small, FAST, "physics", cv, seed=2, cache=False)
+    b = cross_validate(small, FAST, "physics", cv, seed=2, cache=False)
+    for k in FAST:
+        np.testing.assert_array_equal(a.scores[k], b.scores[k])
+        assert a.summary[k] == b.summary[k]
+    np.testing.assert_array_equal(a.fold, b.fold)
+
+
+def test_result_contents(small):
+    r = cross_validate(small, ["lr", "physres"], "all", "blocked", seed=0, cache=False)
+    assert r.n == small.rows
+    assert r.gap == 300
+    assert set(np.unique(r.fold)) == set(range(5))
+    for k in r.models:
+        s = r.scores[k]
+        assert np.all((s >= 0) & (s <= 1))
+        assert len(r.per_fold[k]) == 5
+        assert set(evaluate.METRICS) <= set(r.summary[k])
+        assert r.fit_seconds[k] >= 0
+    assert r.thresholds == {"lr": 0.5, "physres": evaluate.DETECTOR_THRESHOLD}
+    assert r.laser is not None  # simulated ground truth travels with the result
+    frame = r.scores_frame()
+    assert {"t", "subset", "run", "label", "fold", "laser", "score_lr"} <= set(frame.columns)
+
+
+def test_progress_calls(small, tmp_path):
+    calls = []
+    cross_validate(small, FAST, "paper", "stratified", cache=True, cache_dir=tmp_path,
+                   progress=lambda m, f, n: calls.append((m, f, n)), use_shipped=False)  # fmt: skip
+    assert calls == [(m, f, 5) for m in FAST for f in range(6)]
+    calls.clear()
+    cross_validate(small, FAST, "paper", "stratified", cache=True, cache_dir=tmp_path,
+                   progress=lambda m, f, n: calls.append((m, f, n)), use_shipped=False)  # fmt: skip
+    assert calls == [(m, 5, 5) for m in FAST]
+
+
+def test_cache_repeat_and_reuse(small, tmp_path):
+    first = cross_validate(
+        small, ["lr"], "physics", "blocked", cache_dir=tmp_path, use_shipped=False
+    )
+    assert first.cached == {"lr": False}
+    again = cross_validate(
+        small, ["lr", "nb"], "physics", "blocked", cache_dir=tmp_path, use_shipped=False
+    )
+    assert again.cached == {"lr": True, "nb": False}
+    np.testing.assert_array_equal(first.scores["lr"], again.scores["lr"])
+    assert first.summary["lr"] == again.summary["lr"]
+    # a different seed, scheme or feature set is a different entry
+    other = cross_validate(
+        small, ["lr"], "physics", "blocked", seed=1, cache_dir=tmp_path, use_shipped=False
+    )
+    assert other.cached == {"lr": False}
+    other = cross_validate(small, ["lr"], "paper", "blocked", cache_dir=tmp_path, use_shipped=False)
+    assert other.cached == {"lr": False}
+    # no cache: nothing read
+    fresh = cross_validate(small, ["lr"], "physics", "blocked", cache=False)
+    assert fresh.cached == {"lr": False}
+    np.testing.assert_array_equal(fresh.scores["lr"], first.scores["lr"])
+
+
+def test_damaged_cache_entry_is_recomputed(small, tmp_path):
+    r = cross_validate(small, ["nb"], "paper", "stratified", cache_dir=tmp_path, use_shipped=False)
+    (tmp_path / r.entries["nb"]).write_bytes(b"not a zip")
+    again = cross_validate(
+        small, ["nb"], "paper", "stratified", cache_dir=tmp_path, use_shipped=False
+    )
+    assert again.cached == {"nb": False}
+    np.testing.assert_array_equal(r.scores["nb"], again.scores["nb"])
+
+
+def test_frame_input_and_json_round_trip(small):
+    frame = small.frame()
+    r = cross_validate(frame, ["nb"], "paper", "stratified", cache=False)
+    back = CVResult.from_json(json.loads(json.dumps(r.to_json(scores=True))))
+    np.testing.assert_array_equal(back.scores["nb"], r.scores["nb"])
+    np.testing.assert_array_equal(back.fold, r.fold)
+    assert back.summary == r.to_json()["summary"]
+    assert "arrays" not in r.to_json()
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(cv="loo"), "cv scheme must be one of"),
+        (dict(feature_set="raw"), "feature set must be one of"),
+        (dict(models=["lr", "svm"]), "unknown model 'svm'"),
+        (dict(models=[]), "no models chosen"),
+        (dict(models=["lr", "lr"]), "listed twice"),
+    ],
+)
+def test_cross_validate_errors(small, kw, match):
+    args = dict(models=FAST, cache=False)
+    args.update(kw)
+    with pytest.raises(AVPDataError, match=match):
+        cross_validate(small, **args)
+
+
+def test_cross_validate_needs_both_classes(small):
+    with pytest.raises(AVPDataError, match="training needs normal and attack"):
+        cross_validate(small.remove("sim-normal"), FAST, cache=False)
+    frame = small.frame().drop(columns=["label"])
+    with pytest.raises(AVPDataError, match="no 'label' column"):
+        cross_validate(frame, FAST, cache=False)
+
+
+# --------------------------------------------------------------------------- tables, shipped
+
+
+def test_table_iii_layout(small):
+    r = cross_validate(small, ["lr", "rf", "nb", "iforest"], "paper", "stratified", cache=False)
+    text = table_iii(r)
+    lines = text.splitlines()
+    assert "stratified 5-fold" in lines[0]
+    assert lines[1].split("|")[0].strip() == "Metrics"
+    for label in ("Precision", "Recall", "F1 Score", "Accuracy", "ROC AUC", "PR AUC"):
+        row = next(line for line in lines if line.startswith(label))
+        assert row.count("*") >= 1  # the best of the row is marked
+    assert "RFa" in lines[1]  # RF is approximated: footnote mark
+    assert "a) RF:" in text
+    assert "score > 0.99" in text
+    with pytest.raises(AVPDataError, match="unknown metric"):
+        table_iii(r, metrics=["auc"])
+
+
+def test_shipped_results_round_trip(small_dir, tmp_path, monkeypatch):
+    import shutil
+
+    from avpviz.reproduce import ship
+
+    data = tmp_path / "data"
+    shutil.copytree(small_dir, data)
+    monkeypatch.setenv("AVPVIZ_DATA", str(data))
+    out = ship(models_=FAST)
+    assert out == data / "results"
+    assert (out / "REPORT.md").read_text().startswith("# What the paper's protocol hides")
+    shipped = evaluate.shipped_results()
+    assert set(shipped) == {
+        "paper/stratified",
+        "paper/blocked",
+        "physics/stratified",
+        "physics/blocked",
+    }
+    ds = bundled_dataset()
+    fresh = cross_validate(ds, FAST, "physics", "blocked", cache=False)
+    got = shipped["physics/blocked"]
+    for k in FAST:
+        np.testing.assert_array_equal(got.scores[k], fresh.scores[k])
+        assert got.summary[k] == fresh.summary[k]
+    np.testing.assert_array_equal(got.y, fresh.y)
+    np.testing.assert_array_equal(got.fold, fresh.fold)
+    np.testing.assert_array_equal(got.subset, fresh.subset)
+    # the shipped entries serve as a read-only cache for the same data
+    hit = cross_validate(ds, FAST, "physics", "blocked", cache_dir=tmp_path / "empty")
+    assert hit.cached == {k: True for k in FAST}
+    assert not (tmp_path / "empty").exists()
+
+
+def test_shipped_results_empty_without_manifest(tmp_path):
+    assert evaluate.shipped_results(tmp_path) == {}

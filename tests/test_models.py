@@ -1,0 +1,157 @@
+"""Model registry, supervised models and the normal-only detectors D = (f, M)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.calibration import CalibratedClassifierCV
+
+from avpviz import models
+from avpviz.errors import AVPDataError
+from avpviz.models import (
+    MODELS,
+    NORMAL_ONLY_MODELS,
+    PAPER_MODELS,
+    Detector,
+    SupervisedDetector,
+    attack_scores,
+    make_model,
+    model_params,
+)
+
+
+@pytest.fixture(scope="module")
+def toy():
+    """Two overlapping Gaussian classes in 6 dimensions."""
+    rng = np.random.default_rng(0)
+    n = 1200
+    y = (rng.random(n) < 0.5).astype(int)
+    X = rng.standard_normal((n, 6)).astype(np.float32)
+    X[:, :3] += 1.2 * y[:, None]
+    return X, y
+
+
+def test_registry():
+    assert set(PAPER_MODELS) | set(NORMAL_ONLY_MODELS) == set(MODELS)
+    assert PAPER_MODELS == ("lr", "rf", "xgb", "knn", "svc", "mlp", "nb")
+    for key, spec in MODELS.items():
+        assert spec.key == key
+        assert spec.name
+        assert spec.normal_only == (key in NORMAL_ONLY_MODELS)
+        # every approximation is labelled
+        assert spec.exact or spec.note
+
+
+@pytest.mark.parametrize("key", PAPER_MODELS)
+def test_supervised_scores_in_unit_interval_and_deterministic(toy, key):
+    X, y = toy
+    a = attack_scores(make_model(key, seed=1).fit(X[:900], y[:900]), X[900:])
+    b = attack_scores(make_model(key, seed=1).fit(X[:900], y[:900]), X[900:])
+    assert a.shape == (300,)
+    assert np.all((a >= 0) & (a <= 1))
+    np.testing.assert_array_equal(a, b)
+    # better than chance on a separable toy problem
+    assert np.mean((a > 0.5) == y[900:]) > 0.7
+
+
+@pytest.mark.parametrize("key", ["lr", "knn", "svc", "mlp"])
+def test_scaling_models_are_pipelines(key):
+    model = make_model(key)
+    assert type(model).__name__ == "Pipeline"
+    assert type(model.steps[0][1]).__name__ == "StandardScaler"
+
+
+@pytest.mark.parametrize("exact", [False, True])
+def test_svc_probabilities_come_from_calibration(exact):
+    model = make_model("svc", exact=exact)
+    final = model.steps[-1][1]
+    if exact:
+        assert isinstance(final, CalibratedClassifierCV)
+        assert final.ensemble is False
+        assert final.estimator.probability in (False, "deprecated")  # not probability=True
+    else:
+        assert isinstance(final, models.HoldoutCalibratedClassifier)
+        rng = np.random.default_rng(0)
+        X = rng.standard_normal((400, 3))
+        final.fit(X, (X[:, 0] > 0).astype(int))
+        assert isinstance(final.calibrated_, CalibratedClassifierCV)
+
+
+@pytest.mark.parametrize("key", [k for k in PAPER_MODELS if MODELS[k].exact])
+def test_models_labelled_exact_give_the_exact_scores(toy, key):
+    X, y = toy
+    fast = attack_scores(make_model(key).fit(X[:900], y[:900]), X[900:])
+    exact = attack_scores(make_model(key, exact=True).fit(X[:900], y[:900]), X[900:])
+    np.testing.assert_allclose(fast, exact, rtol=1e-6, atol=1e-7)
+
+
+def test_model_params_change_with_seed():
+    assert model_params(make_model("rf", seed=0)) != model_params(make_model("rf", seed=1))
+
+
+@pytest.mark.parametrize("key", NORMAL_ONLY_MODELS)
+def test_detectors_map_to_unit_interval_and_alarm(toy, key):
+    X, y = toy
+    det = make_model(key, seed=0)
+    assert isinstance(det, Detector)
+    det.fit(X[y == 0])
+    s = det.score(X)
+    assert np.all((s >= 0) & (s <= 1))
+    np.testing.assert_array_equal(det.alarm(X, 0.9), s > 0.9)
+    np.testing.assert_allclose(attack_scores(det, X), s)
+    # attacks (shifted) look more abnormal than normal samples on average
+    assert s[y == 1].mean() > s[y == 0].mean()
+
+
+@pytest.mark.parametrize("key", NORMAL_ONLY_MODELS)
+@pytest.mark.parametrize("rate", [0.05, 0.2])
+def test_threshold_gives_target_false_alarm_rate(key, rate):
+    """T = 1 - a fires on a share a of held-out normal data, within sampling error."""
+    rng = np.random.default_rng(5)
+    train = rng.standard_normal((4000, 4))
+    held = rng.standard_normal((20000, 4))
+    det = make_model(key, seed=0).fit(train)
+    observed = det.alarm(held, 1 - rate).mean()
+    # binomial error of the training ECDF (n = 4000) dominates
+    sigma = np.sqrt(rate * (1 - rate) / 4000) + np.sqrt(rate * (1 - rate) / 20000)
+    assert abs(observed - rate) < 4 * sigma
+
+
+def test_detector_fit_with_labels_uses_normal_rows_only(toy):
+    X, y = toy
+    a = make_model("physres").fit(X, y).score(X)
+    b = make_model("physres").fit(X[y == 0]).score(X)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_physres_picks_residual_columns():
+    rng = np.random.default_rng(2)
+    X = rng.standard_normal((500, 3))
+    det = make_model("physres").fit(X, feature_names=["v_x", "res_v_y", "rms_res_r_60"])
+    np.testing.assert_array_equal(det.columns_, [1, 2])
+    det_all = make_model("physres").fit(X, feature_names=["v_x", "v", "d_obs"])
+    np.testing.assert_array_equal(det_all.columns_, [0, 1, 2])
+
+
+def test_supervised_detector(toy):
+    X, y = toy
+    det = SupervisedDetector(make_model("lr")).fit(X, y)
+    s = det.score(X)
+    np.testing.assert_allclose(s, attack_scores(det.model_, X))
+    assert det.alarm(X, 0.5).dtype == bool
+
+
+@pytest.mark.parametrize(
+    "call, match",
+    [
+        (lambda X, y: make_model("nope"), "unknown model 'nope'"),
+        (lambda X, y: models.describe_model("svm"), "unknown model 'svm'"),
+        (lambda X, y: make_model("iforest").fit(X[:1]), "at least 2 normal samples"),
+        (lambda X, y: make_model("physres").fit(X).alarm(X, 1.5), r"T must lie in \[0, 1\]"),
+        (lambda X, y: SupervisedDetector(make_model("lr")).fit(X), "needs labels"),
+    ],
+)
+def test_errors(toy, call, match):
+    X, y = toy
+    with pytest.raises(AVPDataError, match=match):
+        call(X, y)

@@ -1,0 +1,35 @@
+"""app.ipynb runs headless (nbclient) and stays thin."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from conftest import REPO
+
+pytestmark = pytest.mark.slow
+
+
+def test_notebook_executes_without_errors():
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    nb = nbformat.read(REPO / "app.ipynb", as_version=4)
+    nbclient.NotebookClient(
+        nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(REPO)}}
+    ).execute()
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    assert not [o for o in outputs if o.get("output_type") == "error"]
+    widgets = [
+        o for o in outputs if "application/vnd.jupyter.widget-view+json" in o.get("data", {})
+    ]
+    assert len(widgets) == 6  # one per panel
+
+
+def test_notebook_is_thin_and_committed_without_outputs():
+    nb = json.loads((REPO / "app.ipynb").read_text())
+    code = [c for c in nb["cells"] if c["cell_type"] == "code"]
+    assert all(not c["outputs"] for c in code)
+    for cell in code:
+        lines = [ln for ln in "".join(cell["source"]).splitlines() if ln.strip()]
+        assert len(lines) <= 3, lines
+        assert not any(ln.lstrip().startswith(("def ", "class ", "for ", "if ")) for ln in lines)

@@ -1,0 +1,157 @@
+"""``avpviz reproduce``: tables for each scheme, JSON, scores, the report, errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from avpviz import cli, reproduce, simulate
+from avpviz.dataset import bundled_dataset
+
+ROWS = {"normal": 2400, "attack1": 1200, "attack2": 1200}
+
+
+@pytest.fixture(scope="module")
+def sim_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("simdata")
+    simulate.write_dataset(d, seed=3, rows=ROWS)
+    return d
+
+
+@pytest.fixture
+def env(sim_dir, tmp_path, monkeypatch):
+    monkeypatch.setenv("AVPVIZ_DATA", str(sim_dir))
+    monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path / "cache"))
+    return tmp_path
+
+
+def test_reproduce_simulated_writes_tables_json_scores(env, capsys):
+    js, sc = env / "out.json", env / "scores.csv"
+    code = cli.main(
+        [
+            "reproduce",
+            "--simulated",
+            "--models",
+            "lr,nb,physres",
+            "--json",
+            str(js),
+            "--scores",
+            str(sc),
+        ]
+    )
+    out = capsys.readouterr().out
+    assert code == 0
+    assert "Table III: stratified 5-fold" in out and "Table III: blocked 5-fold" in out
+    assert out.count("Table IV: detection margins") == 2
+    assert "What the protocol hides:" in out
+    doc = json.loads(js.read_text())
+    assert set(doc["results"]) == {"stratified", "blocked"}
+    for r in doc["results"].values():
+        assert set(r["summary"]) == {"lr", "nb", "physres"}
+        for m in ("precision", "recall", "f1", "accuracy", "roc_auc", "pr_auc"):
+            assert m in r["summary"]["lr"]
+        assert len(r["per_fold"]["lr"]) == 5
+        assert "lr" in r["fit_seconds"] and "lr" in r["predict_seconds"]
+    assert doc["report"]["findings"] and doc["report"]["markdown"].startswith("#")
+    assert doc["dataset"]["rows"] == sum(ROWS.values())
+    assert {r["margin"] for r in doc["table_iv"]["blocked"]["rows"]} == {
+        "0.4 - 0.5", "0.3 - 0.5", "0.4 - 0.6", "0.3 - 0.6",
+    }  # fmt: skip
+    scores = pd.read_csv(sc)
+    assert len(scores) == 2 * sum(ROWS.values())
+    assert {"cv", "label", "subset", "run", "fold", "score_lr", "score_nb", "score_physres"} <= set(
+        scores.columns
+    )
+    assert scores["fold"].between(0, 4).all()
+    assert scores["score_lr"].between(0, 1).all()
+
+
+def test_repeat_is_cached_and_identical(env, capsys):
+    args = [
+        "reproduce",
+        "--simulated",
+        "--models",
+        "lr",
+        "--cv",
+        "blocked",
+        "--features",
+        "physics",
+    ]
+    assert cli.main(args + ["--json", str(env / "a.json")]) == 0
+    assert cli.main(args + ["--json", str(env / "b.json")]) == 0
+    a = json.loads((env / "a.json").read_text())
+    b = json.loads((env / "b.json").read_text())
+    assert a["results"]["blocked"]["cached"] == {"lr": False}
+    assert b["results"]["blocked"]["cached"] == {"lr": True}
+    assert a["results"]["blocked"]["summary"] == b["results"]["blocked"]["summary"]
+    assert a["report"]["findings"] == b["report"]["findings"]
+    capsys.readouterr()
+
+
+def test_findings_are_sentences(sim_dir):
+    ds = bundled_dataset(sim_dir)
+    rep = reproduce.protocol_report(ds, ["lr", "nb"], cache=False)
+    assert len(rep["findings"]) >= 5
+    for s in rep["findings"]:
+        assert s.endswith(".") and s.count(". ") <= 1  # one sentence each (decimals aside)
+    assert "stratified" in rep["findings"][0]
+    assert set(rep["f1"]) == {
+        "paper/stratified",
+        "paper/blocked",
+        "physics/stratified",
+        "physics/blocked",
+    }
+    assert "| features / CV |" in rep["markdown"]
+
+
+def test_neighbour_leak_measure(sim_dir):
+    ds = bundled_dataset(sim_dir)
+    out = reproduce.reproduce(
+        ds, ["nb"], "physics", ["stratified", "blocked"], cache=False, report=False
+    )
+    strat, _ = reproduce._neighbour_in_train(out["results"]["stratified"])
+    blocked, _ = reproduce._neighbour_in_train(out["results"]["blocked"])
+    assert strat > 0.9  # shuffled folds: almost every test sample has a training neighbour
+    assert blocked == 0.0
+    assert np.isfinite(out["results"]["blocked"].summary["nb"]["f1"]["mean"])
+
+
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["--models", "lr,svm"], "unknown model 'svm'"),
+        (["--cv", "kfold"], "unknown cv scheme 'kfold'"),
+        (["--features", "raw"], "unknown feature set 'raw'"),
+        (["--models", "lr,lr"], "listed twice"),
+    ],
+)
+def test_bad_arguments_exit_2(env, capsys, argv, match):
+    code = cli.main(["reproduce", "--simulated", *argv])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith("avpviz reproduce:")
+    assert len(err.strip().splitlines()) == 1
+    import re
+
+    assert re.search(match, err)
+
+
+def test_missing_real_files_exit_2(env, capsys, tmp_path):
+    code = cli.main(["reproduce", "--data", str(tmp_path), "--models", "lr"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "AVP-Normal-Dataset.csv not found" in err and "avpviz fetch" in err
+    code = cli.main(["reproduce", "--data", str(tmp_path / "nope"), "--models", "lr"])
+    assert code == 2
+    assert "is not a folder" in capsys.readouterr().err
+
+
+def test_unwritable_json_exit_2(env, capsys):
+    code = cli.main(
+        ["reproduce", "--simulated", "--models", "nb", "--json", str(env / "no" / "dir" / "x.json")]
+    )
+    assert code == 2
+    assert "cannot write JSON" in capsys.readouterr().err

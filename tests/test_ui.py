@@ -1,0 +1,96 @@
+"""Panels without a browser: state changes, error lines, the threshold readout."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import synthetic_log, to_real_csv
+
+pytest.importorskip("ipywidgets")
+
+from avpviz import dataset, vehicle
+from avpviz import threshold as th
+from avpviz.ui import AppState, DataPanel, ModelPanel, ThresholdPanel, TrainPanel
+from avpviz.ui.upload import UPLOAD_LIMIT
+
+
+@pytest.fixture
+def small_state(tmp_path):
+    """Two small subsets (normal and attack), no shipped results."""
+    normal, attack = tmp_path / "normal.csv", tmp_path / "attack.csv"
+    to_real_csv(synthetic_log(1500, seed=1, label=0, gaps=(700,)), normal)
+    to_real_csv(synthetic_log(1500, seed=2, label=1, gaps=(500,)), attack)
+    ds = dataset.Dataset().load(normal).load(attack)
+    return AppState(dataset=ds, dataset_label="test files")
+
+
+def test_bad_upload_shows_one_line_and_keeps_dataset(small_state):
+    panel = DataPanel(small_state)
+    before = small_state.dataset
+    panel.uploader.simulate_upload("broken.csv", b"Timestamp (s),ArmDisarm\n1,2,3\n")
+    assert small_state.dataset is before
+    assert "broken.csv: " in panel.error.value
+    assert panel.error.layout.display is None  # visible
+    assert "Traceback" not in panel.error.value
+
+
+def test_upload_above_limit_is_refused_with_the_limit(small_state):
+    panel = DataPanel(small_state)
+    before = small_state.dataset
+    panel.uploader.simulate_upload("huge.csv", b"x" * (UPLOAD_LIMIT + 1))
+    assert small_state.dataset is before
+    assert "above the 8 MiB upload limit" in panel.error.value
+
+
+def test_good_upload_adds_subset(small_state, tmp_path):
+    panel = DataPanel(small_state)
+    path = tmp_path / "more.csv"
+    to_real_csv(synthetic_log(400, seed=5, label=None), path)
+    panel.upload_label.value = "attack"
+    panel.uploader.simulate_upload("more.csv", path.read_bytes())
+    assert small_state.dataset.names == ["normal.csv", "attack.csv", "more.csv"]
+    assert small_state.dataset["more.csv"].label == 1
+    assert panel.error.value == ""
+
+
+def test_invalid_vehicle_parameter_keeps_previous_params(small_state):
+    panel = ModelPanel(small_state)
+    before = small_state.params
+    panel.fields["m"].value = -1.0
+    assert small_state.params == before
+    assert "VehicleParams.m must be a finite positive number" in panel.error.value
+    panel.fields["m"].value = 3.0
+    assert small_state.params.m == 3.0
+    assert panel.error.value == ""
+
+
+def test_convention_shows_stability(small_state):
+    panel = ModelPanel(small_state)
+    small_state.params = vehicle.QCAR_PAPER
+    assert "unstable" in panel.matrices.value and "avp-badge-ok" in panel.matrices.value
+
+
+def test_train_then_threshold_readout_matches_library(small_state):
+    train = TrainPanel(small_state)
+    panel = ThresholdPanel(small_state)
+    train.models.value = ("nb",)
+    train.button.click()
+    assert train.error.value == ""
+    assert "F1 score" in train.metrics.value
+    assert panel.view is not None
+    for T in (0.2, 0.5, 0.9):
+        panel.slider.value = T
+        result = next(iter(small_state.results.values()))
+        scores = result.scores["nb"]
+        mask = np.isfinite(scores)
+        r = th.sweep(result.y[mask], scores[mask]).at(T)
+        text = panel.fpfn.value
+        assert f"FP = {r.fp:,}" in text and f"FN = {r.fn:,}" in text
+        assert f"FP rate = {r.fpr:.4f}" in text
+
+
+def test_train_without_both_classes_says_so(small_state):
+    small_state.dataset = small_state.dataset.remove("normal.csv")
+    train = TrainPanel(small_state)
+    train.button.click()
+    assert "training needs normal and attack data" in train.error.value
