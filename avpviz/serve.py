@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -45,7 +46,19 @@ def main(args) -> int:
         raise AVPDataError(f"port must be 1-65535, not {args.port}", "app")
     cmd = voila_command(notebook, args.port, open_browser=not args.no_browser)
     print(f"serving {notebook.name} on http://localhost:{args.port}", file=sys.stderr)
+    proc = subprocess.Popen(cmd, cwd=notebook.parent)
+
+    def stop(_signum, _frame):
+        raise KeyboardInterrupt
+
+    # Stopping `avpviz app` stops Voila (and Voila its kernels): no orphans.
+    signal.signal(signal.SIGTERM, stop)
     try:
-        return subprocess.call(cmd, cwd=notebook.parent)
+        return proc.wait()
     except KeyboardInterrupt:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
         return 0

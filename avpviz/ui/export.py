@@ -32,25 +32,6 @@ def metrics_frame(result) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def scores_frame(result) -> pd.DataFrame:
-    """Out-of-fold scores with label, subset, run, time and fold."""
-    frame = pd.DataFrame(
-        {
-            "subset": result.subset,
-            "run": result.run,
-            "t": result.t,
-            "label": result.y,
-            "fold": result.fold,
-        }
-    )
-    if result.laser is not None:
-        frame["laser"] = result.laser
-    for key in result.models:
-        if key in result.scores:
-            frame[f"score_{key}"] = result.scores[key]
-    return frame
-
-
 def _link(name: str, data: bytes, mime: str) -> str:
     b64 = base64.b64encode(data).decode("ascii")
     return (
@@ -107,7 +88,7 @@ class ExportPanel(Panel):
         links = [
             _link(f"{stem}-metrics.csv", _csv(metrics_frame(result)), "text/csv"),
             _link(f"{stem}-margins.csv", _csv(margins), "text/csv"),
-            _link(f"{stem}-scores.csv", _csv(scores_frame(result)), "text/csv"),
+            _link(f"{stem}-scores.csv", _csv(result.scores_frame()), "text/csv"),
             _link(f"{stem}-histogram.png", charts.to_png(hist), "image/png"),
             _link(f"{stem}-histogram.svg", charts.to_svg(hist).encode(), "image/svg+xml"),
             _link(f"{stem}-roc.png", charts.to_png(roc), "image/png"),
