@@ -12,9 +12,9 @@ Two schemes (:data:`CV_SCHEMES`):
     ``n_splits`` equal contiguous blocks (so every fold holds a fifth of each
     class: label-stratified) and the blocks are dealt to folds with a seed.
     Training drops every sample within ``gap`` samples of a test sample of the
-    same run (``gap`` = the feature window), so no training sample's features
-    overlap a test sample's, and the two sides of a gap never sit in train and
-    test.
+    same run (``gap`` = the feature window, at least :data:`MIN_GAP`), so no training
+    sample's features overlap a test sample's, and the two sides of a gap never sit
+    in train and test.
 
 :func:`cross_validate` returns a :class:`CVResult`: out-of-fold attack scores
 per model, the fold of each sample, per-fold and mean +/- std metrics
@@ -91,7 +91,12 @@ CLASSIFIER_THRESHOLD = 0.5
 DETECTOR_THRESHOLD = 0.99
 
 #: Bumped whenever features, models or metrics change what a cached entry holds.
-CACHE_VERSION = "1"
+CACHE_VERSION = "2"
+
+#: Smallest blocked-CV gap [samples], even for features without a window: 0.1 s at
+#: 600 Hz, longer than the held steering (8.4 ms) and distance (10 ms) values, so one
+#: held reading never sits on both sides of a block edge.
+MIN_GAP = 60
 
 _Q = 65535.0  # score grid
 
@@ -619,7 +624,7 @@ def cross_validate(
     y = frame["label"].to_numpy().astype(np.int8)
     run = frame["run"].to_numpy().astype(np.int64)
     feats = build_features(frame, feature_set, include_armed=include_armed, windows=windows)
-    gap = feats.window if cv == "blocked" else 0
+    gap = max(feats.window, MIN_GAP) if cv == "blocked" else 0
     splits = make_splits(y, run, cv, n_splits=n_splits, seed=seed, gap=gap)
     fold = np.full(y.size, -1, dtype=np.int64)
     for k, (_, te) in enumerate(splits):
@@ -633,6 +638,7 @@ def cross_validate(
             "armed": bool(include_armed),
             "windows": list(windows) if feature_set != "paper" else None,
             "cv": cv,
+            "gap": gap,
             "seed": seed,
             "n_splits": n_splits,
         }

@@ -113,7 +113,7 @@ MODELS: dict[str, ModelSpec] = {
             "Multi-Layer Perceptron",
             False,
             "two hidden layers of 64 (library default: one of 100), batches of 1,024 at "
-            "learning rate 0.02, at most 20 epochs (default: batches of 200 at 0.001, up to 200)",
+            "learning rate 0.02, at most 12 epochs (default: batches of 200 at 0.001, up to 200)",
         ),
         ModelSpec("nb", "Naive Bayes", True, ""),
         ModelSpec(
@@ -215,7 +215,7 @@ def _supervised(key: str, seed: int, exact: bool):
                 hidden_layer_sizes=(64, 64),
                 batch_size=1024,
                 learning_rate_init=0.02,
-                max_iter=20,
+                max_iter=12,
                 random_state=seed,
             ),
         )

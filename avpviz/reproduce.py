@@ -34,7 +34,7 @@ from avpviz import evaluate, models, threshold
 from avpviz.dataset import Dataset, bundled_dataset, read_subset
 from avpviz.errors import AVPDataError
 from avpviz.evaluate import CV_SCHEMES, CVResult
-from avpviz.features import FEATURE_SETS
+from avpviz.features import FEATURE_SETS, build_features
 
 __all__ = [
     "format_margin_table",
@@ -235,10 +235,10 @@ def protocol_findings(
         normal_rate = _flag_rate(r, k, r.y == 0)
         out.append(
             f"{off.sum() / attack.sum():.0%} of the rows labelled attack were logged with the laser "
-            f"off (labels are per file); with the {fs} features under blocked CV, {k.upper()} flags "
-            f"{on_rate:.0%} of laser-on rows, {off_rate:.0%} of laser-off attack rows and "
-            f"{normal_rate:.0%} of normal rows, so part of its score is recognising the session, "
-            "not the blinding."
+            "off (labels are per file), rows a detector of the blinding itself should not flag; "
+            f"with the {fs} features under blocked CV, {k.upper()} flags {on_rate:.0%} of "
+            f"laser-on rows, {off_rate:.0%} of laser-off attack rows and {normal_rate:.0%} of "
+            "normal rows."
         )
         break
     # Which attack subset carries the score.
@@ -253,6 +253,26 @@ def protocol_findings(
             + " and ".join(parts)
             + "."
         )
+    if frame is not None and "label" in frame:
+        try:
+            X = build_features(frame, "paper").X
+        except AVPDataError:
+            X = None
+        if X is not None:
+            _, group = np.unique(X, axis=0, return_inverse=True)
+            group = group.ravel()
+            y = frame["label"].to_numpy().astype(int)
+            lo = np.full(group.max() + 1, 1)
+            hi = np.zeros(group.max() + 1, dtype=int)
+            np.minimum.at(lo, group, y)
+            np.maximum.at(hi, group, y)
+            clash = float(np.mean(lo[group] != hi[group]))
+            if clash > 0:
+                out.append(
+                    f"{clash:.0%} of the rows have an exact copy in the paper's columns that carries "
+                    "the other label (a parked car reads the same with or without the laser), so "
+                    "no per-sample classifier can be right on all of them."
+                )
     if frame is not None and "armed" in frame:
         armed = frame["armed"].to_numpy()
         y = frame["label"].to_numpy()
@@ -373,8 +393,9 @@ def protocol_report(
         _grid_table(grid),
         "",
         "Stratified: the paper's shuffled, stratified folds. Blocked: contiguous blocks of each "
-        f"class with a gap of {grid[('physics', 'blocked')].gap} samples (the feature window) "
-        "between training and test.",
+        f"class with a gap between training and test as long as the feature window, at least "
+        f"{evaluate.MIN_GAP} samples ({grid[('paper', 'blocked')].gap} for the paper features, "
+        f"{grid[('physics', 'blocked')].gap} for the physics features).",
     ]
     if approx:
         md += ["", "Approximations (fast defaults):", "", *[f"- {a}" for a in approx]]

@@ -310,3 +310,12 @@ def test_shipped_results_round_trip(small_dir, tmp_path, monkeypatch):
 
 def test_shipped_results_empty_without_manifest(tmp_path):
     assert evaluate.shipped_results(tmp_path) == {}
+
+
+def test_cache_key_includes_the_gap(small, tmp_path, monkeypatch):
+    first = cross_validate(small, ["nb"], "paper", "blocked", cache_dir=tmp_path, use_shipped=False)
+    assert first.gap == evaluate.MIN_GAP  # paper features have no window of their own
+    monkeypatch.setattr(evaluate, "MIN_GAP", 10)
+    again = cross_validate(small, ["nb"], "paper", "blocked", cache_dir=tmp_path, use_shipped=False)
+    assert again.gap == 10
+    assert again.cached == {"nb": False}
