@@ -152,8 +152,7 @@ def main():
             page.goto(url, timeout=180_000)
             page.wait_for_selector(".avp-hist-chart svg", timeout=180_000)
             lat = slider_latency(page, args.moves)
-            # memory after training all seven paper models (cached results are fine:
-            # the kernel holds them and their scores as a user's would)
+            # memory after training all seven paper models in the kernel
             page.locator(".avp-models select").select_option(
                 label=[
                     o
@@ -161,6 +160,8 @@ def main():
                     if o.endswith(("(lr)", "(rf)", "(xgb)", "(knn)", "(svc)", "(mlp)", "(nb)"))
                 ]
             )
+            # untick ArmDisarm: a combination that is not shipped, so the seven really train
+            page.locator(".avp-panel").nth(2).locator("input[type=checkbox]").uncheck()
             t0 = time.perf_counter()
             page.locator(".avp-train").click()
             page.wait_for_function(

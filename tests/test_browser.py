@@ -88,6 +88,7 @@ def test_3_training_fills_the_metrics_table(page):
     table = text(page, ".avp-metrics")
     assert "F1 score" in table and "Naive Bayes" in table
     assert re.search(r"0\.\d{3} ± 0\.\d{3}", table)
+    page.wait_for_timeout(2000)  # the F1 bar chart re-renders about a second later
     shot(page, "3-trained", panel=2)
 
 
@@ -106,7 +107,8 @@ def test_4_threshold_readout_matches_the_library(page):
     from avpviz import threshold as th
 
     select = page.locator(".avp-model-select select")
-    option = select.locator("option", has_text="blocked CV").first.inner_text()
+    wanted = re.compile(r"Naive\sBayes\s·\spaper\sfeatures,\sblocked\sCV")  # \s: nbsp too
+    option = select.locator("option", has_text=wanted).first.inner_text()
     assert "Naive Bayes" in option.replace("\xa0", " ")  # ipywidgets writes nbsp
     select.select_option(label=option)
     for T in (0.3, 0.75):

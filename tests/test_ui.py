@@ -94,3 +94,17 @@ def test_train_without_both_classes_says_so(small_state):
     train = TrainPanel(small_state)
     train.button.click()
     assert "training needs normal and attack data" in train.error.value
+
+
+def test_training_more_models_keeps_the_earlier_ones(small_state, tmp_path, monkeypatch):
+    monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path))
+    train = TrainPanel(small_state)
+    train.models.value = ("nb",)
+    train.button.click()
+    train.models.value = ("lr",)
+    train.button.click()
+    (label,) = small_state.results
+    assert label == "paper/stratified"
+    assert small_state.results[label].models == ["nb", "lr"]
+    assert small_state.results[label].cached["nb"]  # came back from the cache
+    assert "done" in train.progress_text.value and train.progress.value == train.progress.max

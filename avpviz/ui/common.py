@@ -5,15 +5,55 @@ from __future__ import annotations
 import functools
 import html
 import logging
+import os
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import ipywidgets as W
+import pooch
 
 from avpviz.errors import AVPDataError
 
 log = logging.getLogger("avpviz.ui")
 
 _offline = False
+
+
+def _bundle_cache() -> Path:
+    import altair as alt
+    import vl_convert
+
+    base = Path(os.environ.get("AVPVIZ_CACHE") or pooch.os_cache("avpviz"))
+    return base / f"jupyterchart-{alt.__version__}-{vl_convert.__version__}.js"
+
+
+def enable_offline() -> None:
+    """``alt.JupyterChart.enable_offline()``, with its Vega bundle cached on disk.
+
+    Building the bundle (vl-convert) takes about 2 s, in every new kernel, i.e.
+    on every page load in Voila; read from the cache it takes milliseconds.
+    Falls back to Altair's own call if its internals change.
+    """
+    import altair as alt
+
+    global _offline
+    if _offline:
+        return
+    chart_cls = alt.JupyterChart
+    path = _bundle_cache()
+    try:
+        if path.is_file() and hasattr(chart_cls, "_is_offline"):
+            chart_cls._esm = path.read_text()
+            chart_cls._is_offline = True
+        else:
+            chart_cls.enable_offline()
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(".tmp")
+            tmp.write_text(chart_cls._esm)
+            tmp.replace(path)
+    except (OSError, AttributeError, TypeError):
+        chart_cls.enable_offline()
+    _offline = True
 
 
 def chart_widget(chart, css: str | None = None):
@@ -23,11 +63,7 @@ def chart_widget(chart, css: str | None = None):
     """
     import altair as alt
 
-    global _offline
-    if not _offline:
-        # Classroom networks may block CDNs: inline the Vega bundle once.
-        alt.JupyterChart.enable_offline()
-        _offline = True
+    enable_offline()  # classroom networks may block CDNs
     widget = alt.JupyterChart(chart, embed_options={"renderer": "svg", "actions": False})
     widget.add_class("avp-chart")
     if css:

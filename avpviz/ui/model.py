@@ -125,8 +125,9 @@ class ModelPanel(Panel):
         self.residual = W.HTML()
 
         self.convention.observe(self.guard(lambda _c: self._refresh_all()), names="value")
+        self._quiet = False
         for w in (self.subset, self.method, self.range):
-            w.observe(self.guard(lambda _c: self.show_estimates()), names="value")
+            w.observe(self.guard(lambda _c: self._on_control()), names="value")
         state.observe(self.guard(lambda _c: self._on_dataset()), names="dataset")
         state.observe(self.guard(lambda _c: self._refresh_all()), names="params")
 
@@ -142,8 +143,8 @@ class ModelPanel(Panel):
             self.residual,
             self.chart_box,
         ]
-        self._on_dataset()
         self.show_matrices()
+        self._on_dataset()
 
     # ------------------------------------------------------------------ parameters
 
@@ -205,10 +206,28 @@ class ModelPanel(Panel):
     def _on_dataset(self) -> None:
         names = self.state.dataset.names
         normal = [s.name for s in self.state.dataset if s.label == 0]
-        self.subset.options = names
-        if names:
-            self.subset.value = normal[0] if normal else names[0]
+        self._quiet = True  # one redraw below, not one per widget change
+        try:
+            self.subset.options = names
+            if names:
+                self.subset.value = normal[0] if normal else names[0]
+                n = self.state.dataset[self.subset.value].rows
+                self.range.max = max(n - 1, 1)
+        finally:
+            self._quiet = False
         self.show_estimates()
+
+    def _on_control(self) -> None:
+        if not self._quiet:
+            if self.subset.value:
+                n = self.state.dataset[self.subset.value].rows
+                if self.range.max != max(n - 1, 1):
+                    self._quiet = True
+                    try:
+                        self.range.max = max(n - 1, 1)
+                    finally:
+                        self._quiet = False
+            self.show_estimates()
 
     def show_estimates(self) -> None:
         if not self.subset.value:
@@ -216,9 +235,6 @@ class ModelPanel(Panel):
             self.residual.value = "No data loaded."
             return
         frame = self.state.dataset[self.subset.value].frame
-        n = len(frame)
-        if self.range.max != n - 1:
-            self.range.max = max(n - 1, 1)
         lo, hi = self.range.value
         method, convention = METHODS[self.method.value], self.convention.value
         est = estimate_range(frame, self.state.params, method, convention, lo, hi + 1)

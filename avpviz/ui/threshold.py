@@ -11,6 +11,7 @@ import numpy as np
 from avpviz import charts, models
 from avpviz import threshold as th
 from avpviz.ui.common import STYLE, Panel, chart_widget, html_table
+from avpviz.ui.train import pretty_label
 
 
 def model_options(results: dict) -> list[tuple[str, tuple[str, str]]]:
@@ -20,7 +21,7 @@ def model_options(results: dict) -> list[tuple[str, tuple[str, str]]]:
         for key in result.models:
             if key in result.scores:
                 name = models.MODELS[key].name if key in models.MODELS else key
-                options.append((f"{name} · {label}", (label, key)))
+                options.append((f"{name} · {pretty_label(label)}", (label, key)))
     return options
 
 

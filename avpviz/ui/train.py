@@ -22,9 +22,17 @@ METRIC_NAMES = {
 
 
 def result_label(feature_set: str, cv: str, include_armed: bool = True) -> str:
-    """The name a training result is filed under."""
-    armed = "" if include_armed else ", no ArmDisarm"
-    return f"{feature_set} features, {cv} CV{armed}"
+    """The key a training result is filed under (as the shipped results are)."""
+    return f"{feature_set}/{cv}" + ("" if include_armed else "/no-armed")
+
+
+def pretty_label(label: str) -> str:
+    """``paper/blocked`` -> ``paper features, blocked CV`` for menus."""
+    parts = label.split("/")
+    if len(parts) < 2:
+        return label
+    text = f"{parts[0]} features, {parts[1]} CV"
+    return text + (", no ArmDisarm" if "no-armed" in parts[2:] else "")
 
 
 def metrics_table(result) -> str:
@@ -134,15 +142,12 @@ class TrainPanel(Panel):
         )
 
     def _progress(self, model: str, fold: int, n_folds: int) -> None:
+        """Progress callback of cross_validate: ``fold`` folds of ``model`` are done."""
         name = models.MODELS[model].name if model in models.MODELS else model
-        if fold >= n_folds:
-            self.progress.value += 0  # the model's last fold has finished
-            self.progress_text.value = f"{html.escape(name)}: done"
-            return
-        self.progress.value = self._done + fold
-        self.progress_text.value = f"{html.escape(name)}: fold {fold + 1} of {n_folds}"
-        if fold == n_folds - 1:
-            self._done += n_folds
+        self._folds_done[model] = min(int(fold), n_folds)
+        self.progress.value = sum(self._folds_done.values())
+        state = "done" if fold >= n_folds else f"fold {min(fold + 1, n_folds)} of {n_folds}"
+        self.progress_text.value = f"{html.escape(name)}: {state}"
 
     def train(self) -> None:
         self.clear_error()
@@ -151,7 +156,11 @@ class TrainPanel(Panel):
             self.show_error("choose at least one model")
             return
         self.state.dataset.check_trainable()
-        self._done = 0
+        label = result_label(self.features.value, self.cv.value, self.include_armed.value)
+        old = self.state.results.get(label)
+        if old is not None:  # models trained before come back from the cache at once
+            keys = list(dict.fromkeys([*old.models, *keys]))
+        self._folds_done: dict[str, int] = {}
         self.progress.max = 5 * len(keys)
         self.progress.value = 0
         self.button.disabled = True
@@ -169,19 +178,15 @@ class TrainPanel(Panel):
             self.button.disabled = False
         self.progress.value = self.progress.max
         self.progress_text.value = f"done in {time.perf_counter() - start:.1f} s"
-        label = result_label(self.features.value, self.cv.value, self.include_armed.value)
-        old = self.state.results.get(label)
-        if old is not None and old.y.shape == result.y.shape:
-            result = evaluate.merge_results(old, result)
         self.state.add_result(label, result)
         self.result_select.value = label
 
     def _on_results(self) -> None:
         labels = list(self.state.results)
         current = self.result_select.value
-        self.result_select.options = labels
+        self.result_select.options = [(pretty_label(k), k) for k in labels]
         if labels:
-            self.result_select.value = current if current in labels else labels[-1]
+            self.result_select.value = current if current in labels else labels[0]
         self.show()
 
     def show(self) -> None:
