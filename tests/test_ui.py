@@ -108,3 +108,17 @@ def test_training_more_models_keeps_the_earlier_ones(small_state, tmp_path, monk
     assert small_state.results[label].models == ["nb", "lr"]
     assert small_state.results[label].cached["nb"]  # came back from the cache
     assert "done" in train.progress_text.value and train.progress.value == train.progress.max
+
+
+def test_replay_follows_threshold_and_reports_episodes(small_state):
+    from avpviz.ui import ReplayPanel
+
+    train = TrainPanel(small_state)
+    train.models.value = ("nb",)
+    train.button.click()
+    replay = ReplayPanel(small_state)
+    assert replay.run.value is not None
+    small_state.threshold = 0.3  # no event loop here: applied at once
+    assert replay._chart.params.threshold == 0.3
+    # the synthetic logs carry no laser column: the panel says why there are no delays
+    assert "No per-row laser ground truth" in replay.events.value

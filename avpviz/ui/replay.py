@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import html
 
 import ipywidgets as W
@@ -11,6 +12,9 @@ from avpviz import charts
 from avpviz import threshold as th
 from avpviz.ui.common import STYLE, Panel, chart_widget, html_table
 from avpviz.ui.threshold import model_options
+
+#: Pause [s] after the last threshold change before the replay chart follows it.
+DEBOUNCE_S = 0.3
 
 
 def run_options(result) -> list[tuple[str, int]]:
@@ -191,9 +195,23 @@ class ReplayPanel(Panel):
             self._chart.params.cursor = float(self._t[i])
 
     def _on_threshold(self, change) -> None:
-        # The chart follows T through its param; k-of-n alarms and delays on Redraw.
+        # Off the slider's hot path: the replay chart follows T once dragging pauses
+        # (its alarm ticks are recomputed in Vega over up to 2,000 points).
+        self._pending_threshold = change["new"]
+        handle = getattr(self, "_debounce", None)
+        if handle is not None:
+            handle.cancel()
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:  # no event loop (plain Python, tests): update now
+            self._apply_threshold()
+            return
+        self._debounce = loop.call_later(DEBOUNCE_S, self._apply_threshold)
+
+    def _apply_threshold(self) -> None:
+        self._debounce = None
         if self._chart is not None:
             try:
-                self._chart.params.threshold = change["new"]
+                self._chart.params.threshold = self._pending_threshold
             except Exception as exc:
                 self.show_error(str(exc))
