@@ -133,7 +133,22 @@ def test_5_malformed_upload_shows_error_and_keeps_data(page, tmp_path):
     page.locator(".avp-upload input[type=file]").set_input_files(str(bad))
     page.wait_for_selector(".avp-error .avp-error-text")
     message = text(page, ".avp-error .avp-error-text")
-    assert message.startswith("broken.csv: ")
+    # the file's bytes reached the kernel: the message is about its content
+    assert message == "broken.csv: line 2 has 3 fields, the header has 2"
     assert "Traceback" not in page.content()
     assert text(page, ".avp-dataset") == before
     shot(page, "5-bad-upload", panel=0)
+
+
+def test_6_good_upload_is_added_to_the_data_in_use(page, tmp_path):
+    from conftest import synthetic_log, to_real_csv
+
+    good = tmp_path / "my-attack.csv"
+    to_real_csv(synthetic_log(900, seed=3, label=1), good)
+    page.locator(".avp-upload input[type=file]").set_input_files(str(good))
+    page.wait_for_function(
+        "document.querySelector('.avp-dataset').innerText.includes('my-attack.csv')"
+    )
+    assert "my-attack.csv (attack, 900 rows)" in text(page, ".avp-dataset")
+    assert page.locator(".avp-error .avp-error-text").count() == 0
+    shot(page, "6-good-upload", panel=0)

@@ -36,7 +36,8 @@ class Uploader(anywidget.AnyWidget):
             continue;
           }
           const buffer = await file.arrayBuffer();
-          model.send({ kind: "file", name: file.name, size: file.size }, [buffer]);
+          // send(content, callbacks, buffers): the bytes travel as a binary buffer
+          model.send({ kind: "file", name: file.name, size: file.size }, undefined, [buffer]);
         }
         input.value = "";
       });
