@@ -177,7 +177,11 @@ def _add_reproduce_args(p: argparse.ArgumentParser) -> None:
     src = p.add_mutually_exclusive_group()
     src.add_argument("--data", type=Path, help="folder with the three real AVP files")
     src.add_argument("--simulated", action="store_true", help="the bundled simulated dataset")
-    p.add_argument("--models", default="lr,rf,xgb,knn,svc,mlp,nb", help="comma-separated keys")
+    p.add_argument(
+        "--models",
+        default="lr,rf,xgb,knn,svc,mlp,nb,iforest,ocsvm,physres",
+        help="comma-separated keys: the seven classifiers, then the normal-only detectors",
+    )
     p.add_argument("--features", default="paper", help="paper, physics or all")
     p.add_argument("--cv", default="stratified,blocked", help="stratified, blocked or both")
     p.add_argument("--seed", type=int, default=0)
