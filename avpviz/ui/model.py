@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import html
 
@@ -206,28 +207,34 @@ class ModelPanel(Panel):
     def _on_dataset(self) -> None:
         names = self.state.dataset.names
         normal = [s.name for s in self.state.dataset if s.label == 0]
-        self._quiet = True  # one redraw below, not one per widget change
-        try:
+        with self._quietly():  # one redraw below, not one per widget change
             self.subset.options = names
             if names:
                 self.subset.value = normal[0] if normal else names[0]
-                n = self.state.dataset[self.subset.value].rows
-                self.range.max = max(n - 1, 1)
-        finally:
-            self._quiet = False
+            self._fit_range()
         self.show_estimates()
 
     def _on_control(self) -> None:
-        if not self._quiet:
-            if self.subset.value:
-                n = self.state.dataset[self.subset.value].rows
-                if self.range.max != max(n - 1, 1):
-                    self._quiet = True
-                    try:
-                        self.range.max = max(n - 1, 1)
-                    finally:
-                        self._quiet = False
-            self.show_estimates()
+        if self._quiet:
+            return
+        with self._quietly():
+            self._fit_range()
+        self.show_estimates()
+
+    @contextlib.contextmanager
+    def _quietly(self):
+        self._quiet = True
+        try:
+            yield
+        finally:
+            self._quiet = False
+
+    def _fit_range(self) -> None:
+        """Let the instance range span the chosen subset."""
+        if self.subset.value:
+            top = max(self.state.dataset[self.subset.value].rows - 1, 1)
+            if self.range.max != top:
+                self.range.max = top
 
     def show_estimates(self) -> None:
         if not self.subset.value:
