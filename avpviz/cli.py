@@ -169,6 +169,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("app", help="serve the app with Voila")
     p.add_argument("--port", type=int, default=8866)
     p.add_argument("--no-browser", action="store_true", help="do not open a browser")
+    p.add_argument(
+        "--no-preheat",
+        action="store_true",
+        help="no ready kernel kept in advance (saves about 250 MB; each page load then waits ~5 s)",
+    )
     p.set_defaults(func=_cmd_app)
     return parser
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import subprocess
@@ -22,18 +23,71 @@ def find_notebook() -> Path:
     raise AVPDataError("app.ipynb not found (run from the avpviz checkout)", "app")
 
 
-def voila_command(notebook: Path, port: int = 8866, open_browser: bool = False) -> list[str]:
-    """The Voila command line that serves the notebook standalone on ``port``."""
+def nodelay_kernel_websockets() -> bool:
+    """Send kernel messages to the browser at once: ``TCP_NODELAY`` on kernel websockets.
+
+    Tornado leaves Nagle's algorithm on for websockets (see
+    ``tornado.websocket.WebSocketHandler.set_nodelay``) and Jupyter Server does
+    not turn it off. A widget update is several small messages; with Nagle each
+    one after the first waits for the browser's delayed ACK (40 ms on Linux), so
+    a slider -> kernel -> text round trip measured 50 ms on localhost instead of
+    13 ms. Tornado's documented remedy is ``set_nodelay(True)`` once the socket
+    is open, which this adds to the kernel websocket handler (Voila's subclasses
+    it). Returns False when that handler is not found (other Jupyter Server).
+    """
+    try:
+        from jupyter_server.services.kernels.websocket import KernelWebsocketHandler
+    except ImportError:
+        return False
+    original = KernelWebsocketHandler.open
+    if getattr(original, "_avpviz_nodelay", False):
+        return True
+
+    @functools.wraps(original)
+    async def open(self, *args, **kwargs):
+        self.set_nodelay(True)
+        return await original(self, *args, **kwargs)
+
+    open._avpviz_nodelay = True
+    KernelWebsocketHandler.open = open
+    return True
+
+
+def _jupyter_server_extension_points():
+    """``jupyter server extension enable avpviz.serve``: the same fix under Jupyter Server."""
+    return [{"module": "avpviz.serve"}]
+
+
+def _load_jupyter_server_extension(serverapp) -> None:
+    if nodelay_kernel_websockets():
+        serverapp.log.info("avpviz: kernel websockets send without Nagle delay (TCP_NODELAY)")
+
+
+def voila_command(
+    notebook: Path, port: int = 8866, open_browser: bool = False, preheat: bool = True
+) -> list[str]:
+    """The command line that serves the notebook with Voila, standalone, on ``port``.
+
+    It runs this module (Voila with :func:`nodelay_kernel_websockets`). With
+    ``preheat``, Voila keeps one kernel that has already run the notebook
+    (Voila's preheated-kernel pool), so a page request gets a ready app instead
+    of waiting about 5 s for imports, data and charts; it costs one idle kernel
+    (about 250 MB) and is refilled 5 s after each page load.
+    """
     cmd = [
         sys.executable,
         "-m",
-        "voila",
+        "avpviz.serve",
         str(notebook),
         f"--port={port}",
         "--Voila.ip=127.0.0.1",
         # Tracebacks stay in the server log; the page shows the app's own messages.
         "--show_tracebacks=False",
     ]
+    if preheat:
+        # The refill waits 5 s so it does not compete with the browser drawing the page
+        # it just served (two cores).
+        cmd += ["--preheat_kernel=True", "--pool_size=1", "--VoilaKernelManager.fill_delay=5"]
     if not open_browser:
         cmd.append("--no-browser")
     return cmd
@@ -44,7 +98,9 @@ def main(args) -> int:
     notebook = find_notebook()
     if not 0 < args.port < 65536:
         raise AVPDataError(f"port must be 1-65535, not {args.port}", "app")
-    cmd = voila_command(notebook, args.port, open_browser=not args.no_browser)
+    cmd = voila_command(
+        notebook, args.port, open_browser=not args.no_browser, preheat=not args.no_preheat
+    )
     print(f"serving {notebook.name} on http://localhost:{args.port}", file=sys.stderr)
     proc = subprocess.Popen(cmd, cwd=notebook.parent)
 
@@ -62,3 +118,10 @@ def main(args) -> int:
         except subprocess.TimeoutExpired:
             proc.kill()
         return 0
+
+
+if __name__ == "__main__":  # what voila_command runs
+    nodelay_kernel_websockets()
+    from voila.app import main as voila_main
+
+    sys.exit(voila_main())

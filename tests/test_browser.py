@@ -65,7 +65,11 @@ def test_1_page_renders_every_panel(page):
     ):
         assert page.locator(css).count() >= 1, css
     assert "sim-normal" in text(page, ".avp-dataset")
-    assert page.locator(".vega-embed").count() >= 2  # charts rendered
+    # Every chart is drawn: they share one Vega bundle, loaded by a separate widget.
+    page.wait_for_function(
+        "() => { const c = document.querySelectorAll('.avp-chart').length;"
+        " return c >= 8 && document.querySelectorAll('.avp-chart svg.marks').length === c; }"
+    )
     shot(page, "1-loaded")
 
 

@@ -122,3 +122,19 @@ def test_replay_follows_threshold_and_reports_episodes(small_state):
     assert replay._chart.params.threshold == 0.3
     # the synthetic logs carry no laser column: the panel says why there are no delays
     assert "No per-row laser ground truth" in replay.events.value
+
+
+def test_charts_share_one_copy_of_the_vega_bundle():
+    import altair as alt
+
+    from avpviz.ui import common
+
+    spec = alt.Chart(alt.Data(values=[{"x": 1}])).mark_point().encode(x="x:Q")
+    a, b = common.chart_widget(spec), common.chart_widget(spec, "avp-extra")
+    assert isinstance(a, alt.JupyterChart) and "avp-extra" in b._dom_classes
+    bundle = alt.JupyterChart._esm  # what enable_offline() put there
+    assert len(bundle) > 100_000
+    # each chart carries a small shim; the one loader widget carries the bundle
+    assert len(a._esm) < 2_000 and len(b._esm) < 2_000
+    assert common._loader.source == bundle
+    assert isinstance(b, common.shared_bundle_chart_class())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import html
 import logging
@@ -17,6 +18,55 @@ from avpviz.errors import AVPDataError
 log = logging.getLogger("avpviz.ui")
 
 _offline = False
+
+# Every alt.JupyterChart carries the whole Vega bundle (about 0.9 MB) in its own
+# ``_esm``; with eight charts that was 7 MB per page load, parsed and evaluated
+# eight times. Here the bundle travels once, in one loader widget, and each chart's
+# ``_esm`` is a shim that waits for it. ``globalThis`` holds the promise so the
+# order in which the browser creates the models does not matter.
+_SLOT_JS = """
+const slot = () => (globalThis.__avpvizVegaBundle ??= (() => {
+  let resolve, reject;
+  const p = new Promise((res, rej) => { resolve = res; reject = rej; });
+  return Object.assign(p, { resolve, reject, started: false });
+})());
+"""
+
+_SHIM_JS = (
+    _SLOT_JS
+    + """
+export default {
+  async render(ctx) {
+    const mod = await slot();
+    return mod.default.render(ctx);
+  },
+};
+"""
+)
+
+_LOADER_JS = (
+    _SLOT_JS
+    + """
+export default {
+  async initialize({ model }) {
+    const p = slot();
+    if (p.started) return;
+    p.started = true;
+    const url = URL.createObjectURL(new Blob([model.get("source")], { type: "text/javascript" }));
+    try {
+      p.resolve(await import(url));
+    } catch (error) {
+      p.reject(error);
+    } finally {
+      URL.revokeObjectURL(url);
+    }
+  },
+};
+"""
+)
+
+_loader = None
+_chart_cls = None
 
 
 def _bundle_cache() -> Path:
@@ -56,15 +106,47 @@ def enable_offline() -> None:
     _offline = True
 
 
+def shared_bundle_chart_class():
+    """A ``JupyterChart`` subclass whose instances share one copy of the Vega bundle.
+
+    Returns the class; on first use also creates the loader widget that carries
+    the bundle of :func:`enable_offline` to the browser. If the bundle is not a
+    string (Altair's internals changed), plain offline ``JupyterChart`` is used.
+    """
+    import altair as alt
+    import anywidget
+    import traitlets
+
+    global _loader, _chart_cls
+    if _chart_cls is not None:
+        return _chart_cls
+    enable_offline()
+    bundle = alt.JupyterChart._esm
+    if not isinstance(bundle, str) or "default" not in bundle:
+        _chart_cls = alt.JupyterChart
+        return _chart_cls
+
+    class VegaBundle(anywidget.AnyWidget):
+        _esm = _LOADER_JS
+        source = traitlets.Unicode().tag(sync=True)
+
+    class Chart(alt.JupyterChart):
+        _esm = _SHIM_JS
+
+    # Created once per kernel: the browser builds every widget model the kernel
+    # holds, so the loader runs without being displayed.
+    _loader = VegaBundle(source=bundle)
+    _chart_cls = Chart
+    return _chart_cls
+
+
 def chart_widget(chart, css: str | None = None):
-    """An ``alt.JupyterChart`` for ``chart``, with the Vega bundle served offline.
+    """An ``alt.JupyterChart`` for ``chart``, with the Vega bundle served offline, once.
 
     SVG rendering keeps text crisp and lets tests and benchmarks observe updates.
     """
-    import altair as alt
-
-    enable_offline()  # classroom networks may block CDNs
-    widget = alt.JupyterChart(chart, embed_options={"renderer": "svg", "actions": False})
+    cls = shared_bundle_chart_class()  # offline: classroom networks may block CDNs
+    widget = cls(chart, embed_options={"renderer": "svg", "actions": False})
     widget.add_class("avp-chart")
     if css:
         widget.add_class(css)
@@ -94,8 +176,18 @@ class Panel(W.VBox):
         self.error.add_class("avp-error")
         self.status = W.HTML("")
         self.status.add_class("avp-status")
+        self._quiet = False
         super().__init__(**kwargs)
         self.add_class("avp-panel")
+
+    @contextlib.contextmanager
+    def _quietly(self):
+        """Callbacks that check ``self._quiet`` skip their redraw inside this block."""
+        self._quiet = True
+        try:
+            yield
+        finally:
+            self._quiet = False
 
     def show_error(self, message: str) -> None:
         self.error.value = f'<div class="avp-error-text" role="alert">{html.escape(message)}</div>'

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import html
 
@@ -126,7 +125,6 @@ class ModelPanel(Panel):
         self.residual = W.HTML()
 
         self.convention.observe(self.guard(lambda _c: self._refresh_all()), names="value")
-        self._quiet = False
         for w in (self.subset, self.method, self.range):
             w.observe(self.guard(lambda _c: self._on_control()), names="value")
         state.observe(self.guard(lambda _c: self._on_dataset()), names="dataset")
@@ -220,14 +218,6 @@ class ModelPanel(Panel):
         with self._quietly():
             self._fit_range()
         self.show_estimates()
-
-    @contextlib.contextmanager
-    def _quietly(self):
-        self._quiet = True
-        try:
-            yield
-        finally:
-            self._quiet = False
 
     def _fit_range(self) -> None:
         """Let the instance range span the chosen subset."""

@@ -66,7 +66,7 @@ class ReplayPanel(Panel):
         self._t = np.zeros(1)
 
         self.model.observe(self.guard(lambda _c: self._on_model()), names="value")
-        self.run.observe(self.guard(lambda _c: self.show_run()), names="value")
+        self.run.observe(self.guard(lambda _c: self._quiet or self.show_run()), names="value")
         self.cursor.observe(self._on_cursor, names="value")
         self.redraw.on_click(self.guard(lambda _b: self.show_run()))
         for w in (self.k, self.n):
@@ -105,7 +105,6 @@ class ReplayPanel(Panel):
         result = self.state.results[label]
         options = run_options(result)
         current = self.run.value
-        self.run.options = options
         runs = [v for _, v in options]
         # Default: the first run with a laser episode, where there is something to see.
         if result.laser is not None:
@@ -113,7 +112,9 @@ class ReplayPanel(Panel):
         else:
             laser_runs = [r for r in runs if np.any(result.y[result.run == r] == 1)]
         default = laser_runs[0] if laser_runs else runs[0]
-        self.run.value = current if current in runs else default
+        with self._quietly():  # one chart below, not one per widget change
+            self.run.options = options
+            self.run.value = current if current in runs else default
         self.show_run()
 
     def show_run(self) -> None:

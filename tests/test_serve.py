@@ -1,0 +1,54 @@
+"""``avpviz app``'s server: the Voila command line and the kernel-websocket fix."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+import pytest
+
+from avpviz import cli, serve
+
+pytest.importorskip("jupyter_server")
+
+
+def test_voila_command_preheats_one_kernel_by_default():
+    cmd = serve.voila_command(Path("app.ipynb"), port=9000)
+    assert cmd[1:3] == ["-m", "avpviz.serve"]  # Voila with the websocket fix
+    assert "--port=9000" in cmd and "--no-browser" in cmd
+    assert "--preheat_kernel=True" in cmd and "--pool_size=1" in cmd
+
+
+def test_voila_command_without_preheat_keeps_no_kernel_ready():
+    cmd = serve.voila_command(Path("app.ipynb"), preheat=False, open_browser=True)
+    assert not any("preheat" in c or "pool_size" in c for c in cmd)
+    assert "--no-browser" not in cmd
+
+
+def test_app_parser_has_no_preheat_switch():
+    args = cli.build_parser().parse_args(["app", "--no-preheat", "--port", "9001"])
+    assert args.no_preheat and args.port == 9001
+
+
+def test_kernel_websocket_sets_nodelay_before_opening(monkeypatch):
+    from jupyter_server.services.kernels.websocket import KernelWebsocketHandler
+
+    calls = []
+
+    async def original_open(self, kernel_id):
+        calls.append(("open", kernel_id))
+
+    monkeypatch.setattr(KernelWebsocketHandler, "open", original_open)
+    assert serve.nodelay_kernel_websockets()
+    assert serve.nodelay_kernel_websockets()  # a second call does not wrap twice
+
+    class Handler:
+        def set_nodelay(self, value):
+            calls.append(("nodelay", value))
+
+    asyncio.run(KernelWebsocketHandler.open(Handler(), "k1"))
+    assert calls == [("nodelay", True), ("open", "k1")]
+
+
+def test_server_extension_points_at_this_module():
+    assert serve._jupyter_server_extension_points() == [{"module": "avpviz.serve"}]
