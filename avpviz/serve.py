@@ -84,6 +84,14 @@ def voila_command(
         # Tracebacks stay in the server log; the page shows the app's own messages.
         "--show_tracebacks=False",
     ]
+    # A closed tab leaves its kernel running (about 300 MB): Voila's shutdown beacon is
+    # refused for want of an _xsrf cookie (voila-dashboards/voila#1458). Kernels that no
+    # page is connected to are shut down after 2 idle minutes; a connected page's never,
+    # nor the preheated one.
+    cmd += [
+        "--MappingKernelManager.cull_idle_timeout=120",
+        "--MappingKernelManager.cull_interval=30",
+    ]
     if preheat:
         # The refill waits 5 s so it does not compete with the browser drawing the page
         # it just served (two cores).

@@ -7,16 +7,22 @@ Run: ``python benchmarks/bench_app.py [--moves 50] [--json OUT]``. Needs Chromiu
   updated: in-page timestamps (``performance.now()`` at the key press, and
   when a MutationObserver sees both the readout text and the chart's SVG
   change), over N arrow-key moves of the slider;
-- page requested -> all panels rendered, against a one-cell notebook served
-  the same way in the same run;
+- page requested -> all panels rendered (every panel's last widget present and
+  every chart's SVG drawn), against a one-cell notebook served the same way in
+  the same run. ``avpviz app`` keeps one preheated kernel (Voila's pool), so it
+  is measured three ways: with the pool refilled (the page opened
+  ``--gap`` seconds after the previous load), back to back (the pool still
+  refilling), and cold (``--no-preheat``: what Binder's Voila extension does);
 - kernel resident memory after training all seven paper models on the
-  bundled data (read from /proc of the kernel process).
+  bundled data (read from /proc of the kernel process), and of the idle
+  preheated kernel beside it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import statistics
 import sys
 import tempfile
@@ -53,16 +59,36 @@ def percentile(values, q):
     return values[lo] + (values[hi] - values[lo]) * (k - lo)
 
 
-def page_load(browser, url, ready_css, extra_wait_css=None) -> float:
+ALL_DRAWN_JS = """
+() => {
+  const charts = document.querySelectorAll('.avp-chart').length;
+  return document.querySelector('.avp-export') !== null && charts >= 8
+    && document.querySelectorAll('.avp-chart svg.marks').length === charts;
+}
+"""
+
+
+def page_load(browser, url, app: bool) -> float:
+    """Seconds from the request to the page ready: the app fully drawn, or the one button."""
     page = browser.new_page()
     t0 = time.perf_counter()
     page.goto(url, timeout=180_000)
-    page.wait_for_selector(ready_css, timeout=180_000)
-    if extra_wait_css:
-        page.wait_for_selector(extra_wait_css, timeout=180_000)
+    if app:
+        page.wait_for_function(ALL_DRAWN_JS, timeout=180_000, polling=50)
+    else:
+        page.wait_for_selector(".widget-button", timeout=180_000)
     elapsed = time.perf_counter() - t0
-    page.close()
+    page.close(run_before_unload=True)  # as a tab closing: Voila ends its kernel
     return elapsed
+
+
+def loads(browser, url, app: bool, n: int, gap: float) -> list[float]:
+    """``n`` page loads, each ``gap`` seconds after the previous one closed."""
+    out = []
+    for _ in range(n):
+        time.sleep(gap)
+        out.append(page_load(browser, url, app))
+    return out
 
 
 def slider_latency(page, moves: int) -> list[float]:
@@ -78,9 +104,9 @@ def slider_latency(page, moves: int) -> list[float]:
     return lat
 
 
-def kernel_rss_mb() -> float:
-    """RSS of the newest ipykernel process [MB]."""
-    best = None
+def kernel_rss_mb() -> dict[int, float]:
+    """RSS of every ipykernel process [MB], by start time (oldest first)."""
+    found = {}
     for proc in Path("/proc").iterdir():
         if not proc.name.isdigit():
             continue
@@ -96,61 +122,78 @@ def kernel_rss_mb() -> float:
             )
         except (OSError, StopIteration):
             continue
-        if best is None or int(start) > best[0]:
-            best = (int(start), rss / 1024)
-    return best[1] if best else float("nan")
+        found[int(start)] = rss / 1024
+    return dict(sorted(found.items()))
+
+
+def one_cell_notebook(path: Path) -> Path:
+    path.write_text(
+        json.dumps(
+            {
+                "cells": [
+                    {
+                        "cell_type": "code",
+                        "execution_count": None,
+                        "id": "one",
+                        "metadata": {},
+                        "outputs": [],
+                        "source": ["import ipywidgets as W\n", "W.Button(description='ok')"],
+                    }
+                ],
+                "metadata": {
+                    "kernelspec": {
+                        "name": "python3",
+                        "display_name": "Python 3",
+                        "language": "python",
+                    }
+                },
+                "nbformat": 4,
+                "nbformat_minor": 5,
+            }
+        )
+    )
+    return path
 
 
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--moves", type=int, default=50)
     parser.add_argument("--loads", type=int, default=3)
+    parser.add_argument("--gap", type=float, default=15.0, help="seconds between page loads")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     from playwright.sync_api import sync_playwright
 
-    figures = {}
+    n, gap = args.loads, args.gap
+    # A fresh results cache, so training really fits; the Vega bundle is copied over
+    # (building it is a one-off 2 s per machine, not part of a page load).
+    cache = Path(tempfile.mkdtemp(prefix="avpviz-bench-cache-"))
+    from avpviz.ui.common import _bundle_cache
+
+    if _bundle_cache().is_file():
+        shutil.copy(_bundle_cache(), cache / _bundle_cache().name)
+    env = {"AVPVIZ_CACHE": str(cache)}
     with sync_playwright() as pw:
         browser = launch(pw)
         with tempfile.TemporaryDirectory() as tmp:
-            one = Path(tmp) / "one.ipynb"
-            one.write_text(
-                json.dumps(
-                    {
-                        "cells": [
-                            {
-                                "cell_type": "code",
-                                "execution_count": None,
-                                "metadata": {},
-                                "outputs": [],
-                                "source": [
-                                    "import ipywidgets as W\n",
-                                    "W.Button(description='ok')",
-                                ],
-                            }
-                        ],
-                        "metadata": {
-                            "kernelspec": {
-                                "name": "python3",
-                                "display_name": "Python 3",
-                                "language": "python",
-                            }
-                        },
-                        "nbformat": 4,
-                        "nbformat_minor": 5,
-                    }
-                )
-            )
-            with serve(notebook=one) as url:
-                base = [page_load(browser, url, ".widget-button") for _ in range(args.loads)]
-        with serve() as url:
-            app = [
-                page_load(browser, url, ".avp-export", ".avp-hist-chart svg")
-                for _ in range(args.loads)
-            ]
+            one = one_cell_notebook(Path(tmp) / "one.ipynb")
+            with serve(notebook=one, env=env) as url:
+                base = loads(browser, url, False, n, gap)
+            with serve(notebook=one, env=env, args=("--no-preheat",)) as url:
+                base_cold = loads(browser, url, False, n, 0)
+        with serve(env=env, args=("--no-preheat",)) as url:
+            cold = loads(browser, url, True, n, 0)
+        with serve(env=env) as url:
+            first = page_load(browser, url, True)  # requested as soon as the server answers
+            back_to_back = loads(browser, url, True, n, 0)
+            warm = loads(browser, url, True, n, gap)
+            time.sleep(gap)
             page = browser.new_page(viewport={"width": 1280, "height": 900})
             page.goto(url, timeout=180_000)
-            page.wait_for_selector(".avp-hist-chart svg", timeout=180_000)
+            page.wait_for_function(ALL_DRAWN_JS, timeout=180_000, polling=50)
+            # right after the load the pool refills (5 s of notebook run on the other core)
+            lat_refill = slider_latency(page, args.moves)
+            time.sleep(gap)
             lat = slider_latency(page, args.moves)
             # memory after training all seven paper models in the kernel
             page.locator(".avp-models select").select_option(
@@ -169,21 +212,38 @@ def main():
                 timeout=900_000,
             )
             train_s = time.perf_counter() - t0
+            time.sleep(gap)  # the pool's next kernel has run the notebook by now
             rss = kernel_rss_mb()
-            page.close()
+            page.close(run_before_unload=True)  # as a tab closing: Voila ends its kernel
         browser.close()
+    shutil.rmtree(cache, ignore_errors=True)
+    med = statistics.median
+    # the page's kernel is the one that trained (the largest); the pool's is the newest
+    in_use = max(rss.values()) if rss else float("nan")
+    idle = [rss[max(rss)]] if len(rss) > 1 else []
     figures = {
-        "slider_ms_median": statistics.median(lat),
+        "slider_ms_median": med(lat),
         "slider_ms_p95": percentile(lat, 0.95),
         "slider_moves": len(lat),
-        "load_s_app_median": statistics.median(app),
-        "load_s_baseline_median": statistics.median(base),
-        "load_s_over_baseline": statistics.median(app) - statistics.median(base),
+        "slider_ms_median_during_refill": med(lat_refill),
+        "slider_ms_p95_during_refill": percentile(lat_refill, 0.95),
+        "load_s_app_warm_pool_median": med(warm),
+        "load_s_baseline_warm_pool_median": med(base),
+        "load_s_over_baseline_warm_pool": med(warm) - med(base),
+        "load_s_app_back_to_back_median": med(back_to_back),
+        "load_s_app_first_after_start": first,
+        "load_s_app_cold_median": med(cold),
+        "load_s_baseline_cold_median": med(base_cold),
+        "load_s_over_baseline_cold": med(cold) - med(base_cold),
         "train_all_seven_s": train_s,
-        "kernel_rss_mb_after_training": rss,
+        "kernel_rss_mb_after_training": in_use,
+        "idle_pool_kernel_rss_mb": idle[0] if idle else float("nan"),
+        "kernels_seen": len(rss),
     }
     for k, v in figures.items():
-        print(f"{k:32} {v:10.2f}")
+        print(f"{k:36} {v:10.2f}")
+    print("loads [s]:", {"warm": warm, "back_to_back": back_to_back, "cold": cold})
+    print("kernel RSS [MB], oldest first:", [round(v) for v in rss.values()])
     if args.json:
         args.json.write_text(json.dumps(figures, indent=2))
 

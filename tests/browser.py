@@ -63,15 +63,20 @@ def wait_http(url: str, timeout: float = 60.0, proc=None) -> None:
 
 
 @contextlib.contextmanager
-def serve(notebook: Path | None = None, port: int | None = None, env: dict | None = None):
-    """Run ``avpviz app`` (Voila standalone) on a free port; yield the base URL."""
+def serve(
+    notebook: Path | None = None,
+    port: int | None = None,
+    env: dict | None = None,
+    args: tuple[str, ...] = (),
+):
+    """Run ``avpviz app [args]`` (Voila standalone) on a free port; yield the base URL."""
     port = port or free_port()
     run_env = {**os.environ, **(env or {})}
     if notebook is not None:
         run_env["AVPVIZ_APP"] = str(notebook)
     log = (ARTIFACTS / f"voila-{port}.log").open("w") if ARTIFACTS.is_dir() else subprocess.DEVNULL
     proc = subprocess.Popen(
-        [sys.executable, "-m", "avpviz.cli", "app", "--port", str(port), "--no-browser"],
+        [sys.executable, "-m", "avpviz.cli", "app", "--port", str(port), "--no-browser", *args],
         cwd=REPO,
         env=run_env,
         stdout=log,

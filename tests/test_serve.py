@@ -17,6 +17,8 @@ def test_voila_command_preheats_one_kernel_by_default():
     assert cmd[1:3] == ["-m", "avpviz.serve"]  # Voila with the websocket fix
     assert "--port=9000" in cmd and "--no-browser" in cmd
     assert "--preheat_kernel=True" in cmd and "--pool_size=1" in cmd
+    # closed tabs leave kernels behind (voila#1458): the disconnected ones are culled
+    assert "--MappingKernelManager.cull_idle_timeout=120" in cmd
 
 
 def test_voila_command_without_preheat_keeps_no_kernel_ready():
