@@ -23,6 +23,12 @@ def find_notebook() -> Path:
     raise AVPDataError("app.ipynb not found (run from the avpviz checkout)", "app")
 
 
+# Kernels no page is connected to are shut down after this long idle [s], checked every
+# CULL_INTERVAL_S [s]: a closed Voila tab leaves its kernel (about 300 MB) behind.
+CULL_IDLE_S = 120
+CULL_INTERVAL_S = 30
+
+
 def nodelay_kernel_websockets() -> bool:
     """Send kernel messages to the browser at once: ``TCP_NODELAY`` on kernel websockets.
 
@@ -54,13 +60,20 @@ def nodelay_kernel_websockets() -> bool:
 
 
 def _jupyter_server_extension_points():
-    """``jupyter server extension enable avpviz.serve``: the same fix under Jupyter Server."""
+    """The Jupyter Server extension (Binder's postBuild turns it on): the fixes below."""
     return [{"module": "avpviz.serve"}]
 
 
 def _load_jupyter_server_extension(serverapp) -> None:
+    """Both fixes of ``avpviz app`` under Jupyter Server (Binder): no Nagle, culling."""
     if nodelay_kernel_websockets():
         serverapp.log.info("avpviz: kernel websockets send without Nagle delay (TCP_NODELAY)")
+    km = serverapp.kernel_manager
+    if getattr(km, "cull_idle_timeout", None) == 0:  # an explicit setting is left alone
+        km.cull_idle_timeout, km.cull_interval = CULL_IDLE_S, CULL_INTERVAL_S
+        serverapp.log.info(
+            f"avpviz: kernels with no page connected culled after {CULL_IDLE_S} s idle"
+        )
 
 
 def voila_command(
@@ -89,8 +102,8 @@ def voila_command(
     # page is connected to are shut down after 2 idle minutes; a connected page's never,
     # nor the preheated one.
     cmd += [
-        "--MappingKernelManager.cull_idle_timeout=120",
-        "--MappingKernelManager.cull_interval=30",
+        f"--MappingKernelManager.cull_idle_timeout={CULL_IDLE_S}",
+        f"--MappingKernelManager.cull_interval={CULL_INTERVAL_S}",
     ]
     if preheat:
         # The refill waits 5 s so it does not compete with the browser drawing the page

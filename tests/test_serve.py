@@ -54,3 +54,15 @@ def test_kernel_websocket_sets_nodelay_before_opening(monkeypatch):
 
 def test_server_extension_points_at_this_module():
     assert serve._jupyter_server_extension_points() == [{"module": "avpviz.serve"}]
+
+
+@pytest.mark.parametrize(("configured", "expected"), [(0, serve.CULL_IDLE_S), (900, 900)])
+def test_server_extension_culls_orphan_kernels_unless_configured(configured, expected):
+    import logging
+    import types
+
+    km = types.SimpleNamespace(cull_idle_timeout=configured, cull_interval=300)
+    app = types.SimpleNamespace(kernel_manager=km, log=logging.getLogger("test"))
+    serve._load_jupyter_server_extension(app)
+    assert km.cull_idle_timeout == expected
+    assert km.cull_interval == (serve.CULL_INTERVAL_S if configured == 0 else 300)
