@@ -172,7 +172,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--no-preheat",
         action="store_true",
-        help="no ready kernel kept in advance (saves about 250 MB; each page load then waits ~5 s)",
+        help="keep no ready kernel (saves about 320 MB; each page load then waits ~6 s more)",
     )
     p.set_defaults(func=_cmd_app)
     return parser

@@ -84,8 +84,8 @@ def voila_command(
     It runs this module (Voila with :func:`nodelay_kernel_websockets`). With
     ``preheat``, Voila keeps one kernel that has already run the notebook
     (Voila's preheated-kernel pool), so a page request gets a ready app instead
-    of waiting about 5 s for imports, data and charts; it costs one idle kernel
-    (about 250 MB) and is refilled 5 s after each page load.
+    of waiting about 6 s for imports, data and charts (benchmarks/README.md); it
+    costs one idle kernel (about 320 MB) and is refilled 5 s after each page load.
     """
     cmd = [
         sys.executable,
