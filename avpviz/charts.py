@@ -730,20 +730,25 @@ def rates_vs_threshold(
     width: int = WIDTH,
     height: int = HEIGHT,
     x_title: str = THRESHOLD_TITLE,
+    line_label: str = "Median",
 ) -> alt.LayerChart:
-    """Rates (median across folds) against the threshold, 10-90 % bands, threshold rule.
+    """Rates against the threshold as lines, with shaded bands and the threshold rule.
 
     Parameters
     ----------
     grid : array-like, shape (g,)
         Thresholds T [-].
     rates : dict
-        Rate name -> array (g,) (e.g. ``"fpr"``, ``"fnr"``; names of
+        Rate name -> array (g,) drawn as lines (e.g. ``"fpr"``, ``"fnr"``; names of
         ``avpviz.threshold.RATE_NAMES`` get readable labels, FP rate blue, FN rate vermillion).
     bands : dict, optional
-        Rate name -> (lower, upper) arrays (g,), drawn as shaded bands.
+        Rate name -> (lower, upper) arrays (g,), drawn as shaded bands (e.g. the 10-90 %
+        spread across folds).
     threshold : float
         Initial value of the ``threshold`` param [-].
+    line_label : str
+        What the lines are, for the tooltip (the median across folds of
+        :func:`bands_from_fold_bands`, or e.g. "All folds pooled").
 
     Returns
     -------
@@ -761,7 +766,7 @@ def rates_vs_threshold(
     for name, values in rates.items():
         label = RATE_LABELS.get(name, str(name))
         names.append(label)
-        frame = {"rate": label, "T": g, "median": _array(values, f"rates[{name!r}]", len(g))}
+        frame = {"rate": label, "T": g, "value": _array(values, f"rates[{name!r}]", len(g))}
         if name in bands:
             try:
                 lo, hi = bands[name]
@@ -794,12 +799,12 @@ def rates_vs_threshold(
     layers.append(
         base.mark_line(strokeWidth=2).encode(
             x=x,
-            y=alt.Y("median:Q", title=RATE_TITLE, scale=alt.Scale(domain=[0, 1])),
+            y=alt.Y("value:Q", title=RATE_TITLE, scale=alt.Scale(domain=[0, 1])),
             color=colour,
             tooltip=[
                 alt.Tooltip("rate:N"),
                 alt.Tooltip("T:Q", format=".3f"),
-                alt.Tooltip("median:Q", title="Median", format=".3f"),
+                alt.Tooltip("value:Q", title=line_label, format=".3f"),
                 alt.Tooltip("lo:Q", title="10 %", format=".3f"),
                 alt.Tooltip("hi:Q", title="90 %", format=".3f"),
             ],

@@ -87,6 +87,12 @@ def test_train_then_threshold_readout_matches_library(small_state):
         text = panel.fpfn.value
         assert f"FP = {r.fp:,}" in text and f"FN = {r.fn:,}" in text
         assert f"FP rate = {r.fpr:.4f}" in text
+        # the rates chart's lines are the readout's rates (pooled), not a fold median
+        rates_chart = panel._charts[1].spec
+        rows = [row for values in rates_chart["datasets"].values() for row in values]
+        at_half = {r["rate"]: r["value"] for r in rows if "value" in r and abs(r["T"] - 0.5) < 1e-9}
+        pooled = th.sweep(result.y[mask], scores[mask]).at(0.5)
+        assert at_half == pytest.approx({"FP rate": pooled.fpr, "FN rate": pooled.fnr})
 
 
 def test_train_without_both_classes_says_so(small_state):

@@ -152,6 +152,11 @@ class ThresholdPanel(Panel):
             self.fpfn,
             self.error,
             self.charts,
+            W.HTML(
+                "<small>FP and FN rate lines: all out-of-fold samples pooled, the numbers "
+                "above. Shaded: the 10-90 % range of the folds taken one at a time; a wide "
+                "band means the folds disagree, as they do under blocked CV.</small>"
+            ),
             W.HBox([self.cost, self.min_cost]),
             W.HBox([self.far, self.for_far, self.max_f1]),
             self.choice,
@@ -198,11 +203,18 @@ class ThresholdPanel(Panel):
         self.view = ThresholdView(self.state.results[label], key)
         T = self.slider.value
         v = self.view
+        # Lines: all out-of-fold samples pooled, as in the readout; bands: 10-90 % across
+        # folds. (The fold median can sit far from the pooled rate: under blocked CV a
+        # model may flag every sample of some folds and few of others.)
+        grid = v.bands["threshold"]
+        pooled = v.sweep.at_many(grid)
         bands = {name: (v.bands[name][0], v.bands[name][2]) for name in ("fpr", "fnr")}
-        medians = {name: v.bands[name][1] for name in ("fpr", "fnr")}
+        lines = {name: pooled[name] for name in ("fpr", "fnr")}
         built = [
             charts.score_histogram(v.hist, threshold=T, margin=self.margin.value, log_y=True),
-            charts.rates_vs_threshold(v.bands["threshold"], medians, bands, threshold=T),
+            charts.rates_vs_threshold(
+                grid, lines, bands, threshold=T, line_label="All folds pooled"
+            ),
             charts.roc_chart(v.roc, threshold=T),
             charts.pr_chart(v.pr, threshold=T),
         ]
