@@ -29,6 +29,30 @@ CULL_IDLE_S = 120
 CULL_INTERVAL_S = 30
 
 
+# Below this much memory [bytes] `avpviz app` keeps no preheated kernel: the page's kernel
+# after training all seven models (about 460 MB), the ready one (about 320 MB) and Voila
+# (about 100 MB) would not fit in a 1 GB Binder-sized machine with room to spare.
+PREHEAT_MIN_MEMORY = 2 * 1024**3
+
+
+def memory_limit() -> int | None:
+    """The memory this process may use [bytes]: the cgroup limit, else physical RAM.
+
+    None when neither can be read.
+    """
+    for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
+        try:
+            text = Path(path).read_text().strip()
+        except OSError:
+            continue
+        if text.isdigit() and int(text) < 2**60:  # "max" or a huge number: no limit
+            return int(text)
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
 def nodelay_kernel_websockets() -> bool:
     """Send kernel messages to the browser at once: ``TCP_NODELAY`` on kernel websockets.
 
@@ -119,9 +143,16 @@ def main(args) -> int:
     notebook = find_notebook()
     if not 0 < args.port < 65536:
         raise AVPDataError(f"port must be 1-65535, not {args.port}", "app")
-    cmd = voila_command(
-        notebook, args.port, open_browser=not args.no_browser, preheat=not args.no_preheat
-    )
+    preheat = not args.no_preheat
+    limit = memory_limit()
+    if preheat and limit is not None and limit < PREHEAT_MIN_MEMORY:
+        preheat = False
+        print(
+            f"{limit / 2**30:.1f} GiB of memory: no preheated kernel "
+            "(each page load runs the notebook, about 6 s)",
+            file=sys.stderr,
+        )
+    cmd = voila_command(notebook, args.port, open_browser=not args.no_browser, preheat=preheat)
     print(f"serving {notebook.name} on http://localhost:{args.port}", file=sys.stderr)
     proc = subprocess.Popen(cmd, cwd=notebook.parent)
 

@@ -66,3 +66,20 @@ def test_server_extension_culls_orphan_kernels_unless_configured(configured, exp
     serve._load_jupyter_server_extension(app)
     assert km.cull_idle_timeout == expected
     assert km.cull_interval == (serve.CULL_INTERVAL_S if configured == 0 else 300)
+
+
+@pytest.mark.parametrize(("limit", "preheated"), [(1 * 1024**3, False), (8 * 1024**3, True)])
+def test_app_keeps_no_ready_kernel_on_a_small_machine(monkeypatch, capsys, limit, preheated):
+    started = []
+
+    class Proc:
+        def wait(self, timeout=None):
+            return 0
+
+    monkeypatch.setattr(serve, "memory_limit", lambda: limit)
+    monkeypatch.setattr(serve.signal, "signal", lambda *_: None)  # keep pytest's handler
+    monkeypatch.setattr(serve.subprocess, "Popen", lambda cmd, cwd: started.append(cmd) or Proc())
+    assert cli.main(["app", "--no-browser", "--port", "9002"]) == 0
+    (cmd,) = started
+    assert ("--preheat_kernel=True" in cmd) is preheated
+    assert ("no preheated kernel" in capsys.readouterr().err) is not preheated
