@@ -125,29 +125,41 @@ def _decode(data: bytes, name: str, max_bytes: int) -> str:
     return text
 
 
-def _split_rows(text: str, name: str) -> tuple[list[str], list[list[str]], np.ndarray]:
-    """Header, data rows and their 1-based line numbers; checks field counts."""
+def _split_rows(text: str, name: str) -> tuple[list[str], list[str], np.ndarray, bool]:
+    """Header, data lines and their 1-based line numbers, whether fields are quoted.
+
+    Checks that every line has the header's number of fields; the lines are split
+    into fields only when needed (:func:`_fields`, the slow path), since counting
+    commas is several times faster than splitting on them.
+    """
     lines = text.splitlines()
     numbers = [i + 1 for i, line in enumerate(lines) if line.strip()]
     lines = [line for line in lines if line.strip()]
-    if '"' in text:  # quoted fields: let the csv module split them
+    quoted = '"' in text  # quoted fields: let the csv module split them
+    if quoted:
         rows = list(csv.reader(lines))
+        header_fields, counts = rows[0], [len(row) for row in rows[1:]]
     else:
-        rows = [line.split(",") for line in lines]
-    header = [h.strip() for h in rows[0]]
+        header_fields = lines[0].split(",")
+        counts = [line.count(",") + 1 for line in lines[1:]]
+    header = [h.strip() for h in header_fields]
     if len(header) < 2:
         raise AVPDataError(
             "has no comma-separated header (is it a CSV file? expected a header like 'Timestamp (s),...')",
             name,
         )
-    data = rows[1:]
-    if not data:
+    if not counts:
         raise AVPDataError("has a header but no data rows", name)
     n = len(header)
-    for row, number in zip(data, numbers[1:], strict=True):
-        if len(row) != n:
-            raise AVPDataError(f"line {number} has {len(row)} fields, the header has {n}", name)
-    return header, data, np.asarray(numbers[1:])
+    for count, number in zip(counts, numbers[1:], strict=True):
+        if count != n:
+            raise AVPDataError(f"line {number} has {count} fields, the header has {n}", name)
+    return header, lines[1:], np.asarray(numbers[1:]), quoted
+
+
+def _fields(lines: list[str], quoted: bool) -> list[list[str]]:
+    """The data lines split into fields."""
+    return list(csv.reader(lines)) if quoted else [line.split(",") for line in lines]
 
 
 def _map_header(header: list[str], name: str) -> dict[str, str]:
@@ -319,11 +331,11 @@ def read_log(
     data, name = _read_bytes(source, name, max_bytes)
     digest = hashlib.sha256(data).hexdigest()
     text = _decode(data, name, max_bytes)
-    header, rows, lines = _split_rows(text, name)
+    header, data_lines, lines, quoted = _split_rows(text, name)
     mapping = _map_header(header, name)
     columns = _fast_numbers(text, header, mapping, lines, name)
     if columns is None:  # something did not parse: find it, with its line, the slow way
-        table = np.array(rows, dtype=str)
+        table = np.array(_fields(data_lines, quoted), dtype=str)
         columns = {
             mapping[h]: _to_numbers(table[:, j], mapping[h], h, lines, name)
             for j, h in enumerate(header)

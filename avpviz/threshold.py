@@ -669,7 +669,10 @@ def fold_bands(
         # An all-NaN column (e.g. precision where no fold flags anything) stays NaN, quietly.
         warnings.simplefilter("ignore", RuntimeWarning)
         for m in _BAND_METRICS:
-            out[m] = np.nanquantile(per_fold[m], q, axis=0)
+            values = per_fold[m]
+            # same numbers; nanquantile goes column by column in Python (0.1 s at start-up)
+            quantile = np.nanquantile if np.isnan(values).any() else np.quantile
+            out[m] = quantile(values, q, axis=0)
     out["per_fold"] = per_fold
     return out
 
