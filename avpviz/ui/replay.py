@@ -11,7 +11,7 @@ import numpy as np
 from avpviz import charts
 from avpviz import threshold as th
 from avpviz.ui.common import STYLE, Panel, chart_widget, html_table
-from avpviz.ui.threshold import model_options
+from avpviz.ui.threshold import choose_model
 
 #: Pause [s] after the last threshold change before the replay chart follows it.
 DEBOUNCE_S = 0.3
@@ -87,13 +87,7 @@ class ReplayPanel(Panel):
         self._on_results()
 
     def _on_results(self) -> None:
-        options = model_options(self.state.results)
-        current = self.model.value
-        self.model.options = options
-        values = [v for _, v in options]
-        if values:
-            self.model.value = current if current in values else values[0]
-        else:
+        if not choose_model(self.model, self.state.results):
             self.run.options = []
             self.chart_box.children = []
             self.events.value = "Train a model first (panel 3)."

@@ -25,6 +25,21 @@ def model_options(results: dict) -> list[tuple[str, tuple[str, str]]]:
     return options
 
 
+def choose_model(dropdown, results: dict, default=None) -> bool:
+    """Refill a model dropdown from ``results``, keeping its choice while it is offered.
+
+    Otherwise picks ``default(values)`` (default: the first). Returns False when
+    there is nothing to choose.
+    """
+    options = model_options(results)
+    current = dropdown.value
+    dropdown.options = options
+    values = [v for _, v in options]
+    if values:
+        dropdown.value = current if current in values else (default or (lambda v: v[0]))(values)
+    return bool(values)
+
+
 def _fmt_t(t: float) -> str:
     return "below all scores" if t == -math.inf else f"{t:.3f}"
 
@@ -173,14 +188,7 @@ class ThresholdPanel(Panel):
     # ------------------------------------------------------------------ model
 
     def _on_results(self) -> None:
-        options = model_options(self.state.results)
-        current = self.select.value
-        self.select.options = options
-        values = [v for _, v in options]
-        if values:
-            best = self._best(values)
-            self.select.value = current if current in values else best
-        else:
+        if not choose_model(self.select, self.state.results, default=self._best):
             self.view = None
             self.fpfn.value = "Train a model first (panel 3)."
             self.charts.children = []
