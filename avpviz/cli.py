@@ -129,6 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="avpviz",
         description="Anomaly Behavior Analysis of AV perception attacks (AVP-Dataset).",
     )
+    from avpviz import __version__
+
+    parser.add_argument("--version", action="version", version=f"avpviz {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("audit", help="report what is in AVP log files")

@@ -48,3 +48,12 @@ def test_console_script_no_traceback(tmp_path):
     )
     assert proc.returncode == 2
     assert proc.stderr == "avpviz audit: x.csv: is a binary file, not a CSV text file\n"
+
+
+def test_version_is_the_installed_package_version(capsys):
+    from importlib.metadata import version
+
+    with pytest.raises(SystemExit) as info:
+        cli.main(["--version"])
+    assert info.value.code == 0
+    assert capsys.readouterr().out == f"avpviz {version('avpviz')}\n"
