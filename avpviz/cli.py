@@ -187,8 +187,27 @@ def _add_reproduce_args(p: argparse.ArgumentParser) -> None:
         default="lr,rf,xgb,knn,svc,mlp,nb,iforest,ocsvm,physres",
         help="comma-separated keys: the seven classifiers, then the normal-only detectors",
     )
-    p.add_argument("--features", default="paper", help="paper, physics or all")
-    p.add_argument("--cv", default="stratified,blocked", help="stratified, blocked or both")
+    p.add_argument("--features", default="paper", help="paper, physics or all (classifiers)")
+    p.add_argument(
+        "--detector-features",
+        default=None,
+        help="features of the normal-only detectors (default physics: they score distance "
+        "from normal behaviour, which the model residuals measure)",
+    )
+    p.add_argument(
+        "--cv",
+        default="stratified,runs,blocked",
+        help="comma list of stratified (the paper's), runs (whole runs held out), "
+        "blocked (time blocks per class); only these run",
+    )
+    rep = p.add_mutually_exclusive_group()
+    rep.add_argument(
+        "--report",
+        action="store_true",
+        help="also build the report (every scheme x paper/physics features, findings); "
+        "default: only when every scheme is asked for",
+    )
+    rep.add_argument("--no-report", action="store_true", help="never build the report")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path, default=None, metavar="OUT", help="write JSON")
     p.add_argument("--scores", type=Path, default=None, metavar="OUT.csv", help="write scores")

@@ -1,29 +1,43 @@
 """Cross-validation of the classifiers: out-of-fold scores, metrics, timings, cache.
 
-Two schemes (:data:`CV_SCHEMES`):
+Three schemes (:data:`CV_SCHEMES`, described for menus in :data:`CV_DESCRIPTIONS`):
 
 ``"stratified"``
     The paper's protocol (Experiment 2): stratified 5-fold cross-validation
     over all samples, shuffled with a seed. At 600 Hz neighbouring samples are
     near copies, so almost every test sample has a twin a millisecond away in
     the training folds: the scores measure memory more than detection.
+``"runs"``
+    Runs held out: every test fold is a set of whole runs (contiguous logging
+    segments, :func:`avpviz.dataset.segment_runs`), built on scikit-learn's
+    :class:`~sklearn.model_selection.StratifiedGroupKFold` with the runs as
+    groups and class x subset as the strata, so each test fold holds runs of
+    every attack subset when there are enough of them (:func:`fold_coverage`
+    says when there are not). A subset whose class has fewer runs than folds
+    (e.g. one continuous parked log) cannot be held out run by run: its runs
+    are cut into ``2 n_splits`` contiguous chunks that act as the groups
+    (:func:`run_groups`), and training drops the ``gap`` samples on either
+    side of a test chunk of the same run.
 ``"blocked"``
-    Contiguous blocks: the samples of each class, in time order, are cut into
-    ``n_splits`` equal contiguous blocks (so every fold holds a fifth of each
-    class: label-stratified) and the blocks are dealt to folds with a seed.
-    Training drops every sample within ``gap`` samples of a test sample of the
-    same run (``gap`` = the feature window, at least :data:`MIN_GAP`), so no training
-    sample's features overlap a test sample's, and the two sides of a gap never sit
-    in train and test.
+    Time blocks per class: the samples of each class, with the subsets joined
+    end to end in load order, are cut into ``n_splits`` equal contiguous
+    blocks, dealt to folds with a seed. A block can span or miss whole subsets,
+    so a fold may test the attacks of one subset only and train on the other:
+    the fold-to-fold spread then comes from which subset a fold tests, not from
+    how driving varies. Training drops every sample within ``gap`` samples of a
+    test sample of the same run (``gap`` = the feature window, at least
+    :data:`MIN_GAP`).
 
 :func:`cross_validate` returns a :class:`CVResult`: out-of-fold attack scores
 per model, the fold of each sample, per-fold and mean +/- std metrics
 (precision, recall, F1 and accuracy of the attack class at the model's
-threshold, ROC AUC, PR AUC), fit and predict seconds. Results are cached on
-disk per model, keyed by the data's fingerprint, the feature set, the model and
-its parameters, the scheme, the number of folds and the seed; a repeat is
-instant and adding a model reuses the others. Precomputed results for the
-bundled dataset ship in ``data/results/`` and are used as a read-only cache.
+threshold, ROC AUC, PR AUC), fit and predict seconds. It works on the rows in
+a canonical order (subsets sorted by name, time order within each), so folds,
+fits and scores do not depend on the order the files were loaded in; the
+result's arrays are in the order of the data as given. Results are stored per
+model through :mod:`avpviz.results` (the disk cache and the shipped results),
+keyed by the data's fingerprint, the feature set, the model and its
+parameters, the scheme, the number of folds and the seed.
 
 Scores are stored on a grid of 1/65535 (16 bits); metrics are computed on the
 stored scores, so a cached and a fresh result agree exactly.
@@ -32,7 +46,6 @@ stored scores, so a cached and a fresh result agree exactly.
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import os
 import time
@@ -46,10 +59,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from sklearn.metrics import average_precision_score, roc_auc_score
-from sklearn.model_selection import StratifiedKFold
+from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 from threadpoolctl import threadpool_limits
 
 from avpviz import models as _models
+from avpviz import results as _results
 from avpviz.dataset import Dataset, segment_runs
 from avpviz.errors import AVPDataError
 from avpviz.features import FEATURE_SETS, WINDOWS, build_features
@@ -60,8 +74,15 @@ __all__ = [
     "DETECTOR_THRESHOLD",
     "METRICS",
     "CVResult",
-    "default_cache_dir",
+    "CV_DESCRIPTIONS",
+    "canonical_order",
     "cross_validate",
+    "cv_key",
+    "default_cache_dir",
+    "fold_coverage",
+    "run_groups",
+    "scheme_gap",
+    "summarize",
     "fold_metrics",
     "make_splits",
     "shipped_dir",
@@ -70,7 +91,26 @@ __all__ = [
 ]
 
 #: Cross-validation schemes accepted by :func:`make_splits` and :func:`cross_validate`.
-CV_SCHEMES: tuple[str, ...] = ("stratified", "blocked")
+CV_SCHEMES: tuple[str, ...] = ("stratified", "runs", "blocked")
+
+#: One-line label and description of each scheme, for menus and reports.
+CV_DESCRIPTIONS: dict[str, tuple[str, str]] = {
+    "stratified": (
+        "stratified 5-fold (paper)",
+        "rows shuffled into folds with the class shares kept; a test row's neighbour 1-2 ms away "
+        "is almost always in training",
+    ),
+    "runs": (
+        "runs held out",
+        "whole runs per test fold, stratified by class and subset; a subset with fewer runs "
+        "than folds is cut into contiguous chunks with a gap",
+    ),
+    "blocked": (
+        "time blocks per class",
+        "each class cut into contiguous blocks across the subsets joined end to end; a fold "
+        "may test one attack subset only",
+    ),
+}
 
 #: Metrics per fold, in table order.
 METRICS: tuple[str, ...] = ("precision", "recall", "f1", "accuracy", "roc_auc", "pr_auc")
@@ -90,8 +130,8 @@ CLASSIFIER_THRESHOLD = 0.5
 #: false-alarm rate ``a`` of 1 % on normal data.
 DETECTOR_THRESHOLD = 0.99
 
-#: Bumped whenever features, models or metrics change what a cached entry holds.
-CACHE_VERSION = "2"
+#: Bumped whenever features, models, metrics or the row order change what an entry holds.
+CACHE_VERSION = "3"
 
 #: Smallest blocked-CV gap [samples], even for features without a window: 0.1 s at
 #: 600 Hz, longer than the held steering (8.4 ms) and distance (10 ms) values, so one
@@ -145,6 +185,98 @@ def _check_classes(y: np.ndarray, n_splits: int) -> np.ndarray:
     return classes
 
 
+def _codes(values: Any, n: int) -> np.ndarray:
+    values = np.asarray(values)
+    if values.shape != (n,):
+        raise AVPDataError(f"subset must have one entry per sample ({n}), got {values.shape}", "cv")
+    return np.unique(values.astype(str), return_inverse=True)[1].ravel().astype(np.int64)
+
+
+def run_groups(
+    y: Any, run: Any, subset: Any, n_splits: int = 5
+) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
+    """Groups of the "runs" scheme: whole runs, or contiguous chunks of too few runs.
+
+    A stratum (class x subset) with at least ``n_splits`` runs keeps each run
+    as one group. A stratum with fewer runs than folds cannot put a run in
+    every test fold, so its samples, in order, are cut into ``2 n_splits``
+    contiguous chunks of about equal length (never across a run boundary), and
+    each chunk is a group.
+
+    Parameters
+    ----------
+    y, run : array_like of int, shape (n,)
+        Labels and run ids (samples in time order within a run).
+    subset : array_like, shape (n,)
+        Subset of each sample (any hashable codes).
+    n_splits : int
+
+    Returns
+    -------
+    groups : numpy.ndarray of int, shape (n,)
+    chunked : list of (label, subset code, n_runs)
+        The strata that were cut into chunks, with how many runs they had.
+    """
+    y = np.asarray(y).astype(np.int64)
+    run = np.asarray(run).astype(np.int64)
+    sub = np.unique(np.asarray(subset).astype(str), return_inverse=True)[1].ravel()
+    # A group never spans two strata, even if a run mixes labels.
+    _, groups = np.unique(np.column_stack([run, y, sub]), axis=0, return_inverse=True)
+    groups = groups.ravel().astype(np.int64)
+    chunked = []
+    next_id = int(groups.max(initial=-1)) + 1
+    for c in np.unique(y):
+        for s_ in np.unique(sub[y == c]):
+            idx = np.flatnonzero((y == c) & (sub == s_))
+            n_runs = np.unique(run[idx]).size
+            if n_runs >= n_splits:
+                continue
+            m = 2 * n_splits
+            chunk = np.minimum((np.arange(idx.size) * m) // max(idx.size, 1), m - 1)
+            # a new chunk also starts at every run boundary inside the stratum
+            new = np.r_[True, (chunk[1:] != chunk[:-1]) | (run[idx][1:] != run[idx][:-1])]
+            groups[idx] = next_id + np.cumsum(new) - 1
+            next_id = int(groups[idx].max()) + 1
+            chunked.append((int(c), int(s_), int(n_runs)))
+    return groups, chunked
+
+
+def fold_coverage(y: Any, subset: Any, fold: Any) -> dict:
+    """Which attack subsets each test fold holds.
+
+    Parameters
+    ----------
+    y : array_like of int, shape (n,)
+    subset : array_like of str, shape (n,)
+    fold : array_like of int, shape (n,)
+        Test fold of each sample (-1: never tested).
+
+    Returns
+    -------
+    dict
+        ``attack_subsets`` (sorted names), ``per_fold`` (fold -> list of the
+        attack subsets it tests), ``complete`` (every fold tests every attack
+        subset) and ``text``, one sentence saying so.
+    """
+    y = np.asarray(y)
+    subset = np.asarray(subset).astype(str)
+    fold = np.asarray(fold)
+    names = sorted(set(subset[y == 1]))
+    per_fold = {}
+    for k in sorted(set(fold[fold >= 0].tolist())):
+        per_fold[int(k)] = sorted(set(subset[(fold == k) & (y == 1)]))
+    missing = {k: [s for s in names if s not in v] for k, v in per_fold.items()}
+    complete = all(not m for m in missing.values())
+    if len(names) < 2:
+        text = f"All attack rows come from one subset ({', '.join(names) or 'none'})."
+    elif complete:
+        text = f"Every test fold holds attack rows of each of {', '.join(names)}."
+    else:
+        parts = [f"fold {k} has none of {', '.join(m)}" for k, m in missing.items() if m]
+        text = "Not every test fold holds every attack subset: " + "; ".join(parts) + "."
+    return {"attack_subsets": names, "per_fold": per_fold, "complete": complete, "text": text}
+
+
 def make_splits(
     y: Any,
     run: Any,
@@ -153,6 +285,7 @@ def make_splits(
     seed: int = 0,
     gap: int = 0,
     blocks_per_fold: int = 1,
+    subset: Any = None,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Train/test index pairs of a cross-validation scheme.
 
@@ -162,17 +295,24 @@ def make_splits(
         Labels (0 normal, 1 attack).
     run : array_like of int, shape (n,)
         Contiguous segment id of each sample (samples in time order within a run).
-    scheme : {"stratified", "blocked"}
+    scheme : {"stratified", "runs", "blocked"}
         See the module docstring.
     n_splits : int
         Number of folds, at least 2.
     seed : int
-        Seed of the shuffle (stratified) or of the dealing of blocks (blocked).
+        Seed of the shuffle (stratified), of the dealing of blocks (blocked), or
+        of the order of equally spread groups (runs: ``StratifiedGroupKFold``
+        places groups greedily, largest class spread first, so the seed only
+        breaks ties and often changes nothing).
     gap : int
-        Blocked only: training leaves out samples within ``gap`` samples of a test
-        sample of the same run [samples].
+        Blocked and runs: training leaves out samples within ``gap`` samples of a
+        test sample of the same run [samples] (under "runs" only chunks of a cut
+        run have such neighbours).
     blocks_per_fold : int
         Blocked only: contiguous blocks per class in each fold.
+    subset : array_like of str, shape (n,), optional
+        Runs only: subset of each sample, the second stratum beside the class
+        (default: one subset).
 
     Returns
     -------
@@ -182,7 +322,8 @@ def make_splits(
     Raises
     ------
     AVPDataError
-        Unknown scheme, bad sizes, or a class with fewer samples than blocks.
+        Unknown scheme, bad sizes, a class with fewer samples than blocks, or
+        fewer groups than folds.
     """
     if scheme not in CV_SCHEMES:
         raise AVPDataError(
@@ -206,6 +347,25 @@ def make_splits(
     if scheme == "stratified":
         skf = StratifiedKFold(n_splits=n_splits, shuffle=True, random_state=seed)
         return [(tr, te) for tr, te in skf.split(np.zeros((n, 1)), y)]
+    if scheme == "runs":
+        sub = np.zeros(n, dtype=np.int64) if subset is None else _codes(subset, n)
+        groups, _ = run_groups(y, run, sub, n_splits)
+        strata = _codes(np.char.add(y.astype(str), np.char.add("|", sub.astype(str))), n)
+        n_groups = np.unique(groups).size
+        if n_groups < n_splits:
+            raise AVPDataError(f"only {n_groups} runs or chunks for {n_splits} folds", "cv")
+        sgkf = StratifiedGroupKFold(n_splits=n_splits, shuffle=True, random_state=seed)
+        out = []
+        with warnings.catch_warnings():
+            # "The least populated class has only k members": said by fold_coverage instead.
+            warnings.simplefilter("ignore", UserWarning)
+            folds = list(sgkf.split(np.zeros((n, 1)), strata, groups))
+        for _, te in folds:
+            test = np.zeros(n, dtype=bool)
+            test[te] = True
+            train = ~_near(test, run, gap)
+            out.append((np.flatnonzero(train), np.sort(te)))
+        return out
 
     rng = np.random.default_rng(seed)
     fold = np.full(n, -1)
@@ -263,7 +423,7 @@ def fold_metrics(
     }
 
 
-def _summary(per_fold: list[dict]) -> dict:
+def summarize(per_fold: list[dict]) -> dict:
     out = {}
     for m in METRICS:
         v = np.array([f[m] for f in per_fold], dtype=float)
@@ -444,83 +604,24 @@ class CVResult:
             ) from None
 
 
-def _clean(obj):
-    """NaN/inf -> None, numpy scalars -> Python, recursively."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
+# --------------------------------------------------------------------------- store
+
+# The store lives in avpviz.results; these names stay for callers of evaluate.
+default_cache_dir = _results.default_cache_dir
+shipped_dir = _results.shipped_dir
+_clean = _results.clean
+_unclean = _results.unclean
+_hash = _results.hash_key
+_fold_hash = _results.fold_hash
+_save_entry = _results.save_entry
+_load_entry = _results.load_entry
 
 
-def _unclean(obj):
-    """None -> NaN inside metric dicts (inverse of :func:`_clean` for numbers)."""
-    if isinstance(obj, dict):
-        return {k: _unclean(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_unclean(v) for v in obj]
-    return math.nan if obj is None else obj
-
-
-# --------------------------------------------------------------------------- cache
-
-
-def default_cache_dir() -> Path:
-    """Default result cache: ``$AVPVIZ_CACHE/results`` or the user cache's ``results``."""
-    from avpviz import fetch
-
-    return Path(fetch.default_cache_dir()) / "results"
-
-
-def shipped_dir() -> Path:
-    """Folder of the precomputed results for the bundled dataset (``data/results``)."""
-    from avpviz.dataset import data_dir
-
-    return data_dir() / "results"
-
-
-def _hash(obj: Any) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
-def _entry_name(common: str, key: str, params: str) -> str:
-    return f"{common}-{key}-{hashlib.sha256(params.encode()).hexdigest()[:10]}.npz"
-
-
-def _fold_hash(fold: np.ndarray) -> str:
-    return hashlib.sha256(np.asarray(fold, dtype=np.int8).tobytes()).hexdigest()[:16]
-
-
-def _save_entry(path: Path, scores: np.ndarray, fold: np.ndarray, info: dict) -> None:
-    # The folds are stored as a hash (checked on reading): the array would double
-    # the size of an entry and is rebuilt from the labels and the seed anyway.
-    info = {**info, "fold_hash": _fold_hash(fold)}
-    q = np.where(np.isfinite(scores), np.round(np.clip(scores, 0, 1) * _Q), _Q + 1)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".tmp{os.getpid()}.npz")
-    np.savez_compressed(
-        tmp,
-        scores=q.astype(np.uint32 if q.max(initial=0) > _Q else np.uint16),
-        info=np.frombuffer(json.dumps(_clean(info)).encode(), dtype=np.uint8),
-    )
-    os.replace(tmp, path)  # atomic: a reader never sees half a file
-
-
-def _load_entry(path: Path) -> tuple[np.ndarray, str, dict] | None:
-    """Scores, fold hash and info of a stored entry (None when missing or damaged)."""
-    try:
-        with np.load(path) as z:
-            q = z["scores"].astype(float)
-            info = json.loads(z["info"].tobytes().decode())
-        fold_hash = str(info.pop("fold_hash"))
-    except (OSError, ValueError, KeyError, json.JSONDecodeError):
-        return None  # a damaged entry is recomputed
-    scores = np.where(q > _Q, np.nan, q / _Q)
-    return scores, fold_hash, _unclean(info)
+def shipped_results(
+    directory: str | os.PathLike | None = None, fingerprint: str | None = None
+) -> dict[str, CVResult]:
+    """Precomputed results (see :func:`avpviz.results.shipped_results`)."""
+    return _results.shipped_results(directory, fingerprint=fingerprint)
 
 
 # --------------------------------------------------------------------------- run
@@ -543,6 +644,23 @@ def _frame_of(data: Dataset | pd.DataFrame) -> tuple[pd.DataFrame, str]:
     )
 
 
+def canonical_order(frame: pd.DataFrame) -> np.ndarray:
+    """Row order that does not depend on the order subsets were loaded in.
+
+    Subsets sorted by name, rows of a subset in their own (time) order. Run ids
+    are renumbered in that order by :func:`cross_validate`.
+
+    Returns
+    -------
+    numpy.ndarray of int
+        ``frame.iloc[order]`` is the canonical frame.
+    """
+    if "subset" not in frame:
+        return np.arange(len(frame))
+    sub = frame["subset"].astype(str).to_numpy()
+    return np.lexsort((np.arange(sub.size), sub))
+
+
 def _check_models(models: Iterable[str]) -> list[str]:
     if isinstance(models, str):
         models = [m for m in models.split(",") if m.strip()]
@@ -554,6 +672,109 @@ def _check_models(models: Iterable[str]) -> list[str]:
     if len(set(keys)) != len(keys):
         raise AVPDataError(f"a model is listed twice: {','.join(keys)}", "models")
     return keys
+
+
+def scheme_gap(cv: str, window: int) -> int:
+    """Samples left out of training beside a test sample of the same run [samples].
+
+    Stratified: 0 (the paper's protocol). Runs and blocked: the feature window,
+    at least :data:`MIN_GAP`. Under "runs" it only matters inside a run cut into
+    chunks (:func:`run_groups`); whole held-out runs have no neighbour in training.
+    """
+    return max(int(window), MIN_GAP) if cv in ("runs", "blocked") else 0
+
+
+def cv_key(
+    fingerprint: str,
+    feature_set: str,
+    include_armed: bool,
+    windows: tuple[int, int],
+    cv: str,
+    gap: int,
+    seed: int,
+    n_splits: int,
+) -> str:
+    """Key of a cross-validation set-up: every input that changes a model's scores."""
+    return _hash(
+        {
+            "v": CACHE_VERSION,
+            "data": fingerprint,
+            "features": feature_set,
+            "armed": bool(include_armed),
+            "windows": list(windows) if feature_set != "paper" else None,
+            "cv": cv,
+            "gap": gap,
+            "seed": seed,
+            "n_splits": n_splits,
+        }
+    )
+
+
+def _run_model(
+    key: str,
+    X: np.ndarray,
+    y: np.ndarray,
+    splits: list[tuple[np.ndarray, np.ndarray]],
+    names: list[str],
+    seed: int,
+    exact: bool,
+    threshold: float,
+    jobs: int,
+    progress: Callable[[str, int, int], Any] | None,
+) -> tuple[np.ndarray, list[dict]]:
+    """Fit ``key`` on every training fold; out-of-fold scores and per-fold metrics."""
+    spec = _models.MODELS[key]
+    n_splits = len(splits)
+    scores = np.full(y.size, np.nan)
+
+    def run_fold(k: int) -> tuple[np.ndarray, dict]:
+        tr, te = splits[k]
+        model = _models.make_model(key, seed=seed, exact=exact)
+        t0 = time.perf_counter()
+        if spec.normal_only:
+            model.fit(X[tr[y[tr] == 0]], feature_names=names)
+        else:
+            model.fit(X[tr], y[tr])
+        t1 = time.perf_counter()
+        s = _models.attack_scores(model, X[te])
+        t2 = time.perf_counter()
+        s = np.round(np.clip(s, 0.0, 1.0) * _Q) / _Q
+        m = fold_metrics(y[te], s, threshold)
+        m.update(
+            fit_seconds=t1 - t0, predict_seconds=t2 - t1, n_train=int(tr.size), n_test=int(te.size)
+        )
+        return s, m
+
+    # Models that use their own threads (forest, neighbours) run fold by fold; the
+    # single-threaded ones fit their folds side by side in threads (numpy, libsvm,
+    # liblinear and the SGD solvers release the GIL). Results do not depend on it.
+    workers = 1 if key in _models.MULTITHREADED else jobs
+    done: list[tuple[np.ndarray, dict] | None] = [None] * n_splits
+    # One BLAS thread: on a shared or 1-CPU machine idle BLAS threads spin-wait
+    # (measured here: an MLP fit 30x slower with two BLAS threads under load).
+    # Convergence warnings of capped iterations are expected and labelled in the note.
+    with warnings.catch_warnings(), threadpool_limits(limits=1, user_api="blas"):
+        warnings.simplefilter("ignore")
+        if workers == 1:
+            for k in range(n_splits):
+                if progress is not None:
+                    progress(key, k, n_splits)
+                done[k] = run_fold(k)
+        else:
+            if progress is not None:
+                progress(key, 0, n_splits)
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                futures = {pool.submit(run_fold, k): k for k in range(n_splits)}
+                for i, fut in enumerate(as_completed(futures), start=1):
+                    done[futures[fut]] = fut.result()
+                    if progress is not None and i < n_splits:
+                        progress(key, i, n_splits)
+    folds_info: list[dict] = []
+    for k, (_, te) in enumerate(splits):
+        s_k, m_k = done[k]
+        scores[te] = s_k
+        folds_info.append(m_k)
+    return scores, folds_info
 
 
 def cross_validate(
@@ -574,6 +795,11 @@ def cross_validate(
 ) -> CVResult:
     """Cross-validate models on a dataset and collect out-of-fold scores and metrics.
 
+    Three steps per model: the key of the set-up (:func:`cv_key`), load the
+    entry from the cache or the shipped results, or run the folds
+    (:func:`avpviz.results.find_entry`), then store a fresh entry
+    (:func:`avpviz.results.save_entry`).
+
     Parameters
     ----------
     data : Dataset or pandas.DataFrame
@@ -583,7 +809,7 @@ def cross_validate(
         Registry keys (:data:`avpviz.models.MODELS`). Normal-only detectors
         train on the normal samples of each training fold.
     feature_set : {"paper", "physics", "all"}
-    cv : {"stratified", "blocked"}
+    cv : {"stratified", "runs", "blocked"}
     seed : int
         Seed of the folds and of every model.
     n_splits : int
@@ -595,13 +821,13 @@ def cross_validate(
     cache : bool
         Read and write the on-disk cache.
     cache_dir : path, optional
-        Default :func:`default_cache_dir`.
+        Default :func:`avpviz.results.default_cache_dir`.
     exact : bool
         The libraries' exact estimators instead of the fast variants.
     windows : (int, int)
         Feature windows (see :func:`avpviz.features.build_features`).
     use_shipped : bool
-        Also read entries from :func:`shipped_dir` (read-only).
+        Also read entries from :func:`avpviz.results.shipped_dir` (read-only).
     n_jobs : int, optional
         Folds fitted side by side (threads) for single-threaded models; default
         the number of CPUs, at most 2. With ``n_jobs > 1``, ``progress`` reports
@@ -610,6 +836,9 @@ def cross_validate(
     Returns
     -------
     CVResult
+        Arrays in the row order of ``data``; the work itself ran in
+        :func:`canonical_order`, so the same files loaded in another order give
+        the same scores row for row.
     """
     if cv not in CV_SCHEMES:
         raise AVPDataError(f"cv scheme must be one of {', '.join(CV_SCHEMES)}, not {cv!r}", "cv")
@@ -621,124 +850,71 @@ def cross_validate(
     seed, n_splits = int(seed), int(n_splits)
     jobs = min(2, os.cpu_count() or 1) if n_jobs is None else max(1, int(n_jobs))
     frame, fingerprint = _frame_of(data)
-    y = frame["label"].to_numpy().astype(np.int8)
-    run = frame["run"].to_numpy().astype(np.int64)
+    # Features are built per run on the frame as given (they never cross runs), then
+    # everything is done in the canonical order and mapped back at the end.
     feats = build_features(frame, feature_set, include_armed=include_armed, windows=windows)
-    gap = max(feats.window, MIN_GAP) if cv == "blocked" else 0
-    splits = make_splits(y, run, cv, n_splits=n_splits, seed=seed, gap=gap)
+    order = canonical_order(frame)
+    back = np.empty_like(order)
+    back[order] = np.arange(order.size)
+    y = frame["label"].to_numpy().astype(np.int8)[order]
+    raw_run = frame["run"].to_numpy().astype(np.int64)[order]
+    run = pd.factorize(raw_run)[0].astype(np.int64)  # renumbered in canonical order
+    subset = (
+        frame["subset"].astype(str).to_numpy(dtype=object)
+        if "subset" in frame
+        else np.full(len(frame), "data", dtype=object)
+    )
+    X = feats.X[order]
+    gap = scheme_gap(cv, feats.window)
+    splits = make_splits(
+        y, run, cv, n_splits=n_splits, seed=seed, gap=gap, subset=subset[order].astype(str)
+    )
     fold = np.full(y.size, -1, dtype=np.int64)
     for k, (_, te) in enumerate(splits):
         fold[te] = k
 
-    common = _hash(
-        {
-            "v": CACHE_VERSION,
-            "data": fingerprint,
-            "features": feature_set,
-            "armed": bool(include_armed),
-            "windows": list(windows) if feature_set != "paper" else None,
-            "cv": cv,
-            "gap": gap,
-            "seed": seed,
-            "n_splits": n_splits,
-        }
-    )
+    common = cv_key(fingerprint, feature_set, include_armed, windows, cv, gap, seed, n_splits)
     where = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     readers = [where] + ([shipped_dir()] if use_shipped else [])
 
-    X = feats.X
     result_scores, per_fold, fit_s, pred_s, notes, thr, cached = {}, {}, {}, {}, {}, {}, {}
     entries: dict[str, str] = {}
     for key in keys:
         spec = _models.MODELS[key]
         proto = _models.make_model(key, seed=seed, exact=exact)
-        name = _entry_name(common, key, _models.model_params(proto))
+        name = _results.entry_name(common, key, _models.model_params(proto))
         entries[key] = name
         thr[key] = DETECTOR_THRESHOLD if spec.normal_only else CLASSIFIER_THRESHOLD
         notes[key] = "" if (exact or spec.exact) and not spec.normal_only else spec.note
         if exact and spec.normal_only:
             notes[key] = "trained on normal samples only"
-        hit = None
-        if cache:
-            for d in readers:
-                hit = _load_entry(d / name)
-                if hit is not None and hit[1] == _fold_hash(fold) and hit[0].size == y.size:
-                    break
-                hit = None
+        # Entries hold scores in the caller's row order (what the app and the
+        # shipped results index), so the fold hash is of that order too.
+        hit = _results.find_entry(name, fold[back], readers) if cache else None
         if hit is not None:
-            scores, _, info = hit
+            scores_in, info = hit
             per_fold[key] = info["per_fold"]
             fit_s[key] = float(info["fit_seconds"])
             pred_s[key] = float(info["predict_seconds"])
-            result_scores[key] = scores
+            result_scores[key] = scores_in
             cached[key] = True
             if progress is not None:
                 progress(key, n_splits, n_splits)
             continue
-
-        scores = np.full(y.size, np.nan)
-
-        def run_fold(k: int, key=key, spec=spec) -> tuple[np.ndarray, dict]:
-            tr, te = splits[k]
-            model = _models.make_model(key, seed=seed, exact=exact)
-            t0 = time.perf_counter()
-            if spec.normal_only:
-                model.fit(X[tr[y[tr] == 0]], feature_names=feats.names)
-            else:
-                model.fit(X[tr], y[tr])
-            t1 = time.perf_counter()
-            s = _models.attack_scores(model, X[te])
-            t2 = time.perf_counter()
-            s = np.round(np.clip(s, 0.0, 1.0) * _Q) / _Q
-            m = fold_metrics(y[te], s, thr[key])
-            m.update(
-                fit_seconds=t1 - t0,
-                predict_seconds=t2 - t1,
-                n_train=int(tr.size),
-                n_test=int(te.size),
-            )
-            return s, m
-
-        # Models that use their own threads (forest, neighbours) run fold by fold; the
-        # single-threaded ones fit their folds side by side in threads (numpy, libsvm,
-        # liblinear and the SGD solvers release the GIL). Results do not depend on it.
-        workers = 1 if key in _models.MULTITHREADED else jobs
-        done: list[tuple[np.ndarray, dict] | None] = [None] * n_splits
-        # One BLAS thread: on a shared or 1-CPU machine idle BLAS threads spin-wait
-        # (measured here: an MLP fit 30x slower with two BLAS threads under load).
-        # Convergence warnings of capped iterations are expected and labelled in the note.
-        with warnings.catch_warnings(), threadpool_limits(limits=1, user_api="blas"):
-            warnings.simplefilter("ignore")
-            if workers == 1:
-                for k in range(n_splits):
-                    if progress is not None:
-                        progress(key, k, n_splits)
-                    done[k] = run_fold(k)
-            else:
-                if progress is not None:
-                    progress(key, 0, n_splits)
-                with ThreadPoolExecutor(max_workers=workers) as pool:
-                    futures = {pool.submit(run_fold, k): k for k in range(n_splits)}
-                    for i, fut in enumerate(as_completed(futures), start=1):
-                        done[futures[fut]] = fut.result()
-                        if progress is not None and i < n_splits:
-                            progress(key, i, n_splits)
-        folds_info: list[dict] = []
-        for k, (_, te) in enumerate(splits):
-            s_k, m_k = done[k]
-            scores[te] = s_k
-            folds_info.append(m_k)
+        scores, folds_info = _run_model(
+            key, X, y, splits, list(feats.names), seed, exact, thr[key], jobs, progress
+        )
         per_fold[key] = folds_info
         fit_s[key] = float(sum(f["fit_seconds"] for f in folds_info))
         pred_s[key] = float(sum(f["predict_seconds"] for f in folds_info))
-        result_scores[key] = scores
+        result_scores[key] = scores[back]
         cached[key] = False
         if cache:
             try:
-                _save_entry(
+                _results.save_entry(
                     where / name,
-                    scores,
-                    fold,
+                    result_scores[key],
+                    fold[back],
                     {
                         "per_fold": folds_info,
                         "fit_seconds": fit_s[key],
@@ -752,26 +928,21 @@ def cross_validate(
         if progress is not None:
             progress(key, n_splits, n_splits)
 
-    subset = (
-        frame["subset"].astype(str).to_numpy(dtype=object)
-        if "subset" in frame
-        else np.full(y.size, "data", dtype=object)
-    )
     laser = frame["laser"].to_numpy() if "laser" in frame and frame["laser"].notna().all() else None
     return CVResult(
         scheme=cv,
         feature_set=feature_set,
         seed=seed,
         models=keys,
-        y=y,
-        run=run,
+        y=y[back],
+        run=frame["run"].to_numpy().astype(np.int64),
         subset=subset,
         t=frame["t"].to_numpy(float),
         laser=None if laser is None else laser.astype(np.int8),
-        fold=fold,
+        fold=fold[back],
         scores=result_scores,
         per_fold=per_fold,
-        summary={k: _summary(per_fold[k]) for k in keys},
+        summary={k: summarize(per_fold[k]) for k in keys},
         fit_seconds=fit_s,
         predict_seconds=pred_s,
         notes=notes,
@@ -869,75 +1040,3 @@ def table_iii(result: CVResult, metrics: Iterable[str] = METRICS, std: bool = Tr
         lines.append("Approximations (fast defaults; exact variants selectable):")
         lines += foot
     return "\n".join(lines)
-
-
-# --------------------------------------------------------------------------- shipped
-
-
-def shipped_results(directory: str | os.PathLike | None = None) -> dict[str, CVResult]:
-    """Precomputed results for the bundled dataset, ready for the app.
-
-    Reads ``manifest.json`` and the entries it lists in ``data/results/``
-    (written by ``python -m avpviz.reproduce --ship``). Keys are
-    ``"<feature_set>/<scheme>"`` (e.g. ``"paper/stratified"``). Empty when
-    nothing ships.
-    """
-    d = Path(directory) if directory is not None else shipped_dir()
-    manifest = d / "manifest.json"
-    if not manifest.is_file():
-        return {}
-    try:
-        man = json.loads(manifest.read_text())
-        meta_file = d / man["meta"]
-        with np.load(meta_file, allow_pickle=False) as z:
-            meta = {k: z[k] for k in z.files}
-    except (OSError, ValueError, KeyError, json.JSONDecodeError):
-        return {}
-    names = np.asarray([str(s) for s in man["subset_names"]], dtype=object)
-    base = {
-        "y": meta["y"].astype(np.int8),
-        "run": meta["run"].astype(np.int64),
-        "subset": names[meta["subset"].astype(int)],
-        "t": meta["t"].astype(float),
-        "laser": meta["laser"].astype(np.int8) if "laser" in meta else None,
-    }
-    out: dict[str, CVResult] = {}
-    for entry in man["results"]:
-        scores, per_fold, fit_s, pred_s = {}, {}, {}, {}
-        fold = meta.get(f"fold_{entry['feature_set']}_{entry['scheme']}")
-        ok = fold is not None
-        fold = None if fold is None else fold.astype(np.int64)
-        for key, file in entry["files"].items():
-            hit = _load_entry(d / file) if ok else None
-            if hit is None or hit[1] != _fold_hash(fold):
-                ok = False
-                break
-            scores[key], _, info = hit
-            per_fold[key] = info["per_fold"]
-            fit_s[key] = float(info["fit_seconds"])
-            pred_s[key] = float(info["predict_seconds"])
-        if not ok or fold is None:
-            continue
-        keys = list(entry["files"])
-        out[f"{entry['feature_set']}/{entry['scheme']}"] = CVResult(
-            scheme=entry["scheme"],
-            feature_set=entry["feature_set"],
-            seed=int(entry["seed"]),
-            models=keys,
-            fold=fold,
-            scores=scores,
-            per_fold=per_fold,
-            summary={k: _summary(per_fold[k]) for k in keys},
-            fit_seconds=fit_s,
-            predict_seconds=pred_s,
-            notes={k: entry["notes"].get(k, "") for k in keys},
-            thresholds={k: float(v) for k, v in entry["thresholds"].items()},
-            n_splits=int(entry["n_splits"]),
-            include_armed=bool(entry["include_armed"]),
-            gap=int(entry["gap"]),
-            fingerprint=man["fingerprint"],
-            cached={k: True for k in keys},
-            feature_names=list(entry.get("feature_names", [])),
-            **base,
-        )
-    return out

@@ -1,26 +1,27 @@
 """``avpviz reproduce``: the paper's Experiment 2 (and 3), and what its protocol hides.
 
-:func:`reproduce` cross-validates the chosen models with the chosen feature set
-under each chosen CV scheme (:func:`avpviz.evaluate.cross_validate`), then adds
+:func:`reproduce` cross-validates the chosen classifiers with the chosen
+feature set under each chosen CV scheme, and only those
+(:func:`avpviz.evaluate.cross_validate`); the normal-only detectors are trained
+on :data:`DETECTOR_FEATURES` unless asked otherwise. It adds
 
-- the paper's Table IV (detection margins) for the best model of each scheme
-  (:func:`avpviz.threshold.margin_table`);
-- event-level metrics where the data carry laser ground truth
-  (:func:`avpviz.threshold.event_metrics`);
-- a short report, one sentence per finding, comparing stratified with blocked
-  CV and the paper's features with the physics features
-  (:func:`protocol_report`); this needs the 2 x 2 grid of results, computed
-  (or read from the cache / the shipped results) as needed.
+- the paper's Table IV (detection margins) for the best model of each scheme,
+  all folds pooled (:func:`avpviz.threshold.margin_table`);
+- event-level metrics where the data carry laser ground truth;
+- with ``report=True`` (or by default when every scheme is asked for) the
+  report (:func:`protocol_report`): every scheme with the paper's and the
+  physics features, and the findings of :mod:`avpviz.findings`, each naming its
+  source. That grid is computed, or read from the cache and the shipped
+  results, only then.
 
 :func:`main` is the CLI entry (``avpviz.cli`` parses the arguments).
-``python -m avpviz.reproduce --ship`` recomputes the shipped results for the
-bundled dataset into ``data/results/`` (with ``REPORT.md``).
+``make results`` (``python -m avpviz.reproduce --ship``) recomputes the shipped
+results for the bundled dataset into ``data/results/`` with ``REPORT.md``.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import sys
 import time
 from collections.abc import Callable, Iterable
@@ -31,10 +32,12 @@ import numpy as np
 import pandas as pd
 
 from avpviz import evaluate, models, threshold
+from avpviz import findings as _findings
+from avpviz import results as _results
 from avpviz.dataset import Dataset, bundled_dataset, read_subset
 from avpviz.errors import AVPDataError
 from avpviz.evaluate import CV_SCHEMES, CVResult
-from avpviz.features import FEATURE_SETS, build_features
+from avpviz.features import FEATURE_SETS
 
 __all__ = [
     "format_margin_table",
@@ -45,9 +48,6 @@ __all__ = [
     "reproduce",
     "ship",
 ]
-
-#: Feature sets and schemes of the report's grid.
-REPORT_FEATURES: tuple[str, ...] = ("paper", "physics")
 
 #: k-of-n filter shown beside the raw alarms in the event metrics (0.1 s at 600 Hz).
 EVENT_FILTER: tuple[int, int] = (30, 60)
@@ -108,206 +108,32 @@ def _split_list(
 
 # --------------------------------------------------------------------------- report
 
+#: Feature sets of the report's grid (every scheme of :data:`CV_SCHEMES` for each).
+REPORT_FEATURES: tuple[str, ...] = ("paper", "physics")
 
-def _best(result: CVResult, supervised_only: bool = True) -> str:
-    keys = [k for k in result.models if not (supervised_only and models.MODELS[k].normal_only)]
-    keys = keys or list(result.models)
-    f1 = [result.summary[k]["f1"]["mean"] for k in keys]
-    f1 = [-1.0 if not np.isfinite(v) else v for v in f1]
-    return keys[int(np.argmax(f1))]
+#: Features the normal-only detectors are trained on unless asked otherwise: they
+#: score how far a sample is from normal behaviour, which the model residuals and
+#: depth-consistency features measure and the raw paper columns do not (on those
+#: a parked normal car and a blinded camera look alike).
+DETECTOR_FEATURES = "physics"
 
-
-def _mean_f1(result: CVResult) -> float:
-    v = [result.summary[k]["f1"]["mean"] for k in result.models if not models.MODELS[k].normal_only]
-    v = [x for x in v if np.isfinite(x)]
-    return float(np.mean(v)) if v else math.nan
-
-
-def _mean_std(result: CVResult) -> float:
-    v = [result.summary[k]["f1"]["std"] for k in result.models if not models.MODELS[k].normal_only]
-    v = [x for x in v if np.isfinite(x)]
-    return float(np.mean(v)) if v else math.nan
-
-
-def _neighbour_in_train(result: CVResult) -> tuple[float, float]:
-    """Share of test samples whose previous or next sample (same run) was in training, and its dt [ms]."""
-    fold, run, t = result.fold, result.run, result.t
-    same = run[1:] == run[:-1]
-    diff = same & (fold[1:] != fold[:-1]) & (fold[1:] >= 0) & (fold[:-1] >= 0)
-    has = np.zeros(fold.size, dtype=bool)
-    has[1:] |= diff
-    has[:-1] |= diff
-    if result.scheme == "blocked" and result.gap > 0:
-        # Neighbours within the gap are left out of training: none is in the training set.
-        has[:] = False
-    dt = np.diff(t)[same]
-    return float(has[fold >= 0].mean()), float(np.median(dt) * 1e3) if dt.size else math.nan
-
-
-def _flag_rate(result: CVResult, key: str, mask: np.ndarray) -> float:
-    s = result.scores[key][mask]
-    s = s[np.isfinite(s)]
-    return float(np.mean(s > result.thresholds.get(key, 0.5))) if s.size else math.nan
+_best = _findings._best
+_neighbour_in_train = _findings.neighbour_in_train
 
 
 def protocol_findings(
-    grid: dict[tuple[str, str], CVResult], frame: pd.DataFrame | None = None
-) -> list[str]:
-    """One sentence per finding from a grid of results ``(feature_set, scheme) -> CVResult``.
-
-    Uses whichever cells are present; ``frame`` (the dataset's frame) adds the
-    ``ArmDisarm`` finding.
-    """
-    out: list[str] = []
-    strat = next((r for (f, s), r in grid.items() if s == "stratified"), None)
-    if strat is not None:
-        share, dt_ms = _neighbour_in_train(strat)
-        blocked = [r for (f, s), r in grid.items() if s == "blocked"]
-        tail = ""
-        if blocked:
-            blk = max(blocked, key=lambda r: r.gap)
-            b_share, _ = _neighbour_in_train(blk)
-            tail = (
-                f"; under blocked CV, with {blk.gap} samples left out at each block edge, none does"
-                if blk.gap > 0
-                else f"; under blocked CV only {b_share:.2%} do (at the block edges)"
-            )
-        out.append(
-            f"Under stratified CV {share:.0%} of test samples have a neighbour {dt_ms:.1f} ms "
-            f"away in the training folds, a near copy at 600 Hz{tail}."
-        )
-    for fs in FEATURE_SETS:
-        a, b = grid.get((fs, "stratified")), grid.get((fs, "blocked"))
-        if a is None or b is None:
-            continue
-        ba, bb = _best(a), _best(b)
-        out.append(
-            f"With the {fs} features the mean F1 of the classifiers falls from {_mean_f1(a):.3f} "
-            f"(stratified) to {_mean_f1(b):.3f} (blocked); the best, "
-            f"{ba.upper()}, from {a.summary[ba]['f1']['mean']:.3f} to {b.summary[ba]['f1']['mean']:.3f}"
-            + (
-                f" (best under blocked CV: {bb.upper()}, {b.summary[bb]['f1']['mean']:.3f})."
-                if bb != ba
-                else "."
-            )
-        )
-        out.append(
-            f"With the {fs} features the fold-to-fold spread of F1 (mean std over classifiers) "
-            f"grows from {_mean_std(a):.3f} (stratified) to {_mean_std(b):.3f} (blocked): "
-            "contiguous stretches of driving differ, and shuffled folds average that away."
-        )
-    # The trivial detector that flags every sample: F1 = 2 p / (1 + p) at prevalence p.
-    blocked = [(fs, r) for (fs, s), r in sorted(grid.items()) if s == "blocked"]
-    if blocked:
-        p_att = float(np.mean(blocked[0][1].y == 1))
-        base = 2 * p_att / (1 + p_att)
-        parts = []
-        for fs, r in blocked:
-            sup = [k for k in r.models if not models.MODELS[k].normal_only]
-            below = sum(r.summary[k]["f1"]["mean"] <= base for k in sup)
-            parts.append(f"{below} of {len(sup)} with the {fs} features")
-        out.append(
-            f"Flagging every sample as an attack scores F1 = {base:.3f} on these data; under "
-            f"blocked CV the classifiers that do no better are " + " and ".join(parts) + "."
-        )
-    for scheme in CV_SCHEMES:
-        p, q = grid.get(("paper", scheme)), grid.get(("physics", scheme))
-        if p is None or q is None:
-            continue
-        mp, mq = _mean_f1(p), _mean_f1(q)
-        verb = "raise" if mq > mp else "lower"
-        out.append(
-            f"Under {scheme} CV the physics features {verb} the mean F1 from {mp:.3f} (paper "
-            f"columns) to {mq:.3f}, best {_best(q).upper()} {q.summary[_best(q)]['f1']['mean']:.3f} "
-            f"against {_best(p).upper()} {p.summary[_best(p)]['f1']['mean']:.3f}."
-        )
-    # Laser ground truth: per-row labels follow the file, not the laser.
-    for (fs, scheme), r in sorted(grid.items()):
-        if r.laser is None or scheme != "blocked":
-            continue
-        attack = r.y == 1
-        off = attack & (r.laser == 0)
-        if not off.any():
-            continue
-        k = _best(r)
-        on_rate = _flag_rate(r, k, attack & (r.laser == 1))
-        off_rate = _flag_rate(r, k, off)
-        normal_rate = _flag_rate(r, k, r.y == 0)
-        out.append(
-            f"{off.sum() / attack.sum():.0%} of the rows labelled attack were logged with the laser "
-            "off (labels are per file), rows a detector of the blinding itself should not flag; "
-            f"with the {fs} features under blocked CV, {k.upper()} flags {on_rate:.0%} of "
-            f"laser-on rows, {off_rate:.0%} of laser-off attack rows and {normal_rate:.0%} of "
-            "normal rows."
-        )
-        break
-    # Which attack subset carries the score.
-    b = grid.get(("paper", "blocked"))
-    if b is not None:
-        k = _best(b)
-        parts = []
-        for name in pd.unique(b.subset[b.y == 1]):
-            parts.append(f"{_flag_rate(b, k, (b.subset == name) & (b.y == 1)):.0%} on {name}")
-        out.append(
-            f"Under blocked CV with the paper features, {k.upper()}'s recall is "
-            + " and ".join(parts)
-            + "."
-        )
-    if frame is not None and "label" in frame:
-        try:
-            X = build_features(frame, "paper").X
-        except AVPDataError:
-            X = None
-        if X is not None:
-            _, group = np.unique(X, axis=0, return_inverse=True)
-            group = group.ravel()
-            y = frame["label"].to_numpy().astype(int)
-            lo = np.full(group.max() + 1, 1)
-            hi = np.zeros(group.max() + 1, dtype=int)
-            np.minimum.at(lo, group, y)
-            np.maximum.at(hi, group, y)
-            clash = float(np.mean(lo[group] != hi[group]))
-            if clash > 0:
-                out.append(
-                    f"{clash:.0%} of the rows have an exact copy in the paper's columns that carries "
-                    "the other label (a parked car reads the same with or without the laser), so "
-                    "no per-sample classifier can be right on all of them."
-                )
-    if frame is not None and "armed" in frame:
-        armed = frame["armed"].to_numpy()
-        y = frame["label"].to_numpy()
-        a0 = float(np.mean(armed[y == 1] == 0)) if (y == 1).any() else math.nan
-        n0 = float(np.mean(armed[y == 0] == 0)) if (y == 0).any() else math.nan
-        flagged = armed == 0
-        prec = float(np.mean(y[flagged] == 1)) if flagged.any() else math.nan
-        out.append(
-            f"ArmDisarm is 0 on {a0:.0%} of attack rows and {n0:.0%} of normal rows: the rule "
-            f"'disarmed means attack' alone has precision {prec:.2f} and recall {a0:.2f}, "
-            "so the paper's columns partly identify the parked-car subset, not the attack "
-            "(switch the flag off with include_armed=False)."
-        )
-    det = [
-        (k, r)
-        for (fs, s), r in sorted(grid.items())
-        if s == "blocked"
-        for k in r.models
-        if models.MODELS[k].normal_only
-    ]
-    if det:
-        k, r = max(det, key=lambda kr: np.nan_to_num(kr[1].summary[kr[0]]["roc_auc"]["mean"]))
-        out.append(
-            f"The best normal-only detector, which never sees an attack in training, is "
-            f"{k.upper()} on the {r.feature_set} features with ROC AUC "
-            f"{r.summary[k]['roc_auc']['mean']:.3f} under blocked CV."
-        )
-    return out
+    grid: dict[tuple[str, str], CVResult], data: Dataset | pd.DataFrame | None = None
+) -> list[_findings.Finding]:
+    """Every finding the grid supports (see :mod:`avpviz.findings`)."""
+    return _findings.protocol_findings(grid, data)
 
 
-def _grid_table(grid: dict[tuple[str, str], CVResult]) -> str:
+def _grid_table(grid: dict[tuple[str, str], CVResult], metric: str = "f1") -> str:
     keys: list[str] = []
     for r in grid.values():
         keys += [k for k in r.models if k not in keys]
-    cells = sorted(grid)
+    order = {s: i for i, s in enumerate(CV_SCHEMES)}
+    cells = sorted(grid, key=lambda c: (c[0], order.get(c[1], 9)))
     head = "| features / CV | " + " | ".join(k.upper() for k in keys) + " |"
     lines = [head, "|---|" + "---:|" * len(keys)]
     for fs, scheme in cells:
@@ -315,12 +141,50 @@ def _grid_table(grid: dict[tuple[str, str], CVResult]) -> str:
         vals = []
         for k in keys:
             if k in r.summary:
-                m = r.summary[k]["f1"]
+                m = r.summary[k][metric]
                 vals.append(f"{m['mean']:.3f} ± {m['std']:.3f}")
             else:
                 vals.append("-")
         lines.append(f"| {fs} / {scheme} | " + " | ".join(vals) + " |")
     return "\n".join(lines)
+
+
+def _scheme_lines(grid: dict[tuple[str, str], CVResult]) -> list[str]:
+    """What each scheme does, with the numbers of these data."""
+    out = []
+    for scheme in CV_SCHEMES:
+        cells = [r for (fs, s), r in sorted(grid.items()) if s == scheme]
+        if not cells:
+            continue
+        r = cells[0]
+        label, desc = evaluate.CV_DESCRIPTIONS[scheme]
+        share, dt = _neighbour_in_train(r)
+        sizes = [int(np.sum(r.fold == k)) for k in range(r.n_splits)]
+        cov = evaluate.fold_coverage(r.y, r.subset, r.fold)
+        gaps = ", ".join(f"{c.gap} ({c.feature_set})" for c in cells)
+        extra = ""
+        if scheme == "runs":
+            _, chunked = evaluate.run_groups(
+                r.y, pd.factorize(r.run)[0], np.asarray(r.subset).astype(str), r.n_splits
+            )
+            names = sorted(set(np.asarray(r.subset).astype(str)))
+            if chunked:
+                extra = (
+                    " Cut into contiguous chunks (fewer runs than folds): "
+                    + ", ".join(
+                        f"{names[s]} ({'attack' if c else 'normal'}, {n} run{'s' if n != 1 else ''})"
+                        for c, s, n in chunked
+                    )
+                    + "."
+                )
+            else:
+                extra = " Every stratum has at least as many runs as folds: no run is cut."
+        out.append(
+            f"- **{scheme}** ({label}): {desc}. Test folds of {min(sizes):,}-{max(sizes):,} "
+            f"rows; {share:.0%} of test rows have a neighbour ({dt:.1f} ms) in training; "
+            f"gap {gaps} samples. {cov['text']}{extra}"
+        )
+    return out
 
 
 def protocol_report(
@@ -332,8 +196,9 @@ def protocol_report(
     have: dict[tuple[str, str], CVResult] | None = None,
     source: str = "",
     cache_dir: str | Path | None = None,
+    schemes: Iterable[str] = CV_SCHEMES,
 ) -> dict:
-    """The stratified-vs-blocked, paper-vs-physics report.
+    """The report: every scheme with the paper's and the physics features, and the findings.
 
     Parameters
     ----------
@@ -343,21 +208,25 @@ def protocol_report(
     cache : bool
     progress : callable, optional
         As for :func:`avpviz.evaluate.cross_validate`, called with the model key
-        prefixed by the grid cell (``"paper/blocked:rf"``).
+        prefixed by the grid cell (``"paper/runs:rf"``).
     have : dict, optional
         Cells already computed, ``(feature_set, scheme) -> CVResult``.
     source : str
         Dataset description for the markdown heading.
+    cache_dir : path, optional
+    schemes : iterable of str
+        Schemes of the grid.
 
     Returns
     -------
     dict
-        ``findings`` (list of str), ``markdown``, ``f1`` (``"fs/scheme" -> model -> mean``).
+        ``findings`` (list of :class:`avpviz.findings.Finding`), ``markdown``,
+        ``f1`` (``"fs/scheme" -> model -> mean``), ``grid``.
     """
     keys = list(models_)
     grid: dict[tuple[str, str], CVResult] = {}
     for fs in REPORT_FEATURES:
-        for scheme in CV_SCHEMES:
+        for scheme in schemes:
             r = (have or {}).get((fs, scheme))
             if r is None or not set(keys) <= set(r.models):
                 cell = f"{fs}/{scheme}"
@@ -371,8 +240,7 @@ def protocol_report(
                     progress=prog, cache_dir=cache_dir,
                 )  # fmt: skip
             grid[(fs, scheme)] = r
-    frame = data.frame() if isinstance(data, Dataset) else data
-    findings = protocol_findings(grid, frame)
+    findings = protocol_findings(grid, data)
     any_r = next(iter(grid.values()))
     approx = sorted(
         {f"{k.upper()}: {r.notes[k]}" for r in grid.values() for k in r.models if r.notes.get(k)}
@@ -382,20 +250,36 @@ def protocol_report(
         "",
         f"Data: {source or 'dataset'} ({any_r.n:,} samples, {int(np.sum(any_r.y == 1)):,} attack), "
         f"fingerprint `{any_r.fingerprint}`; {any_r.n_splits} folds, seed {seed}. "
-        "Generated by `avpviz reproduce`.",
+        "Generated by `make results` (`avpviz reproduce`); every number below is computed "
+        "from these data.",
+        "",
+        "## The cross-validation schemes",
+        "",
+        *_scheme_lines(grid),
         "",
         "## Findings",
         "",
-        *[f"- {s}" for s in findings],
+        "Each finding names its source: the data as loaded (real or simulated subsets), or an "
+        "assumption of the simulator.",
+        "",
+        *[f"- {f.text} *[{f.source_text}]*" for f in findings],
         "",
         "## F1 of the attack class (mean ± std over folds)",
         "",
-        _grid_table(grid),
+        _grid_table(grid, "f1"),
         "",
-        "Stratified: the paper's shuffled, stratified folds. Blocked: contiguous blocks of each "
-        f"class with a gap between training and test as long as the feature window, at least "
-        f"{evaluate.MIN_GAP} samples ({grid[('paper', 'blocked')].gap} for the paper features, "
-        f"{grid[('physics', 'blocked')].gap} for the physics features).",
+        "## ROC AUC and PR AUC (mean ± std over folds)",
+        "",
+        "The normal-only detectors beside the classifiers; they are meant for the physics "
+        "features (see the runs rows).",
+        "",
+        _grid_table(grid, "roc_auc"),
+        "",
+        _grid_table(grid, "pr_auc"),
+        "",
+        "## The paper beside avpviz",
+        "",
+        *[f"- **{c['claim']}** {c['check']}" for c in _findings.paper_checks()],
     ]
     if approx:
         md += ["", "Approximations (fast defaults):", "", *[f"- {a}" for a in approx]]
@@ -473,18 +357,42 @@ def reproduce(
     seed: int = 0,
     cache: bool = True,
     progress: Callable[[str, int, int], Any] | None = None,
-    report: bool = True,
+    report: bool | None = None,
     source: str = "",
     cache_dir: str | Path | None = None,
+    detector_features: str | None = DETECTOR_FEATURES,
 ) -> dict:
     """Run the protocol and collect everything ``avpviz reproduce`` prints and writes.
+
+    Parameters
+    ----------
+    data : Dataset
+    models_ : iterable of str
+    feature_set : {"paper", "physics", "all"}
+        Features of the classifiers.
+    cv : iterable of str
+        The schemes to run, and only those.
+    seed : int
+    cache : bool
+    progress : callable, optional
+    report : bool, optional
+        Also build the report (:func:`protocol_report`), which needs every
+        scheme with the paper's and the physics features. None: only when every
+        scheme of :data:`CV_SCHEMES` is asked for.
+    source : str
+    cache_dir : path, optional
+    detector_features : str, optional
+        Features of the normal-only detectors (default :data:`DETECTOR_FEATURES`);
+        None: the classifiers' ``feature_set``.
 
     Returns
     -------
     dict
-        ``results`` (scheme -> CVResult), ``tables`` (scheme -> Table III text),
-        ``table_iv`` (scheme -> {"model", "rows", "text"}), ``events`` (scheme ->
-        dict or None), ``report`` (see :func:`protocol_report`, or None).
+        ``results`` (scheme -> CVResult of the classifiers, and of the detectors
+        when they share the features), ``detectors`` (scheme -> CVResult of the
+        detectors on ``detector_features``, when those differ), ``tables`` (scheme
+        -> Table III text), ``table_iv`` (scheme -> {"model", "rows", "text"}),
+        ``events`` (scheme -> dict or None), ``report`` (or None).
     """
     keys = _split_list(models_, models.MODELS, "model", "--models")
     schemes = _split_list(cv, CV_SCHEMES, "cv scheme", "--cv")
@@ -493,26 +401,54 @@ def reproduce(
             f"unknown feature set '{feature_set}'; choose from {', '.join(FEATURE_SETS)}",
             "--features",
         )
-    results, tables, table_iv, events = {}, {}, {}, {}
-    for scheme in schemes:
+    det_fs = feature_set if detector_features is None else detector_features
+    if det_fs not in FEATURE_SETS:
+        raise AVPDataError(
+            f"unknown feature set '{det_fs}'; choose from {', '.join(FEATURE_SETS)}", "--features"
+        )
+    split = det_fs != feature_set
+    main_keys = [k for k in keys if not (split and models.MODELS[k].normal_only)]
+    det_keys = [k for k in keys if split and models.MODELS[k].normal_only]
+    if report is None:
+        report = set(schemes) == set(CV_SCHEMES)
+
+    def run(fs: str, scheme: str, ks: list[str]) -> CVResult:
         prog = (
             None
             if progress is None
-            else (lambda m, k, n, c=f"{feature_set}/{scheme}": progress(f"{c}:{m}", k, n))
+            else (lambda m, k, n, c=f"{fs}/{scheme}": progress(f"{c}:{m}", k, n))
         )
-        r = evaluate.cross_validate(
-            data, keys, feature_set=feature_set, cv=scheme, seed=seed, cache=cache, progress=prog,
+        return evaluate.cross_validate(
+            data, ks, feature_set=fs, cv=scheme, seed=seed, cache=cache, progress=prog,
             cache_dir=cache_dir,
         )  # fmt: skip
-        results[scheme] = r
-        tables[scheme] = evaluate.table_iii(r)
+
+    results, detectors, tables, table_iv, events = {}, {}, {}, {}, {}
+    for scheme in schemes:
+        parts = []
+        if main_keys:
+            r = run(feature_set, scheme, main_keys)
+            results[scheme] = r
+            parts.append(evaluate.table_iii(r))
+        if det_keys:
+            d = run(det_fs, scheme, det_keys)
+            detectors[scheme] = d
+            parts.append(
+                evaluate.table_iii(d)
+                + f"\nNormal-only detectors on the {det_fs} features (they score distance from "
+                "normal behaviour, which the model residuals measure; pass "
+                f"--detector-features {feature_set} to train them on the {feature_set} features)."
+            )
+        tables[scheme] = "\n\n".join(parts)
+        r = results.get(scheme) or detectors[scheme]
         best = _best(r)
         rows = threshold.margin_table(r.y, r.scores[best], folds=r.fold)
         table_iv[scheme] = {
             "model": best,
             "rows": rows,
             "text": format_margin_table(
-                rows, f"Table IV: detection margins for {best.upper()} ({scheme} CV)"
+                rows,
+                f"Table IV: detection margins for {best.upper()} ({scheme} CV), all folds pooled",
             ),
         }
         events[scheme] = {"model": best, "metrics": _events(r, best)}
@@ -520,17 +456,12 @@ def reproduce(
     if report:
         have = {(feature_set, s): r for s, r in results.items()}
         rep = protocol_report(
-            data,
-            keys,
-            seed=seed,
-            cache=cache,
-            progress=progress,
-            have=have,
-            source=source,
+            data, keys, seed=seed, cache=cache, progress=progress, have=have, source=source,
             cache_dir=cache_dir,
-        )
+        )  # fmt: skip
     return {
         "results": results,
+        "detectors": detectors,
         "tables": tables,
         "table_iv": table_iv,
         "events": events,
@@ -543,6 +474,7 @@ def to_json(out: dict, data: Dataset | None = None) -> dict:
     rep = out.get("report")
     doc = {
         "results": {s: r.to_json() for s, r in out["results"].items()},
+        "detectors": {s: r.to_json() for s, r in out.get("detectors", {}).items()},
         "tables": out["tables"],
         "table_iv": {
             s: {"model": v["model"], "rows": v["rows"]} for s, v in out["table_iv"].items()
@@ -550,7 +482,11 @@ def to_json(out: dict, data: Dataset | None = None) -> dict:
         "events": out["events"],
         "report": None
         if rep is None
-        else {"findings": rep["findings"], "markdown": rep["markdown"], "f1": rep["f1"]},
+        else {
+            "findings": [f.to_json() for f in rep["findings"]],
+            "markdown": rep["markdown"],
+            "f1": rep["f1"],
+        },
     }
     if data is not None:
         doc["dataset"] = {
@@ -562,13 +498,14 @@ def to_json(out: dict, data: Dataset | None = None) -> dict:
 
 
 def scores_frame(out: dict) -> pd.DataFrame:
-    """Out-of-fold scores of every scheme run, long format with a ``cv`` column."""
+    """Out-of-fold scores of every scheme run, long format with ``cv`` and ``features`` columns."""
     parts = []
-    for scheme, r in out["results"].items():
-        f = r.scores_frame()
-        f.insert(0, "cv", scheme)
-        f.insert(1, "features", r.feature_set)
-        parts.append(f)
+    for group in ("results", "detectors"):
+        for scheme, r in out.get(group, {}).items():
+            f = r.scores_frame()
+            f.insert(0, "cv", scheme)
+            f.insert(1, "features", r.feature_set)
+            parts.append(f)
     return pd.concat(parts, ignore_index=True)
 
 
@@ -593,6 +530,9 @@ def main(args) -> int:
             f"unknown feature set '{args.features}'; choose from {', '.join(FEATURE_SETS)}",
             "--features",
         )
+    report = True if getattr(args, "report", False) else None
+    if getattr(args, "no_report", False):
+        report = False
     data_dir = getattr(args, "data", None)
     data = load_data(data_dir)
     source = f"real AVP-Dataset files in {data_dir}" if data_dir else "bundled simulated dataset"
@@ -605,10 +545,12 @@ def main(args) -> int:
         seed=args.seed,
         cache=not args.no_cache,
         progress=_stderr_progress(),
+        report=report,
         source=source,
+        detector_features=getattr(args, "detector_features", None) or DETECTOR_FEATURES,
     )
     blocks = []
-    for scheme in out["results"]:
+    for scheme in schemes:
         blocks.append(out["tables"][scheme])
         blocks.append(out["table_iv"][scheme]["text"])
         ev = out["events"][scheme]
@@ -616,7 +558,10 @@ def main(args) -> int:
             blocks.append(_format_events(ev["metrics"], ev["model"]))
     if out["report"] is not None:
         blocks.append(
-            "What the protocol hides:\n" + "\n".join(f"- {s}" for s in out["report"]["findings"])
+            "What the protocol hides (each finding with its source):\n"
+            + "\n".join(
+                f"- {f.text} [{f.source}: {f.source_text}]" for f in out["report"]["findings"]
+            )
         )
     print("\n\n".join(blocks))
     if args.json is not None:
@@ -645,77 +590,22 @@ def ship(
     seed: int = 0,
     data_directory: str | Path | None = None,
 ) -> Path:
-    """Compute and write the shipped results for the bundled dataset.
+    """Compute and write the shipped results for the bundled dataset (``make results``).
 
-    Writes, into ``directory`` (default ``data/results``): one entry per
-    (feature set, scheme, model) for the report's grid, ``meta-<fingerprint>.npz``
-    (labels, runs, subsets, times, laser), ``manifest.json`` and ``REPORT.md``.
+    Runs the report's grid (every scheme with the paper's and the physics
+    features) and writes it with :func:`avpviz.results.write_shipped` into
+    ``directory`` (default ``data/results``), with ``REPORT.md``.
     """
     ds = bundled_dataset(data_directory)
-    d = Path(directory) if directory is not None else evaluate.shipped_dir()
-    d.mkdir(parents=True, exist_ok=True)
-    keys = list(models_)
     rep = protocol_report(
         ds,
-        keys,
+        list(models_),
         seed=seed,
         cache=True,
         progress=_stderr_progress(),
         source="bundled simulated dataset",
     )
-    grid = rep["grid"]
-    any_r = next(iter(grid.values()))
-    names = sorted(set(any_r.subset))
-    meta = f"meta-{any_r.fingerprint}.npz"
-    arrays = {
-        "y": any_r.y.astype(np.int8),
-        "run": any_r.run.astype(np.int32),
-        "subset": np.array([names.index(s) for s in any_r.subset], dtype=np.int8),
-        "t": any_r.t,
-    }
-    if any_r.laser is not None:
-        arrays["laser"] = any_r.laser.astype(np.int8)
-    for (fs, scheme), r in grid.items():
-        arrays[f"fold_{fs}_{scheme}"] = r.fold.astype(np.int8)
-    np.savez_compressed(d / meta, **arrays)
-    entries = []
-    for (fs, scheme), r in grid.items():
-        for k in r.models:
-            evaluate._save_entry(
-                d / r.entries[k],
-                r.scores[k],
-                r.fold,
-                {
-                    "per_fold": r.per_fold[k],
-                    "fit_seconds": r.fit_seconds[k],
-                    "predict_seconds": r.predict_seconds[k],
-                    "model": k,
-                },
-            )
-        entries.append(
-            {
-                "feature_set": fs,
-                "scheme": scheme,
-                "seed": r.seed,
-                "n_splits": r.n_splits,
-                "include_armed": r.include_armed,
-                "gap": r.gap,
-                "files": {k: r.entries[k] for k in r.models},
-                "notes": r.notes,
-                "thresholds": r.thresholds,
-                "feature_names": r.feature_names,
-            }
-        )
-    manifest = {
-        "fingerprint": any_r.fingerprint,
-        "meta": meta,
-        "subset_names": names,
-        "cache_version": evaluate.CACHE_VERSION,
-        "results": entries,
-    }
-    (d / "manifest.json").write_text(json.dumps(evaluate._clean(manifest), indent=1))
-    (d / "REPORT.md").write_text(rep["markdown"])
-    return d
+    return _results.write_shipped(rep["grid"], directory, rep["markdown"])
 
 
 if __name__ == "__main__":  # pragma: no cover

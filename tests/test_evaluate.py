@@ -40,7 +40,7 @@ def _labels_runs(seed=0):
 # --------------------------------------------------------------------------- splits
 
 
-@pytest.mark.parametrize("scheme", evaluate.CV_SCHEMES)
+@pytest.mark.parametrize("scheme", ["stratified", "blocked"])
 def test_test_sets_partition_and_are_stratified(scheme):
     y, run = _labels_runs()
     splits = make_splits(y, run, scheme, n_splits=5, seed=3, gap=10)
@@ -62,6 +62,10 @@ def test_splits_deterministic(scheme):
     for (tr1, te1), (tr2, te2) in zip(a, b, strict=True):
         np.testing.assert_array_equal(tr1, tr2)
         np.testing.assert_array_equal(te1, te2)
+    if scheme == "runs":
+        # StratifiedGroupKFold assigns groups greedily, largest spread first; the
+        # seed only orders groups of equal class spread, so here it changes nothing.
+        return
     c = make_splits(y, run, scheme, seed=12, gap=5)
     assert any(not np.array_equal(x[1], z[1]) for x, z in zip(a, c, strict=True))
 
@@ -84,6 +88,64 @@ def test_blocked_gap_separates_train_and_test(gap, blocks):
         for i in left_out:
             lo, hi = max(0, i - gap), min(y.size, i + gap + 1)
             assert test_mask[idx[lo:hi][run[lo:hi] == run[i]]].any()
+
+
+def _runs_two_subsets():
+    # normal: 10 runs; attack subset "a": 6 runs; attack subset "b": one long run
+    lengths = [120, 90, 200, 150, 80, 130, 110, 95, 140, 100] + [70, 90, 60, 110, 80, 75] + [1000]
+    run = np.repeat(np.arange(len(lengths)), lengths)
+    y = np.repeat([0] * 10 + [1] * 7, lengths)
+    subset = np.repeat(["n"] * 10 + ["a"] * 6 + ["b"], lengths)
+    return y, run, subset
+
+
+def test_runs_scheme_holds_out_whole_runs_and_chunks_a_single_run():
+    y, run, subset = _runs_two_subsets()
+    groups, chunked = evaluate.run_groups(y, run, subset, n_splits=5)
+    # only the one-run stratum is cut, into 2 x 5 contiguous chunks of 100
+    assert chunked == [(1, 1, 1)]  # label 1, subset code of "b" (sorted: a, b, n), 1 run
+    b = subset == "b"
+    assert np.unique(groups[b]).size == 10
+    assert np.all(np.diff(groups[b]) >= 0)
+    np.testing.assert_array_equal(np.bincount(groups[b] - groups[b].min()), np.full(10, 100))
+    splits = make_splits(y, run, "runs", n_splits=5, seed=0, gap=7, subset=subset)
+    fold = np.full(y.size, -1)
+    for k, (tr, te) in enumerate(splits):
+        fold[te] = k
+        # whole runs of "n" and "a": a run is either all in test or absent from it
+        for r in np.unique(run[~b]):
+            in_test = np.isin(np.flatnonzero(run == r), te)
+            assert in_test.all() or not in_test.any()
+        # the gap: no training sample within 7 samples of a test chunk of the same run
+        test_mask = np.zeros(y.size, bool)
+        test_mask[te] = True
+        for i in tr[b[tr]]:
+            assert not test_mask[max(0, i - 7) : i + 8][b[max(0, i - 7) : i + 8]].any()
+    np.testing.assert_array_equal(
+        np.sort(np.concatenate([te for _, te in splits])), np.arange(y.size)
+    )
+    cov = evaluate.fold_coverage(y, subset, fold)
+    assert cov["complete"], cov
+    assert cov["text"] == "Every test fold holds attack rows of each of a, b."
+
+
+def test_fold_coverage_says_which_fold_misses_a_subset():
+    y = np.array([1, 1, 1, 1, 0, 0])
+    subset = np.array(["a", "b", "a", "a", "n", "n"])
+    fold = np.array([0, 0, 1, 1, 0, 1])
+    cov = evaluate.fold_coverage(y, subset, fold)
+    assert not cov["complete"]
+    assert cov["per_fold"] == {0: ["a", "b"], 1: ["a"]}
+    assert cov["text"] == "Not every test fold holds every attack subset: fold 1 has none of b."
+
+
+def test_runs_scheme_needs_enough_groups():
+    y = np.repeat([0, 1], 50)
+    run = np.repeat([0, 1], 50)
+    # each class has one run: cut into 2 x 5 chunks, so 20 groups for 5 folds
+    assert len(make_splits(y, run, "runs", n_splits=5, subset=np.repeat(["n", "a"], 50))) == 5
+    with pytest.raises(AVPDataError, match="subset must have one entry per sample"):
+        make_splits(y, run, "runs", subset=np.array(["n"]))
 
 
 def test_blocked_blocks_are_contiguous_per_class():
@@ -287,12 +349,11 @@ def test_shipped_results_round_trip(small_dir, tmp_path, monkeypatch):
     assert out == data / "results"
     assert (out / "REPORT.md").read_text().startswith("# What the paper's protocol hides")
     shipped = evaluate.shipped_results()
-    assert set(shipped) == {
-        "paper/stratified",
-        "paper/blocked",
-        "physics/stratified",
-        "physics/blocked",
-    }
+    assert set(shipped) == {f"{fs}/{s}" for fs in ("paper", "physics") for s in evaluate.CV_SCHEMES}
+    # checked against the data in use: another fingerprint gets nothing
+    same = evaluate.shipped_results(fingerprint=bundled_dataset().fingerprint())
+    assert set(same) == set(shipped)
+    assert evaluate.shipped_results(fingerprint="0" * 16) == {}
     ds = bundled_dataset()
     fresh = cross_validate(ds, FAST, "physics", "blocked", cache=False)
     got = shipped["physics/blocked"]

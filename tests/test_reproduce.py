@@ -10,6 +10,7 @@ import pytest
 
 from avpviz import cli, reproduce, simulate
 from avpviz.dataset import bundled_dataset
+from avpviz.evaluate import CV_SCHEMES
 
 ROWS = {"normal": 2400, "attack1": 1200, "attack2": 1200}
 
@@ -44,13 +45,19 @@ def test_reproduce_simulated_writes_tables_json_scores(env, capsys):
     )
     out = capsys.readouterr().out
     assert code == 0
-    assert "Table III: stratified 5-fold" in out and "Table III: blocked 5-fold" in out
-    assert out.count("Table IV: detection margins") == 2
-    assert "What the protocol hides:" in out
+    for scheme in ("stratified", "runs", "blocked"):
+        assert f"Table III: {scheme} 5-fold CV, 'paper'" in out
+        assert f"Table III: {scheme} 5-fold CV, 'physics'" in out  # the detector
+    assert out.count("Table IV: detection margins") == 3
+    assert "What the protocol hides (each finding with its source):" in out
     doc = json.loads(js.read_text())
-    assert set(doc["results"]) == {"stratified", "blocked"}
+    assert set(doc["results"]) == {"stratified", "runs", "blocked"}
+    for d in doc["detectors"].values():
+        assert d["feature_set"] == "physics" and set(d["summary"]) == {"physres"}
+    for f in doc["report"]["findings"]:
+        assert f["text"] and f["source"] in {"data", "simulator"} and f["source_text"]
     for r in doc["results"].values():
-        assert set(r["summary"]) == {"lr", "nb", "physres"}
+        assert set(r["summary"]) == {"lr", "nb"}
         for m in ("precision", "recall", "f1", "accuracy", "roc_auc", "pr_auc"):
             assert m in r["summary"]["lr"]
         assert len(r["per_fold"]["lr"]) == 5
@@ -61,12 +68,13 @@ def test_reproduce_simulated_writes_tables_json_scores(env, capsys):
         "0.4 - 0.5", "0.3 - 0.5", "0.4 - 0.6", "0.3 - 0.6",
     }  # fmt: skip
     scores = pd.read_csv(sc)
-    assert len(scores) == 2 * sum(ROWS.values())
+    assert len(scores) == 6 * sum(ROWS.values())  # 3 schemes x (classifiers, detectors)
     assert {"cv", "label", "subset", "run", "fold", "score_lr", "score_nb", "score_physres"} <= set(
         scores.columns
     )
     assert scores["fold"].between(0, 4).all()
-    assert scores["score_lr"].between(0, 1).all()
+    assert scores.loc[scores["features"] == "paper", "score_lr"].between(0, 1).all()
+    assert scores.loc[scores["features"] == "physics", "score_physres"].between(0, 1).all()
 
 
 def test_repeat_is_cached_and_identical(env, capsys):
@@ -87,7 +95,7 @@ def test_repeat_is_cached_and_identical(env, capsys):
     assert a["results"]["blocked"]["cached"] == {"lr": False}
     assert b["results"]["blocked"]["cached"] == {"lr": True}
     assert a["results"]["blocked"]["summary"] == b["results"]["blocked"]["summary"]
-    assert a["report"]["findings"] == b["report"]["findings"]
+    assert a["report"] is None  # one scheme asked for: no report grid
     capsys.readouterr()
 
 
@@ -95,15 +103,11 @@ def test_findings_are_sentences(sim_dir):
     ds = bundled_dataset(sim_dir)
     rep = reproduce.protocol_report(ds, ["lr", "nb"], cache=False)
     assert len(rep["findings"]) >= 5
-    for s in rep["findings"]:
-        assert s.endswith(".") and s.count(". ") <= 1  # one sentence each (decimals aside)
-    assert "stratified" in rep["findings"][0]
-    assert set(rep["f1"]) == {
-        "paper/stratified",
-        "paper/blocked",
-        "physics/stratified",
-        "physics/blocked",
-    }
+    for f in rep["findings"]:
+        assert f.text.endswith(".") and f.text.count(". ") <= 1  # one sentence (decimals aside)
+        assert f.source_text.startswith(("data as loaded", "simulator assumption"))
+    assert "stratified" in rep["findings"][0].text
+    assert set(rep["f1"]) == {f"{fs}/{s}" for fs in ("paper", "physics") for s in CV_SCHEMES}
     assert "| features / CV |" in rep["markdown"]
 
 
