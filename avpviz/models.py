@@ -29,7 +29,7 @@ from sklearn.ensemble import IsolationForest, RandomForestClassifier
 from sklearn.kernel_approximation import Nystroem
 from sklearn.linear_model import LogisticRegression, SGDClassifier, SGDOneClassSVM
 from sklearn.naive_bayes import GaussianNB
-from sklearn.neighbors import KNeighborsClassifier
+from sklearn.neighbors import KNeighborsClassifier, NearestNeighbors
 from sklearn.neural_network import MLPClassifier
 from sklearn.pipeline import Pipeline, make_pipeline
 from sklearn.preprocessing import StandardScaler
@@ -51,6 +51,7 @@ __all__ = [
     "OneClassSVMDetector",
     "PhysicsResidualDetector",
     "SupervisedDetector",
+    "TieSharingKNN",
     "attack_scores",
     "describe_model",
     "make_model",
@@ -99,7 +100,14 @@ MODELS: dict[str, ModelSpec] = {
             "(library default: 100 trees on full-size bootstraps)",
         ),
         ModelSpec("xgb", "XGBoost", True, ""),
-        ModelSpec("knn", "K-Nearest Neighbors", True, ""),
+        ModelSpec(
+            "knn",
+            "K-Nearest Neighbors",
+            False,
+            "5 neighbours; identical rows merged and rows tied at the 5th distance share the last "
+            "places by their counts, so the vote does not depend on row order (library: the "
+            "first tied rows in tree order)",
+        ),
         ModelSpec(
             "svc",
             "Support Vector Classifier",
@@ -182,9 +190,7 @@ def _supervised(key: str, seed: int, exact: bool):
     if key == "knn":
         if exact:
             return make_pipeline(StandardScaler(), KNeighborsClassifier())
-        # A k-d tree answers 5-neighbour queries in 10-30 dimensions in well under a
-        # second per fold here, so the exact method is the fast one too.
-        return make_pipeline(StandardScaler(), KNeighborsClassifier(algorithm="kd_tree", n_jobs=-1))
+        return make_pipeline(StandardScaler(), TieSharingKNN(n_jobs=-1))
     if key == "svc":
         if exact:
             return make_pipeline(
@@ -269,6 +275,68 @@ class HoldoutCalibratedClassifier(ClassifierMixin, BaseEstimator):
 
     def predict(self, X):
         return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
+
+
+class TieSharingKNN(ClassifierMixin, BaseEstimator):
+    """k-nearest-neighbour vote in which rows tied at the k-th distance share the last places.
+
+    Scikit-learn's :class:`~sklearn.neighbors.KNeighborsClassifier` keeps the
+    first ``k`` of equidistant neighbours in the order its tree stores them,
+    so with many identical rows (a parked car logs the same reading thousands
+    of times, under both labels) the vote depends on the order of the rows.
+    Here identical training rows are merged into one point with its normal and
+    attack counts, and the ``k`` places are filled level by level of distance:
+    neighbours closer than the k-th distance count fully; the rows at the k-th
+    distance fill the remaining places in proportion to their counts. With no
+    ties this is the ordinary uniform k-NN vote; with ties it does not depend on
+    the row order. (Distinct points at exactly the same distance are looked up
+    among the ``2 k`` nearest distinct points only.)
+
+    Parameters
+    ----------
+    n_neighbors : int
+        ``k``.
+    n_jobs : int, optional
+        Threads of the neighbour queries.
+    """
+
+    def __init__(self, n_neighbors: int = 5, n_jobs: int | None = None):
+        self.n_neighbors = n_neighbors
+        self.n_jobs = n_jobs
+
+    def fit(self, X, y):
+        X = np.asarray(X, dtype=np.float64)
+        y = np.asarray(y).astype(int)
+        self.classes_ = np.array([0, 1])
+        U, inv, counts = np.unique(X, axis=0, return_inverse=True, return_counts=True)
+        self.counts_ = counts.astype(float)
+        self.attack_ = np.bincount(inv.ravel(), weights=(y == 1), minlength=U.shape[0])
+        self.nn_ = NearestNeighbors(algorithm="kd_tree", n_jobs=self.n_jobs).fit(U)
+        return self
+
+    def predict_proba(self, X):
+        check_is_fitted(self, "nn_")
+        k = int(self.n_neighbors)
+        m = min(2 * k, self.counts_.size)
+        d, idx = self.nn_.kneighbors(np.asarray(X, dtype=np.float64), n_neighbors=m)
+        q = d.shape[0]
+        cnt = self.counts_[idx]
+        att = self.attack_[idx]
+        new = np.ones((q, m), dtype=bool)
+        new[:, 1:] = d[:, 1:] > d[:, :-1]
+        level = np.cumsum(new, axis=1) - 1
+        flat = (np.arange(q)[:, None] * m + level).ravel()
+        tot = np.bincount(flat, weights=cnt.ravel(), minlength=q * m).reshape(q, m)
+        before = np.cumsum(tot, axis=1) - tot
+        T = np.take_along_axis(tot, level, axis=1)
+        B = np.take_along_axis(before, level, axis=1)
+        # places the level of each point fills, shared by its points in proportion to counts
+        share = np.clip(k - B, 0.0, T) / T
+        p = np.sum(share * att, axis=1) / np.sum(share * cnt, axis=1)
+        return np.column_stack([1.0 - p, p])
+
+    def predict(self, X):
+        return (self.predict_proba(X)[:, 1] > 0.5).astype(int)
 
 
 class _ScaledNystroem(Nystroem):

@@ -380,3 +380,71 @@ def test_cache_key_includes_the_gap(small, tmp_path, monkeypatch):
     again = cross_validate(small, ["nb"], "paper", "blocked", cache_dir=tmp_path, use_shipped=False)
     assert again.gap == 10
     assert again.cached == {"nb": False}
+
+
+# --------------------------------------------------------------------------- load order
+
+
+@pytest.fixture(scope="module")
+def parked_files(tmp_path_factory):
+    """Three small logs sharing one parked stretch (identical rows under both labels)."""
+    from conftest import synthetic_log, to_real_csv
+
+    d = tmp_path_factory.mktemp("parked")
+    files = []
+    parked = dict(v_x=0.0, v_y=0.0, v=0.0, delta=0.0, delta_cmd=0.0, psi=0.0, r=0.0, d_obs=0.0)
+    parked.update(throttle=0.0, v_des=0.0, v_cmd=0.0, armed=0)
+    for i, (name, label) in enumerate(
+        [("normal.csv", 0), ("attack-1.csv", 1), ("attack-2.csv", 1)]
+    ):
+        f = synthetic_log(n=1500, seed=i, label=None)
+        for c, v in parked.items():
+            f.loc[f.index[400:1000], c] = v
+        to_real_csv(f, d / name)
+        files.append((d / name, label))
+    return files
+
+
+def _f1_in_every_order(files, keys):
+    import itertools
+
+    from avpviz.dataset import Dataset
+
+    out = []
+    for perm in itertools.permutations(files):
+        ds = Dataset()
+        for path, label in perm:
+            ds = ds.load(path, label=label)
+        r = cross_validate(ds, keys, "paper", "stratified", cache=False)
+        np.testing.assert_array_equal(r.subset, ds.frame()["subset"].to_numpy())  # as loaded
+        out.append({k: r.summary[k]["f1"]["mean"] for k in keys})
+    return out
+
+
+@pytest.mark.slow
+def test_every_load_order_gives_the_same_f1(parked_files):
+    """The same three files in all six orders: every model's F1 within 0.005."""
+    from avpviz.models import PAPER_MODELS
+
+    f1 = _f1_in_every_order(parked_files, PAPER_MODELS)
+    for k in PAPER_MODELS:
+        values = [v[k] for v in f1]
+        assert max(values) - min(values) <= 0.005, (k, values)
+
+
+def test_load_order_check_catches_order_dependent_knn(parked_files, monkeypatch):
+    """Without the canonical order and with the library's k-NN, the F1 moves with the order."""
+    from sklearn.neighbors import KNeighborsClassifier
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    from avpviz import models
+
+    monkeypatch.setattr(evaluate, "canonical_order", lambda frame: np.arange(len(frame)))
+    monkeypatch.setattr(
+        models,
+        "_supervised",
+        lambda key, seed, exact: make_pipeline(StandardScaler(), KNeighborsClassifier()),
+    )
+    values = [v["knn"] for v in _f1_in_every_order(parked_files, ["knn"])]
+    assert max(values) - min(values) > 0.05

@@ -155,3 +155,51 @@ def test_errors(toy, call, match):
     X, y = toy
     with pytest.raises(AVPDataError, match=match):
         call(X, y)
+
+
+# --------------------------------------------------------------------------- k-NN ties
+
+
+def test_tie_sharing_knn_is_plain_knn_without_ties():
+    from sklearn.neighbors import KNeighborsClassifier
+
+    from avpviz.models import TieSharingKNN
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(800, 3))
+    y = (X[:, 0] + rng.normal(size=800) > 0).astype(int)
+    Q = rng.normal(size=(200, 3))
+    np.testing.assert_allclose(
+        TieSharingKNN().fit(X, y).predict_proba(Q),
+        KNeighborsClassifier().fit(X, y).predict_proba(Q),
+    )
+
+
+def test_tie_sharing_knn_shares_the_last_places_by_count():
+    from avpviz.models import TieSharingKNN
+
+    # at distance 0: 2 attack + 1 normal (all counted); at distance 1: 2 attack + 2 normal
+    # share the 2 remaining places -> 1 attack, 1 normal; so 3 of 5 vote attack
+    X = np.r_[np.zeros((3, 1)), np.ones((4, 1)), [[5.0]]]
+    y = np.array([1, 1, 0, 0, 0, 1, 1, 1])
+    np.testing.assert_allclose(TieSharingKNN().fit(X, y).predict_proba([[0.0]]), [[0.4, 0.6]])
+    # identical rows only: the vote is the label share, whatever their order
+    for perm in (np.arange(10), np.arange(10)[::-1]):
+        Xz, yz = np.zeros((10, 2)), np.array([0] * 4 + [1] * 6)[perm]
+        np.testing.assert_allclose(
+            TieSharingKNN().fit(Xz, yz).predict_proba([[0.0, 0.0]]), [[0.4, 0.6]]
+        )
+
+
+def test_library_knn_depends_on_row_order_and_ours_does_not():
+    from sklearn.neighbors import KNeighborsClassifier
+
+    from avpviz.models import TieSharingKNN
+
+    X = np.zeros((12, 1))
+    y = np.array([0] * 6 + [1] * 6)
+    q = [[0.0]]
+    lib = [KNeighborsClassifier().fit(X, yy).predict_proba(q)[0, 1] for yy in (y, y[::-1])]
+    ours = [TieSharingKNN().fit(X, yy).predict_proba(q)[0, 1] for yy in (y, y[::-1])]
+    assert lib[0] != lib[1]  # the first five rows in tree order win
+    assert ours == [0.5, 0.5]
