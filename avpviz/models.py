@@ -96,7 +96,7 @@ MODELS: dict[str, ModelSpec] = {
             "rf",
             "Random Forest",
             False,
-            "50 trees, each on a bootstrap sample of half the training fold "
+            "35 trees, each on a bootstrap sample of half the training fold "
             "(library default: 100 trees on full-size bootstraps)",
         ),
         ModelSpec("xgb", "XGBoost", True, ""),
@@ -113,7 +113,8 @@ MODELS: dict[str, ModelSpec] = {
             "Support Vector Classifier",
             False,
             f"RBF kernel approximated by {NYSTROEM_COMPONENTS} Nystroem components and a linear "
-            "SVM (SGD, hinge loss), sigmoid-calibrated on a 20 % holdout of the training fold "
+            "SVM (averaged SGD, hinge loss, 10 epochs), sigmoid-calibrated on a 20 % holdout of "
+            "the training fold "
             "(exact: libsvm RBF SVC, 5-fold sigmoid calibration)",
         ),
         ModelSpec(
@@ -121,7 +122,7 @@ MODELS: dict[str, ModelSpec] = {
             "Multi-Layer Perceptron",
             False,
             "two hidden layers of 64 (library default: one of 100), batches of 1,024 at "
-            "learning rate 0.02, at most 12 epochs (default: batches of 200 at 0.001, up to 200)",
+            "learning rate 0.02, at most 8 epochs (default: batches of 200 at 0.001, up to 200)",
         ),
         ModelSpec("nb", "Naive Bayes", True, ""),
         ModelSpec(
@@ -181,7 +182,7 @@ def _supervised(key: str, seed: int, exact: bool):
         if exact:
             return RandomForestClassifier(random_state=seed, n_jobs=-1)
         return RandomForestClassifier(
-            n_estimators=50, max_samples=0.5, random_state=seed, n_jobs=-1
+            n_estimators=35, max_samples=0.5, random_state=seed, n_jobs=-1
         )
     if key == "xgb":
         # One thread: the same trees (hist is deterministic), and no spin-waiting of
@@ -206,7 +207,16 @@ def _supervised(key: str, seed: int, exact: bool):
                 (
                     "svm",
                     HoldoutCalibratedClassifier(
-                        SGDClassifier(loss="hinge", alpha=1e-5, random_state=seed),
+                        # Averaged SGD reaches the plain SGD's F1 within 0.01 in 10 epochs
+                        # (plain SGD took 46 to its tolerance): benchmarks/README.md.
+                        SGDClassifier(
+                            loss="hinge",
+                            alpha=1e-5,
+                            average=True,
+                            max_iter=10,
+                            tol=None,
+                            random_state=seed,
+                        ),
                         random_state=seed,
                     ),
                 ),
@@ -221,7 +231,7 @@ def _supervised(key: str, seed: int, exact: bool):
                 hidden_layer_sizes=(64, 64),
                 batch_size=1024,
                 learning_rate_init=0.02,
-                max_iter=12,
+                max_iter=8,
                 random_state=seed,
             ),
         )

@@ -32,7 +32,7 @@ from avpviz import evaluate, models
 from avpviz.dataset import bundled_dataset
 
 
-def run(ds, exact: bool, seed: int, keys) -> dict:
+def run(ds, exact: bool, seed: int, keys, cv: str = "stratified") -> dict:
     start = time.perf_counter()
 
     def progress(model, fold, n):
@@ -47,7 +47,7 @@ def run(ds, exact: bool, seed: int, keys) -> dict:
         ds,
         keys,
         feature_set="paper",
-        cv="stratified",
+        cv=cv,
         seed=seed,
         cache=False,
         exact=exact,
@@ -57,6 +57,7 @@ def run(ds, exact: bool, seed: int, keys) -> dict:
     )
     wall = time.perf_counter() - t0
     return {
+        "cv": cv,
         "exact": exact,
         "wall_seconds": wall,
         "models": {
@@ -101,6 +102,9 @@ def main(argv=None) -> int:
     p.add_argument("--data", type=Path, default=None, help="folder of the sim-*.csv.gz files")
     p.add_argument("--part", default="fast,naive", help="fast, naive or both (comma list)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--cv", default="stratified", help="comma list of schemes for the fast part (runs, blocked)"
+    )
     p.add_argument("--models", default=",".join(models.PAPER_MODELS))
     p.add_argument("--naive-json", type=Path, default=None, help="reuse a recorded naive run")
     p.add_argument("--out", type=Path, default=None, help="write the figures as JSON")
@@ -115,16 +119,20 @@ def main(argv=None) -> int:
         "rows": ds.rows,
         "seed": args.seed,
     }
+    schemes = [x.strip() for x in args.cv.split(",") if x.strip()]
     if "fast" in parts:
-        print("fast defaults ...", file=sys.stderr)
-        out["fast"] = run(ds, False, args.seed, keys)
+        for cv in schemes:
+            print(f"fast defaults, {cv} CV ...", file=sys.stderr)
+            out[f"fast_{cv}"] = run(ds, False, args.seed, keys, cv)
+        out["fast"] = out[f"fast_{schemes[0]}"]
     if args.naive_json:
         out["naive"] = json.loads(args.naive_json.read_text()).get("naive")
     elif "naive" in parts:
         print("naive reference (exact estimators) ...", file=sys.stderr)
         out["naive"] = run(ds, True, args.seed, keys)
-    if "fast" in out:
-        print(table(out["fast"], out.get("naive")))
+    for cv in schemes if "fast" in parts else []:
+        print(f"\n{cv} CV:")
+        print(table(out[f"fast_{cv}"], out.get("naive") if cv == "stratified" else None))
     if args.out:
         args.out.write_text(json.dumps(out, indent=2))
     return 0
