@@ -1191,3 +1191,75 @@ def to_svg(chart: Any, path: str | Path | None = None) -> str:
     if path is not None:
         Path(path).write_text(svg, encoding="utf-8")
     return svg
+
+
+# --------------------------------------------------------------------------- free run
+
+
+def free_run_chart(
+    frame: pd.DataFrame,
+    signal: str = "v_y",
+    limit: float | None = None,
+    title: str | None = None,
+    width: int = WIDTH,
+    height: int = HEIGHT,
+    max_points: int = 1500,
+) -> alt.LayerChart:
+    """Measured signal beside the models integrated on their own (free runs).
+
+    Parameters
+    ----------
+    frame : DataFrame
+        ``t`` [s], ``measured`` and one column per free run (e.g. ``"paper"``,
+        ``"textbook"``), in the signal's unit.
+    signal : {"v_y", "r"}
+    limit : float, optional
+        Values are clipped to ``[-limit, limit]`` for display (a diverging run
+        would flatten everything else); the caller says so in its text.
+    title : str, optional
+    width, height, max_points : int
+
+    Returns
+    -------
+    alt.LayerChart
+    """
+    if signal not in SIGNALS:
+        raise AVPDataError(f"signal must be one of {sorted(SIGNALS)}; got {signal!r}")
+    if not isinstance(frame, pd.DataFrame) or "t" not in frame or "measured" not in frame:
+        raise AVPDataError("frame needs columns 't' [s] and 'measured'")
+    runs = [c for c in frame.columns if c not in ("t", "measured")]
+    if not runs or len(frame) == 0:
+        raise AVPDataError("frame needs at least one free-run column and one row")
+    cols = ["measured", *runs]
+    arrays = downsample(
+        frame["t"].to_numpy(),
+        *(frame[c].to_numpy(dtype=float) for c in cols),
+        max_points=max(int(max_points), 4),
+        keep="minmax",
+    )
+    name, unit = SIGNALS[signal]
+    labels = {"measured": "Measured", **{c: f"Free run, {c}" for c in runs}}
+    parts = []
+    for c, v in zip(cols, arrays[1:], strict=True):
+        v = np.clip(v, -limit, limit) if limit is not None else v
+        parts.append(pd.DataFrame({"x": arrays[0], "series": labels[c], "value": v}))
+    long = pd.concat(parts, ignore_index=True)
+    domain = [labels[c] for c in cols]
+    colours = [PALETTE["normal"], PALETTE["attack"], PALETTE["true"], PALETTE["orange"]]
+    chart = (
+        _chart(long, "free_run_chart")
+        .mark_line(strokeWidth=1.6)
+        .encode(
+            x=alt.X("x:Q", title=TIME_TITLE, scale=alt.Scale(nice=False, zero=False)),
+            y=alt.Y("value:Q", title=f"{name} [{unit}]"),
+            color=alt.Color(
+                "series:N",
+                title=name,
+                sort=domain,
+                scale=alt.Scale(domain=domain, range=colours[: len(domain)]),
+                legend=alt.Legend(labelLimit=0, titleLimit=0),
+            ),
+        )
+        .properties(**_size(width, height))
+    )
+    return _titled(chart, title)

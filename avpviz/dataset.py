@@ -655,8 +655,10 @@ def derived_findings(
     -------
     dict
         ``vy_formula_share``, ``psi_formula_share``, ``r_diff_share``,
-        ``r_diff_k`` [1/s], ``median_rate`` [Hz] for comparison, and
-        ``computed`` (True when all three hold on at least 99 % of rows).
+        ``r_diff_k`` [1/s], ``median_rate`` [Hz] for comparison,
+        ``moving_rows`` (rows with ``|v_x tan(delta)| > atol``, where the
+        identities say something), and ``computed`` (True when all three hold on
+        at least 99 % of rows and some rows move).
     """
     v_x = frame["v_x"].to_numpy(float)
     delta = frame["delta"].to_numpy(float)
@@ -686,13 +688,17 @@ def derived_findings(
     dt = dt[same_run[1:] & (dt > 0)]
     rate = float(1.0 / np.median(dt)) if dt.size else float("nan")
     shares = [vy_share, psi_share, r_share]
+    # With every speed 0 the identities reduce to v_y = psi = r = 0: they hold whether the
+    # states are computed or sensed, so they cannot tell which.
+    moving = valid & (np.abs(vx_tan) > atol)
     return {
+        "moving_rows": int(moving.sum()),
         "vy_formula_share": vy_share,
         "psi_formula_share": psi_share,
         "r_diff_share": r_share,
         "r_diff_k": k,
         "median_rate": rate,
-        "computed": bool(all(np.isfinite(s) and s >= 0.99 for s in shares)),
+        "computed": bool(all(np.isfinite(s) and s >= 0.99 for s in shares) and moving.any()),
     }
 
 
@@ -788,7 +794,12 @@ def format_audit(report: dict) -> str:
         + (
             "COMPUTED from speed and steering, not sensed"
             if d["computed"]
-            else "not simply computed"
+            else (
+                "all 0 with every speed 0: the identities hold trivially, so this file "
+                "cannot tell computed from sensed states"
+                if d.get("moving_rows", 1) == 0
+                else "not simply computed"
+            )
         ),
     ]
     return "\n".join(lines)

@@ -52,7 +52,11 @@ __all__ = [
     "is_stable",
     "kinematic_states",
     "model_report",
+    "YAW_RATE_FACTOR",
+    "free_run",
     "one_step_ahead",
+    "previous_sample_rmse",
+    "yaw_rate_steps",
     "state_space",
     "steady_state",
 ]
@@ -809,6 +813,205 @@ def one_step_ahead(
     return vy_hat, r_hat
 
 
+def free_run(
+    t: np.ndarray,
+    v_x: np.ndarray | float,
+    delta: np.ndarray,
+    params: VehicleParams,
+    convention: str = "textbook",
+    x0: tuple[float, float] = (0.0, 0.0),
+    run: np.ndarray | None = None,
+    delay: float = 0.0,
+    v_min: float = 0.1,
+    x0_per_run: np.ndarray | None = None,
+    hold_slow: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The model integrated on its own: ``[v_y, r]`` driven by the logged speed and steering.
+
+    From ``x0`` at the first sample of each run, ``X[k+1] = Ad X[k] + Bd u[k]``
+    (exact zero-order hold at ``v_x[k]`` over ``dt = t[k+1] - t[k]``), with
+    ``u[k] = delta(t[k] - delay)`` (linear interpolation in the run; the first
+    value before its start). No measured ``v_y`` or ``r`` is fed back, so an
+    unstable model's growing mode shows, where a one-step estimate from the
+    measured state hides it. Where ``v_x[k] < v_min`` the dynamic model is
+    singular: the state is held (``hold_slow``, the default, so a growing mode
+    carries on when the car drives again) or set to the kinematic model's
+    states (``hold_slow=False``).
+
+    Parameters
+    ----------
+    t : array_like, shape (n,)
+        Time [s], strictly increasing within each run.
+    v_x : array_like, shape (n,), or float
+        Logged longitudinal speed [m/s].
+    delta : array_like, shape (n,)
+        Logged steering angle [rad].
+    params : VehicleParams
+    convention : {"textbook", "paper"}
+    x0 : (float, float)
+        Initial ``(v_y [m/s], r [rad/s])`` of every run (see ``x0_per_run``).
+    run : array_like of int, shape (n,), optional
+        Contiguous segment ids; each run restarts from its initial state.
+    delay : float
+        Command delay [s], at least 0: the steering acts ``delay`` seconds late.
+    v_min : float
+        Speed [m/s] below which the kinematic states are used.
+    x0_per_run : array_like, shape (n, 2), optional
+        Initial state taken per sample: row ``i`` is used when a run starts at
+        ``i`` (e.g. the measured ``[v_y, r]``, so each run starts from its first
+        measured state).
+    hold_slow : bool
+        Below ``v_min``: hold the state (True) or use the kinematic states.
+
+    Returns
+    -------
+    v_y_free, r_free : ndarray, shape (n,)
+        [m/s], [rad/s].
+
+    Raises
+    ------
+    AVPDataError
+        Bad convention, delay, shapes, or ``t`` not increasing within a run.
+    """
+    _check_params(params)
+    _check_convention(convention)
+    try:
+        delay = float(delay)
+    except (TypeError, ValueError):
+        raise AVPDataError(f"delay must be a number [s], got {delay!r}") from None
+    if not (math.isfinite(delay) and delay >= 0):
+        raise AVPDataError(f"delay must be finite and at least 0 s, got {delay!r}")
+    t = _float_array(t, "t")
+    if t.ndim != 1:
+        raise AVPDataError(f"t must be a 1-D array, got shape {t.shape}")
+    n = t.shape[0]
+    v_x = _column(v_x, "v_x", n)
+    delta = _column(delta, "delta", n)
+    run = np.zeros(n, dtype=np.int64) if run is None else np.asarray(run)
+    if run.shape != (n,):
+        raise AVPDataError(f"run must be a 1-D array of length {n} (as t), got shape {run.shape}")
+    if x0_per_run is not None:
+        x0_per_run = np.asarray(x0_per_run, dtype=float)
+        if x0_per_run.shape != (n, 2):
+            raise AVPDataError(f"x0_per_run must have shape ({n}, 2), got {x0_per_run.shape}")
+    vy = np.full(n, np.nan)
+    rr = np.full(n, np.nan)
+    if n == 0:
+        return vy, rr
+    same = np.r_[False, run[1:] == run[:-1]]
+    dt = np.r_[np.nan, np.diff(t)]
+    if np.any(same & ~(dt > 0)):
+        k = int(np.flatnonzero(same & ~(dt > 0))[0])
+        raise AVPDataError(
+            f"t must increase strictly within a run: t[{k}] = {t[k]!r} <= t[{k - 1}] = {t[k - 1]!r}"
+        )
+    u = delta.copy()
+    if delay > 0:
+        starts = np.flatnonzero(~same)
+        ends = np.r_[starts[1:], n]
+        for a, b in zip(starts, ends, strict=True):
+            u[a:b] = np.interp(t[a:b] - delay, t[a:b], delta[a:b])
+    # Transition matrices of every step at once; the recursion itself is sequential.
+    step = np.flatnonzero(same)  # k+1 with k in the same run
+    Ad = np.zeros((n, 2, 2))
+    Bd = np.zeros((n, 2))
+    fast = np.zeros(n, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        fast[step] = v_x[step - 1] >= v_min
+    idx = np.flatnonzero(fast)
+    if idx.size:
+        A, B = _matrices(params, v_x[idx - 1], convention)
+        Ad[idx], Bd[idx] = _zoh(A, B, dt[idx])
+    slow = same & ~fast
+    kin_vy, kin_r = np.zeros(n), np.zeros(n)
+    if np.any(slow):
+        _, kin_r[slow], kin_vy[slow] = kinematic_states(
+            np.nan_to_num(v_x[slow]), delta[slow], params
+        )
+    sl = slow.tolist()
+    a00, a01, a10, a11 = Ad[:, 0, 0], Ad[:, 0, 1], Ad[:, 1, 0], Ad[:, 1, 1]
+    b0, b1 = Bd[:, 0], Bd[:, 1]
+    x_a, x_b = float(x0[0]), float(x0[1])
+    sm = same.tolist()
+    uu = u.tolist()
+    out_a = vy.copy()
+    out_b = rr.copy()
+    for k in range(n):
+        if not sm[k]:
+            if x0_per_run is not None:
+                x_a, x_b = float(x0_per_run[k, 0]), float(x0_per_run[k, 1])
+            else:
+                x_a, x_b = float(x0[0]), float(x0[1])
+        elif sl[k]:
+            if hold_slow:
+                pass  # the state is held while the car is (almost) at rest
+            else:
+                x_a, x_b = kin_vy[k], kin_r[k]
+        else:
+            uk = uu[k - 1]
+            x_a, x_b = (
+                a00[k] * x_a + a01[k] * x_b + b0[k] * uk,
+                a10[k] * x_a + a11[k] * x_b + b1[k] * uk,
+            )
+        out_a[k], out_b[k] = x_a, x_b
+    return out_a, out_b
+
+
+def previous_sample_rmse(x: np.ndarray, run: np.ndarray | None = None) -> float:
+    """RMSE of the baseline that predicts each sample by the previous one (same run) [x's unit]."""
+    x = np.asarray(x, dtype=float)
+    if x.size < 2:
+        return math.nan
+    ok = np.isfinite(x[1:]) & np.isfinite(x[:-1])
+    if run is not None:
+        run = np.asarray(run)
+        ok &= run[1:] == run[:-1]
+    e = (x[1:] - x[:-1])[ok]
+    return float(np.sqrt(np.mean(e**2))) if e.size else math.nan
+
+
+#: The logged yaw rate is this factor times the step of the logged yaw angle (the real files).
+YAW_RATE_FACTOR = 602.41
+
+
+def yaw_rate_steps(psi: np.ndarray, r: np.ndarray, run: np.ndarray | None = None) -> dict:
+    """How far the logged yaw rate is ``602.41 x`` the stepwise difference of the yaw angle.
+
+    Parameters
+    ----------
+    psi : array_like, shape (n,)
+        Logged yaw angle [rad].
+    r : array_like, shape (n,)
+        Logged yaw rate [rad/s].
+    run : array_like of int, shape (n,), optional
+
+    Returns
+    -------
+    dict
+        ``share`` of rows (within runs, finite) where ``r = 602.41 (psi[k] - psi[k-1])``
+        within ``1e-4 + 1e-3 |602.41 dpsi|`` [rad/s], ``max_abs_r`` [rad/s] and ``max_step``
+        (largest ``|psi[k] - psi[k-1]|`` [rad]).
+    """
+    psi = np.asarray(psi, dtype=float)
+    r = np.asarray(r, dtype=float)
+    n = psi.size
+    if n < 2 or r.shape != psi.shape:
+        return {"share": math.nan, "max_abs_r": math.nan, "max_step": math.nan}
+    ok = np.ones(n - 1, dtype=bool) if run is None else np.asarray(run)[1:] == np.asarray(run)[:-1]
+    step = np.diff(psi)
+    ok &= np.isfinite(step) & np.isfinite(r[1:])
+    if not ok.any():
+        return {"share": math.nan, "max_abs_r": math.nan, "max_step": math.nan}
+    pred = YAW_RATE_FACTOR * step[ok]
+    # the files print the yaw angle rounded, hence 1e-4 rad/s (as dataset.derived_findings)
+    match = np.abs(r[1:][ok] - pred) <= 1e-4 + 1e-3 * np.abs(pred)
+    return {
+        "share": float(match.mean()),
+        "max_abs_r": float(np.nanmax(np.abs(r[1:][ok]))),
+        "max_step": float(np.max(np.abs(step[ok]))),
+    }
+
+
 # --------------------------------------------------------------------------- report
 
 
@@ -900,6 +1103,34 @@ def _fmt_complex(pair: list[float]) -> str:
     return f"{re:+.4f}" if im == 0 else f"{re:+.4f}{im:+.4f}j"
 
 
+#: The paper's printed yaw-rate row of the QCar matrices at v_x = 1 m/s (A22, B2).
+PAPER_PRINTED_YAW_ROW: tuple[float, float] = (1.1598, -3.6244)
+
+
+def _paper_notes(report: dict) -> list[str]:
+    """Where the paper convention's numbers differ from what the paper prints, and why."""
+    if report["convention"] != "paper":
+        return []
+    p = report["params"]
+    same = (
+        all(p.get(k) == getattr(QCAR_PAPER, k) for k in ("m", "Iz", "lf", "lr", "Cf", "Cr"))
+        and report["v_x"] == 1.0
+    )
+    out = [
+        "  D uses lf^2 Cf + lr^2 Cr: eq. 15 prints a minus, which gives D = 0 for lf = lr, "
+        "Cf = Cr; the printed 1.1598 needs the plus."
+    ]
+    if same:
+        a22, b2 = report["A"][1][1], report["B"][1]
+        iz = p["Iz"] * 0.5 * (a22 / PAPER_PRINTED_YAW_ROW[0] + b2 / PAPER_PRINTED_YAW_ROW[1])
+        out.append(
+            f"  The paper prints A22 = {PAPER_PRINTED_YAW_ROW[0]}, B2 = {PAPER_PRINTED_YAW_ROW[1]}: "
+            f"they follow from Iz = {iz:.6f} kg m^2, not the listed {p['Iz']:g} "
+            f"(which gives {a22:.4f}, {b2:.4f})."
+        )
+    return out
+
+
 def format_model_report(report: dict) -> str:
     """Human-readable text of a :func:`model_report` dict (for the CLI).
 
@@ -944,6 +1175,7 @@ def format_model_report(report: dict) -> str:
             f"  params: m {p['m']:g} kg, Iz {p['Iz']:g} kg m^2, lf {p['lf']:g} m, "
             f"lr {p['lr']:g} m, Cf {p['Cf']:g} N/rad, Cr {p['Cr']:g} N/rad"
         )
+        lines += _paper_notes(report)
     except (KeyError, IndexError, TypeError) as exc:
         raise AVPDataError(f"not a model report: missing or bad entry {exc}") from None
     return "\n".join(lines)

@@ -309,3 +309,18 @@ def test_cli_bad_input_exit_2_one_line(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1
     assert "page.csv" in err and "Traceback" not in err
+
+
+def test_audit_of_a_parked_log_does_not_call_its_states_computed():
+    from conftest import synthetic_log
+
+    from avpviz.dataset import audit, format_audit
+
+    frame = synthetic_log(300, seed=4, label=1)
+    for c in ("v_x", "v", "v_y", "psi", "r", "delta"):
+        frame[c] = 0.0
+    text = format_audit(audit(frame, "parked"))
+    assert "COMPUTED" not in text
+    assert "identities hold trivially" in text
+    moving = format_audit(audit(synthetic_log(300, seed=4, label=1), "moving"))
+    assert "COMPUTED from speed and steering" in moving

@@ -144,3 +144,18 @@ def test_charts_share_one_copy_of_the_vega_bundle():
     assert len(a._esm) < 2_000 and len(b._esm) < 2_000
     assert common._loader.source == bundle
     assert isinstance(b, common.shared_bundle_chart_class())
+
+
+def test_model_panel_draws_the_free_run_and_the_baseline(small_state):
+    panel = ModelPanel(small_state)
+    panel.range.value = (100, 400)
+    assert "avp-free-run" in panel.free_box._dom_classes
+    assert len(panel.free_box.children) == 2  # v_y and r
+    assert "previous-sample RMSE" in panel.residual.value
+    assert "free run RMSE, paper" in panel.residual.value
+    assert "started from its first measured state" in panel.free_text.value
+    assert "602.41 x the step of the logged yaw angle" in panel.spikes.value
+    panel.delay.value = 0.12
+    assert "command delay 0.12 s" in panel.residual.value
+    # the convention labels are short enough for their buttons
+    assert all(len(label) <= 24 for label in panel.convention._options_labels)

@@ -11,6 +11,7 @@ import pytest
 import scipy.linalg
 from scipy.integrate import solve_ivp
 
+from avpviz import vehicle
 from avpviz.errors import AVPDataError
 from avpviz.vehicle import (
     CONVENTIONS,
@@ -653,3 +654,85 @@ def test_real_attack_file_estimates_finite(real_attack_file):
             starts = np.r_[True, run[1:] != run[:-1]]
             assert np.all(np.isnan(r_hat[starts]))
             assert np.all(np.isfinite(r_hat[~starts])) and np.all(np.isfinite(vy_hat[~starts]))
+
+
+# --------------------------------------------------------------------------- free run
+
+
+def test_free_run_is_the_exact_solution_at_constant_speed():
+    """Zero steering at constant speed: X(t) = expm(A t) X0, per convention."""
+    from scipy.linalg import expm
+
+    t = np.arange(0, 2.0, 1 / 600)
+    x0 = (0.05, 0.3)
+    for conv in ("paper", "textbook"):
+        vy, r = vehicle.free_run(t, 1.0, np.zeros_like(t), vehicle.QCAR_PHYSICAL, conv, x0=x0)
+        A, _ = vehicle.state_space(vehicle.QCAR_PHYSICAL, 1.0, conv)
+        want = expm(A * t[-1]) @ np.array(x0)
+        np.testing.assert_allclose([vy[-1], r[-1]], want, rtol=1e-6, atol=1e-12)
+    # the paper model grows, the textbook model settles
+    vy_p, _ = vehicle.free_run(t, 1.0, np.zeros_like(t), vehicle.QCAR_PAPER, "paper", x0=x0)
+    vy_t, _ = vehicle.free_run(t, 1.0, np.zeros_like(t), vehicle.QCAR_PHYSICAL, "textbook", x0=x0)
+    assert abs(vy_p[-1]) > abs(x0[0]) and abs(vy_t[-1]) < 1e-3
+
+
+def test_free_run_restarts_each_run_and_delays_the_command():
+    t = np.r_[np.arange(0, 1, 0.01), 5 + np.arange(0, 1, 0.01)]
+    run = np.repeat([0, 1], 100)
+    delta = np.where((t % 5) >= 0.5, 0.1, 0.0)  # steering step at 0.5 s of each run
+    x0 = np.zeros((200, 2))
+    x0[100] = [0.2, 0.1]
+    vy, r = vehicle.free_run(
+        t, 1.0, delta, vehicle.QCAR_PHYSICAL, "textbook", run=run, x0_per_run=x0
+    )
+    assert vy[0] == 0.0 and r[0] == 0.0 and (vy[100], r[100]) == (0.2, 0.1)
+    assert np.all(r[:51] == 0.0) and r[52] != 0.0  # the step acts from 0.5 s
+    _, r_late = vehicle.free_run(t, 1.0, delta, vehicle.QCAR_PHYSICAL, "textbook", delay=0.1)
+    assert np.all(r_late[:61] == 0.0) and r_late[62] != 0.0  # 0.1 s later
+    # below v_min the state is held
+    v = np.r_[np.ones(50), np.zeros(50)]
+    vy_h, _ = vehicle.free_run(
+        t[:100], v, delta[:100], vehicle.QCAR_PHYSICAL, "textbook", x0=(0.1, 0)
+    )
+    assert np.all(vy_h[51:] == vy_h[51])
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(delay=-0.1), "delay must be finite and at least 0"),
+        (dict(delay="x"), "delay must be a number"),
+        (dict(run=np.zeros(3)), "run must be a 1-D array of length 5"),
+        (dict(x0_per_run=np.zeros((5, 3))), r"x0_per_run must have shape \(5, 2\)"),
+        (dict(convention="rajamani"), "convention"),
+    ],
+)
+def test_free_run_bad_input(kw, match):
+    t = np.arange(5) * 0.01
+    with pytest.raises(AVPDataError, match=match):
+        vehicle.free_run(t, 1.0, np.zeros(5), vehicle.QCAR_PAPER, **kw)
+    with pytest.raises(AVPDataError, match="t must increase strictly within a run"):
+        vehicle.free_run(np.array([0, 0.1, 0.1]), 1.0, np.zeros(3), vehicle.QCAR_PAPER)
+
+
+def test_previous_sample_rmse_and_yaw_rate_steps():
+    x = np.array([0.0, 1.0, 3.0, 10.0, 11.0])
+    run = np.array([0, 0, 0, 1, 1])
+    # steps within runs: 1, 2, 1 -> sqrt((1 + 4 + 1) / 3)
+    assert vehicle.previous_sample_rmse(x, run) == pytest.approx(np.sqrt(2.0))
+    psi = np.array([0.0, 0.01, 0.01, 0.21])
+    r = vehicle.YAW_RATE_FACTOR * np.diff(psi, prepend=0.0)
+    r[2] = 5.0  # one row off the identity
+    info = vehicle.yaw_rate_steps(psi, r)
+    assert info["share"] == pytest.approx(2 / 3)
+    assert info["max_step"] == pytest.approx(0.2)
+    assert info["max_abs_r"] == pytest.approx(0.2 * vehicle.YAW_RATE_FACTOR)
+
+
+def test_model_report_text_names_the_iz_behind_the_printed_numbers():
+    text = vehicle.format_model_report(vehicle.model_report(vehicle.QCAR_PAPER, "paper"))
+    assert "Iz = 0.044145 kg m^2" in text and "1.1610, -3.6281" in text
+    assert "eq. 15 prints a minus" in text
+    assert "Iz = 0.044145" not in vehicle.format_model_report(
+        vehicle.model_report(vehicle.QCAR_PAPER, "textbook")
+    )

@@ -1,4 +1,4 @@
-"""Behaviour-model panel: parameters, convention, matrices, estimated vs measured states."""
+"""Behaviour-model panel: parameters, convention, matrices, one-step estimates, free runs."""
 
 from __future__ import annotations
 
@@ -53,6 +53,44 @@ def estimate_range(frame: pd.DataFrame, params, method: str, convention: str, lo
     return out.iloc[lo - start :].reset_index(drop=True)
 
 
+#: Length of the free run [samples]: at least this many from the range's start (about
+#: 10 s at 600 Hz), so a growing mode has time to show; the range itself when longer.
+FREE_RUN_SAMPLES = 6000
+
+
+def free_run_range(frame: pd.DataFrame, params, lo: int, hi: int, delay: float = 0.0):
+    """Measured v_y and r beside both conventions' free runs, from the first measured state.
+
+    The window starts at ``lo`` and spans at least :data:`FREE_RUN_SAMPLES`
+    samples; each run in it starts from its first measured ``[v_y, r]``.
+    """
+    lo = max(0, int(lo))
+    hi = min(len(frame), max(int(hi), lo + FREE_RUN_SAMPLES))
+    part = frame.iloc[lo:hi]
+    t, run = part["t"].to_numpy(), part["run"].to_numpy()
+    x0 = part[["v_y", "r"]].to_numpy(dtype=float)
+    out = {"t": t, "v_y": part["v_y"].to_numpy(), "r": part["r"].to_numpy()}
+    for conv in vehicle.CONVENTIONS:
+        vy, r = vehicle.free_run(
+            t,
+            part["v_x"].to_numpy(),
+            part["delta"].to_numpy(),
+            params,
+            convention=conv,
+            run=run,
+            delay=delay,
+            x0_per_run=x0,
+        )
+        out[f"v_y_{conv}"], out[f"r_{conv}"] = vy, r
+    return pd.DataFrame(out), run
+
+
+def _rmse(a, b) -> float:
+    e = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    e = e[np.isfinite(e)]
+    return float(np.sqrt(np.mean(e**2))) if e.size else float("nan")
+
+
 def _signal_frame(est: pd.DataFrame, signal: str) -> pd.DataFrame:
     frame = pd.DataFrame(
         {"index": est["index"], "measured": est[signal], "estimated": est[f"{signal}_hat"]}
@@ -74,9 +112,10 @@ class ModelPanel(Panel):
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
         self.convention = W.ToggleButtons(
-            options=[("paper (eq. 15 as printed)", "paper"), ("textbook (Rajamani)", "textbook")],
+            options=[("paper (eq. 15, + in D)", "paper"), ("textbook (Rajamani)", "textbook")],
             value="paper",
             description="Matrices",
+            style={"button_width": "auto"},
         )
         self.convention.add_class("avp-convention")
         self.fields = {}
@@ -84,8 +123,8 @@ class ModelPanel(Panel):
             box = W.FloatText(
                 value=getattr(state.params, f.name),
                 description=f"{f.name} [{vehicle.PARAM_UNITS[f.name]}]",
-                layout=W.Layout(width="210px"),
-                style={"description_width": "90px"},
+                layout=W.Layout(width="250px"),
+                style={"description_width": "130px"},
             )
             box.observe(self.guard(self._on_param), names="value")
             self.fields[f.name] = box
@@ -99,7 +138,7 @@ class ModelPanel(Panel):
         self.preset.observe(self.guard(self._on_preset), names="value")
         params_box = W.GridBox(
             list(self.fields.values()),
-            layout=W.Layout(grid_template_columns="repeat(4, 220px)"),
+            layout=W.Layout(grid_template_columns="repeat(4, 260px)"),
         )
         params_box.add_class("avp-params")
         self.matrices = W.HTML()
@@ -121,11 +160,26 @@ class ModelPanel(Panel):
             layout=W.Layout(width="600px"),
         )
         self.range.add_class("avp-range")
+        self.delay = W.BoundedFloatText(
+            value=0.0,
+            min=0.0,
+            max=1.0,
+            step=0.01,
+            description="Command delay [s]",
+            style={"description_width": "130px"},
+            layout=W.Layout(width="250px"),
+        )
+        self.delay.add_class("avp-delay")
         self.chart_box = W.VBox()
         self.residual = W.HTML()
+        self.free_box = W.VBox()
+        self.free_box.add_class("avp-free-run")
+        self.free_text = W.HTML()
+        self.spikes = W.HTML()
+        self.spikes.add_class("avp-spikes")
 
         self.convention.observe(self.guard(lambda _c: self._refresh_all()), names="value")
-        for w in (self.subset, self.method, self.range):
+        for w in (self.subset, self.method, self.range, self.delay):
             w.observe(self.guard(lambda _c: self._on_control()), names="value")
         state.observe(self.guard(lambda _c: self._on_dataset()), names="dataset")
         state.observe(self.guard(lambda _c: self._refresh_all()), names="params")
@@ -140,7 +194,15 @@ class ModelPanel(Panel):
             W.HBox([self.subset, self.method]),
             self.range,
             self.residual,
+            self.spikes,
             self.chart_box,
+            W.HTML(
+                "<b>Free run</b>: the model integrated on its own from the first measured "
+                "state, driven by the logged speed and steering; nothing measured is fed back."
+            ),
+            self.delay,
+            self.free_text,
+            self.free_box,
         ]
         self.show_matrices()
         self._on_dataset()
@@ -194,11 +256,24 @@ class ModelPanel(Panel):
                 f"A = [[{A[0, 0]:.4f}, {A[0, 1]:.4f}], [{A[1, 0]:.4f}, {A[1, 1]:.4f}]], "
                 f"B = [{B[0]:.4f}, {B[1]:.4f}], eigenvalues {eig} 1/s {badge}</div>"
             )
+        gains = {c: vehicle.model_report(params, convention=c) for c in ("paper", "textbook")}
+        g_r = {c: g["yaw_rate_gain"] for c, g in gains.items()}
+        g_v = {c: g["lateral_velocity_gain"] for c, g in gains.items()}
+
+        def fmt(v, unit):
+            return "none" if v is None else f"{v:+.3f} {unit}"
+
         parts.append(
             f"<small>At v_x = {params.v_nominal:g} m/s. The paper prints "
-            "[[0.7407, 0], [0, 1.1598]] and [-0.3703, -3.6244]: unstable, with the -v_x coupling "
-            "dropped and a sign flipped inside D. Both conventions share the steady state, so only "
-            "eigenvalues or a step response tell them apart.</small>"
+            "[[0.7407, 0], [0, 1.1598]] and [-0.3703, -3.6244]: the -v_x coupling is dropped, "
+            "and avpviz's 'paper' matrices put a + inside D (eq. 15 prints a minus, which gives "
+            "D = 0 here; the printed 1.1598 needs the plus); its 1.1610 / -3.6281 against the "
+            "printed 1.1598 / -3.6244 follow from Iz = 0.044145 kg m^2 in the paper's "
+            "arithmetic, not the listed 0.0441. Steady-state yaw-rate gains: paper "
+            f"{fmt(g_r['paper'], '1/s')}, textbook {fmt(g_r['textbook'], '1/s')}; "
+            f"lateral-velocity gains: paper {fmt(g_v['paper'], 'm/s/rad')}, textbook "
+            f"{fmt(g_v['textbook'], 'm/s/rad')}. Only the yaw rate's steady state can agree; "
+            "eigenvalues and the free run below tell the models apart.</small>"
         )
         self.matrices.value = "".join(parts)
 
@@ -239,21 +314,86 @@ class ModelPanel(Panel):
             chart_widget(charts.dynamics_chart(_signal_frame(est, "v_y"), signal="v_y")),
             chart_widget(charts.dynamics_chart(_signal_frame(est, "r"), signal="r")),
         ]
+        free, free_run_ids = free_run_range(
+            frame, self.state.params, lo, hi + 1, delay=float(self.delay.value)
+        )
+        shown = frame.iloc[max(0, lo) : hi + 1]
         rows = []
         for sig, unit in (("v_y", "m/s"), ("r", "rad/s")):
-            err = (est[f"{sig}_hat"] - est[sig]).to_numpy()
-            err = err[np.isfinite(err)]
-            rmse = float(np.sqrt(np.mean(err**2))) if err.size else float("nan")
-            row = [f"{sig} [{unit}]", f"{rmse:.4g}"]
-            if f"{sig}_true" in est:
-                e_true = (est[f"{sig}_hat"] - est[f"{sig}_true"]).to_numpy()
-                e_true = e_true[np.isfinite(e_true)]
-                row.append(f"{np.sqrt(np.mean(e_true**2)):.4g}" if e_true.size else "-")
-            else:
-                row.append("-")
+            rmse = _rmse(est[f"{sig}_hat"], est[sig])
+            base = vehicle.previous_sample_rmse(shown[sig].to_numpy(), shown["run"].to_numpy())
+            row = [f"{sig} [{unit}]", f"{rmse:.4g}", f"{base:.4g}"]
+            for conv in vehicle.CONVENTIONS:
+                row.append(f"{_rmse(free[f'{sig}_{conv}'], free[sig]):.4g}")
+            row.append(
+                f"{_rmse(est[f'{sig}_hat'], est[f'{sig}_true']):.4g}"
+                if f"{sig}_true" in est
+                else "-"
+            )
             rows.append(row)
-        self.residual.value = (
-            html_table(rows, ["signal", "RMSE vs measured", "RMSE vs true (simulated)"])
-            + f"<small>{html.escape(self.subset.value)}, samples {lo}-{hi}: one-step-ahead "
-            "estimates from the measured state at the previous sample.</small>"
+        n_free = len(free)
+        self.residual.value = html_table(
+            rows,
+            [
+                "signal",
+                "one-step RMSE",
+                "previous-sample RMSE",
+                "free run RMSE, paper",
+                "free run RMSE, textbook",
+                "one-step RMSE vs true (simulated)",
+            ],
+        ) + (
+            f"<small>{html.escape(self.subset.value)}, samples {lo}-{hi}. One step: each "
+            f"sample estimated from the measured state at the previous one "
+            f"({html.escape(self.method.value)}, {convention} matrices). Previous sample: the "
+            "baseline that predicts each sample by the one before; a model that does not beat "
+            f"it adds nothing at this step. Free run: samples {lo}-{lo + n_free - 1} "
+            f"({n_free / 600:.0f} s at 600 Hz), command delay {self.delay.value:g} s.</small>"
+        )
+        self._show_free_run(free, free_run_ids)
+        self._show_spikes(shown)
+
+    def _show_free_run(self, free: pd.DataFrame, run: np.ndarray) -> None:
+        charts_ = []
+        notes = []
+        for sig in ("v_y", "r"):
+            measured = free[sig].to_numpy(dtype=float)
+            scale = float(np.nanmax(np.abs(measured))) if np.isfinite(measured).any() else 1.0
+            limit = 3.0 * max(scale, 1e-3)
+            frame = pd.DataFrame(
+                {
+                    "t": free["t"],
+                    "measured": measured,
+                    **{c: free[f"{sig}_{c}"] for c in vehicle.CONVENTIONS},
+                }
+            )
+            for conv in vehicle.CONVENTIONS:
+                v = np.abs(free[f"{sig}_{conv}"].to_numpy(dtype=float))
+                peak = float(np.nanmax(v)) if np.isfinite(v).any() else float("nan")
+                clip = " (clipped in the chart)" if not np.isfinite(peak) or peak > limit else ""
+                notes.append(f"{conv} peak |{sig}| {peak:.3g}{clip}")
+            notes.append(f"measured peak |{sig}| {scale:.3g}")
+            charts_.append(chart_widget(charts.free_run_chart(frame, signal=sig, limit=limit)))
+        n_runs = int(np.unique(run).size)
+        self.free_text.value = (
+            f"<small>{n_runs} run(s) in the window, each started from its first measured state; "
+            "below 0.1 m/s the state is held (the dynamic model is singular at rest). "
+            + "; ".join(notes)
+            + ".</small>"
+        )
+        self.free_box.children = charts_
+
+    def _show_spikes(self, shown: pd.DataFrame) -> None:
+        info = vehicle.yaw_rate_steps(
+            shown["psi"].to_numpy(), shown["r"].to_numpy(), shown["run"].to_numpy()
+        )
+        if not np.isfinite(info["share"]):
+            self.spikes.value = ""
+            return
+        self.spikes.value = (
+            f"<small>Yaw-rate spikes: on {info['share']:.1%} of these rows the logged yaw rate "
+            f"is {vehicle.YAW_RATE_FACTOR} x the step of the logged yaw angle from the previous "
+            f"sample, so the largest step here, {info['max_step']:.3g} rad, reads as "
+            f"{vehicle.YAW_RATE_FACTOR * info['max_step']:.3g} rad/s (largest |r| here: "
+            f"{info['max_abs_r']:.3g} rad/s).</small>"
         )
