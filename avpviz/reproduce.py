@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from avpviz import evaluate, models, threshold
+from avpviz import evaluate, events, models, threshold
 from avpviz import findings as _findings
 from avpviz import results as _results
 from avpviz.dataset import Dataset, bundled_dataset, read_subset
@@ -327,7 +327,7 @@ def _events(result: CVResult, key: str) -> dict | None:
     T = result.thresholds.get(key, 0.5)
     out = {}
     for k, n in ((1, 1), EVENT_FILTER):
-        ev = threshold.event_metrics(
+        ev = events.event_metrics(
             result.t, result.y, s, T, laser=result.laser, run=result.run, k=k, n=n
         )
         ev.pop("per_episode", None)
