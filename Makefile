@@ -2,7 +2,7 @@
 PYTHON ?= python3
 PORT ?= 8866
 
-.PHONY: app test install install-test lint format data benchmark
+.PHONY: app test install install-test lint format data benchmark results
 
 install:
 	$(PYTHON) -m pip install -q -e .
@@ -32,3 +32,8 @@ data:
 
 benchmark:
 	$(PYTHON) benchmarks/bench_evaluate.py
+
+# Shipped results for the bundled data and data/results/REPORT.md, recomputed from scratch
+# (every scheme x paper/physics features x 10 models; about 4-5 min on 2 cores).
+results:
+	$(PYTHON) -m avpviz.reproduce --ship --no-cache

@@ -75,6 +75,7 @@ __all__ = [
     "METRICS",
     "CVResult",
     "CV_DESCRIPTIONS",
+    "DETECTOR_FEATURES",
     "canonical_order",
     "cross_validate",
     "cv_key",
@@ -92,6 +93,12 @@ __all__ = [
 
 #: Cross-validation schemes accepted by :func:`make_splits` and :func:`cross_validate`.
 CV_SCHEMES: tuple[str, ...] = ("stratified", "runs", "blocked")
+
+#: Features the normal-only detectors are trained on by default, wherever they are
+#: trained: they score distance from normal behaviour, which the model residuals and
+#: depth-consistency features measure; on the raw paper columns a parked normal car
+#: and a blinded camera look alike (physics-residual F1 0.014 there on the bundled data).
+DETECTOR_FEATURES = "physics"
 
 #: One-line label and description of each scheme, for menus and reports.
 CV_DESCRIPTIONS: dict[str, tuple[str, str]] = {

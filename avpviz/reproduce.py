@@ -111,11 +111,8 @@ def _split_list(
 #: Feature sets of the report's grid (every scheme of :data:`CV_SCHEMES` for each).
 REPORT_FEATURES: tuple[str, ...] = ("paper", "physics")
 
-#: Features the normal-only detectors are trained on unless asked otherwise: they
-#: score how far a sample is from normal behaviour, which the model residuals and
-#: depth-consistency features measure and the raw paper columns do not (on those
-#: a parked normal car and a blinded camera look alike).
-DETECTOR_FEATURES = "physics"
+#: Features of the normal-only detectors unless asked otherwise (see evaluate).
+DETECTOR_FEATURES = evaluate.DETECTOR_FEATURES
 
 _best = _findings._best
 _neighbour_in_train = _findings.neighbour_in_train
@@ -589,6 +586,7 @@ def ship(
     models_: Iterable[str] = models.PAPER_MODELS + models.NORMAL_ONLY_MODELS,
     seed: int = 0,
     data_directory: str | Path | None = None,
+    cache: bool = True,
 ) -> Path:
     """Compute and write the shipped results for the bundled dataset (``make results``).
 
@@ -601,7 +599,7 @@ def ship(
         ds,
         list(models_),
         seed=seed,
-        cache=True,
+        cache=cache,
         progress=_stderr_progress(),
         source="bundled simulated dataset",
     )
@@ -617,5 +615,6 @@ if __name__ == "__main__":  # pragma: no cover
     p.add_argument(
         "--data", type=Path, default=None, help="folder of the bundled sim-*.csv.gz files"
     )
+    p.add_argument("--no-cache", action="store_true", help="recompute every entry")
     a = p.parse_args()
-    print(ship(a.out, data_directory=a.data))
+    print(ship(a.out, data_directory=a.data, cache=not a.no_cache))

@@ -159,3 +159,24 @@ def test_model_panel_draws_the_free_run_and_the_baseline(small_state):
     assert "command delay 0.12 s" in panel.residual.value
     # the convention labels are short enough for their buttons
     assert all(len(label) <= 24 for label in panel.convention._options_labels)
+
+
+def test_paper_checks_widget_lists_each_check():
+    from avpviz.findings import paper_checks
+    from avpviz.ui.paper import paper_checks_widget
+
+    w = paper_checks_widget()
+    assert "avp-paper" in w._dom_classes
+    assert w.value.count("<tr>") == len(paper_checks()) + 1  # header + one row per check
+    assert "78.1%" in w.value and "0.044145" in w.value
+
+
+def test_train_panel_offers_every_scheme_and_physics_for_detectors(small_state):
+    from avpviz import evaluate
+
+    panel = TrainPanel(small_state)
+    assert [v for _, v in panel.cv.options] == list(evaluate.CV_SCHEMES)
+    panel.models.value = ("physres", "ocsvm")
+    assert panel.features.value == "physics"
+    panel.cv.value = "runs"
+    assert "runs held out" in panel.feature_help.value

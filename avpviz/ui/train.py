@@ -94,10 +94,7 @@ class TrainPanel(Panel):
             value=True, description="include ArmDisarm (can give the subset away)", indent=False
         )
         self.cv = W.Dropdown(
-            options=[
-                ("stratified 5-fold (paper)", "stratified"),
-                ("blocked by run (honest)", "blocked"),
-            ],
+            options=[(evaluate.CV_DESCRIPTIONS[s][0], s) for s in evaluate.CV_SCHEMES],
             value="stratified",
             description="CV",
         )
@@ -118,6 +115,8 @@ class TrainPanel(Panel):
 
         self.button.on_click(self.guard(lambda _b: self.train()))
         self.features.observe(self.guard(lambda _c: self._describe()), names="value")
+        self.models.observe(self.guard(self._detector_features), names="value")
+        self.cv.observe(self.guard(lambda _c: self._describe()), names="value")
         self.result_select.observe(self.guard(lambda _c: self.show()), names="value")
         state.observe(self.guard(lambda _c: self._on_results()), names="results")
 
@@ -137,9 +136,17 @@ class TrainPanel(Panel):
         self._on_results()
 
     def _describe(self) -> None:
+        label, cv_help = evaluate.CV_DESCRIPTIONS[self.cv.value]
         self.feature_help.value = (
-            f"<small>{html.escape(features.describe_feature_set(self.features.value))}</small>"
+            f"<small>{html.escape(features.describe_feature_set(self.features.value))}<br>"
+            f"{html.escape(label)}: {html.escape(cv_help)}.</small>"
         )
+
+    def _detector_features(self, change) -> None:
+        """Only normal-only detectors chosen: default to the features they are meant for."""
+        keys = list(change["new"])
+        if keys and all(models.MODELS[k].normal_only for k in keys):
+            self.features.value = evaluate.DETECTOR_FEATURES
 
     def _progress(self, model: str, fold: int, n_folds: int) -> None:
         """Progress callback of cross_validate: ``fold`` folds of ``model`` are done."""

@@ -1,0 +1,39 @@
+"""The paper beside avpviz, point by point: a small widget for the Threshold panel.
+
+:func:`paper_checks_widget` lists each of the paper's printed numbers that do
+not fit together (:func:`avpviz.findings.paper_checks`) with the check that
+shows it, and says what avpviz does instead. The integrator places it in the
+Threshold panel (beside the Table IV margins).
+"""
+
+from __future__ import annotations
+
+import ipywidgets as W
+
+from avpviz import findings
+from avpviz.ui.common import html_table
+
+
+def paper_checks_widget(checks: list[dict] | None = None) -> W.HTML:
+    """An HTML table: what the paper prints, and the check computed from it.
+
+    Parameters
+    ----------
+    checks : list of dict, optional
+        Default :func:`avpviz.findings.paper_checks`.
+
+    Returns
+    -------
+    ipywidgets.HTML
+        CSS class ``avp-paper``.
+    """
+    checks = findings.paper_checks() if checks is None else checks
+    rows = [[c["claim"], c["check"]] for c in checks]
+    out = W.HTML(
+        "<b>The paper beside avpviz</b>"
+        + html_table(rows, ["What the paper prints", "The check (computed)"])
+        + "<small>Source: the paper's own tables and equations; the checks are computed from "
+        "its printed numbers, not from the data loaded here.</small>"
+    )
+    out.add_class("avp-paper")
+    return out
