@@ -267,10 +267,16 @@ def protocol_report(
         "",
         "## ROC AUC and PR AUC (mean ± std over folds)",
         "",
-        "The normal-only detectors beside the classifiers; they are meant for the physics "
-        "features (see the runs rows).",
+        "The normal-only detectors (IFOREST, OCSVM, PHYSRES) beside the classifiers. They are "
+        f"trained on the {evaluate.DETECTOR_FEATURES} features by default: they score distance "
+        "from normal behaviour, which the model residuals measure; on the paper's columns they "
+        "are shown here only for comparison.",
+        "",
+        "ROC AUC:",
         "",
         _grid_table(grid, "roc_auc"),
+        "",
+        "PR AUC (average precision):",
         "",
         _grid_table(grid, "pr_auc"),
         "",

@@ -40,7 +40,7 @@ class AppState(T.HasTraits):
         """Add the precomputed results for the bundled data (if they match it)."""
         from avpviz import evaluate
 
-        shipped = evaluate.shipped_results()
+        shipped = evaluate.shipped_results(fingerprint=self.dataset.fingerprint())
         if shipped:
             self.results = {**self.results, **shipped}
 
