@@ -113,8 +113,7 @@ MODELS: dict[str, ModelSpec] = {
             "Support Vector Classifier",
             False,
             f"RBF kernel approximated by {NYSTROEM_COMPONENTS} Nystroem components and a linear "
-            "SVM (averaged SGD, hinge loss, 10 epochs), sigmoid-calibrated on a 20 % holdout of "
-            "the training fold "
+            "SVM (SGD, hinge loss), sigmoid-calibrated on a 20 % holdout of the training fold "
             "(exact: libsvm RBF SVC, 5-fold sigmoid calibration)",
         ),
         ModelSpec(
@@ -207,16 +206,10 @@ def _supervised(key: str, seed: int, exact: bool):
                 (
                     "svm",
                     HoldoutCalibratedClassifier(
-                        # Averaged SGD reaches the plain SGD's F1 within 0.01 in 10 epochs
-                        # (plain SGD took 46 to its tolerance): benchmarks/README.md.
-                        SGDClassifier(
-                            loss="hinge",
-                            alpha=1e-5,
-                            average=True,
-                            max_iter=10,
-                            tol=None,
-                            random_state=seed,
-                        ),
+                        # Plain SGD to its tolerance (about 46 epochs here): averaged SGD
+                        # in 10 epochs was 4x faster but 0.017 below the exact SVC's F1
+                        # (benchmarks/README.md), so the fidelity was kept.
+                        SGDClassifier(loss="hinge", alpha=1e-5, random_state=seed),
                         random_state=seed,
                     ),
                 ),

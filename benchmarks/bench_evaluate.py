@@ -43,6 +43,7 @@ def run(ds, exact: bool, seed: int, keys, cv: str = "stratified") -> dict:
         )
 
     t0 = time.perf_counter()
+    c0 = time.process_time()
     res = evaluate.cross_validate(
         ds,
         keys,
@@ -56,7 +57,9 @@ def run(ds, exact: bool, seed: int, keys, cv: str = "stratified") -> dict:
         n_jobs=1 if exact else None,
     )
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     return {
+        "cpu_seconds": cpu,
         "cv": cv,
         "exact": exact,
         "wall_seconds": wall,
@@ -91,6 +94,9 @@ def table(fast: dict, naive: dict | None) -> str:
         else:
             lines.append(f"| {k} | {ft:.1f} | {f['f1']:.4f} | - | - | - |")
     lines.append(f"\nfast total wall: {fast['wall_seconds']:.1f} s")
+    if "cpu_seconds" in fast:
+        # CPU seconds of all threads: about what a quiet machine needs, wall >= cpu / cores.
+        lines.append(f"fast total CPU: {fast['cpu_seconds']:.1f} s (all threads)")
     if naive:
         lines.append(f"naive total wall: {naive['wall_seconds']:.1f} s")
         lines.append(f"ratio naive / fast: {naive['wall_seconds'] / fast['wall_seconds']:.1f}x")
