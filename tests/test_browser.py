@@ -83,7 +83,7 @@ def test_2_convention_badge(page):
 
 def test_3_training_fills_the_metrics_table(page):
     page.locator(".avp-models select").select_option(label="Naive Bayes (nb)")
-    page.locator(".avp-cv select").select_option(label="blocked by run (honest)")
+    page.locator(".avp-cv select").select_option(label="runs held out")
     page.locator(".avp-train").click()
     page.wait_for_function(
         "document.querySelector('.avp-progress-text').innerText.startsWith('done')",
@@ -111,7 +111,7 @@ def test_4_threshold_readout_matches_the_library(page):
     from avpviz import threshold as th
 
     select = page.locator(".avp-model-select select")
-    wanted = re.compile(r"Naive\sBayes\s·\spaper\sfeatures,\sblocked\sCV")  # \s: nbsp too
+    wanted = re.compile(r"Naive\sBayes\s·\spaper\sfeatures,\sruns\sCV")  # \s: nbsp too
     option = select.locator("option", has_text=wanted).first.inner_text()
     assert "Naive Bayes" in option.replace("\xa0", " ")  # ipywidgets writes nbsp
     select.select_option(label=option)
@@ -119,7 +119,7 @@ def test_4_threshold_readout_matches_the_library(page):
         _set_threshold(page, T)
         shown = text(page, ".avp-fpfn")
         result = evaluate.cross_validate(
-            dataset.bundled_dataset(), models=["nb"], feature_set="paper", cv="blocked", seed=0
+            dataset.bundled_dataset(), models=["nb"], feature_set="paper", cv="runs", seed=0
         )
         mask = result.fold >= 0
         r = th.sweep(result.y[mask], result.scores["nb"][mask]).at(T)
