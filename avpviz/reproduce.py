@@ -395,7 +395,8 @@ def reproduce(
         when they share the features), ``detectors`` (scheme -> CVResult of the
         detectors on ``detector_features``, when those differ), ``tables`` (scheme
         -> Table III text), ``table_iv`` (scheme -> {"model", "rows", "text"}),
-        ``events`` (scheme -> dict or None), ``report`` (or None).
+        ``events`` (scheme -> dict or None), ``findings`` (of the report when
+        built, else those the schemes run support), ``report`` (or None).
     """
     keys = _split_list(models_, models.MODELS, "model", "--models")
     schemes = _split_list(cv, CV_SCHEMES, "cv scheme", "--cv")
@@ -455,9 +456,14 @@ def reproduce(
             ),
         }
         events[scheme] = {"model": best, "metrics": _events(r, best)}
+    have = {(feature_set, s): r for s, r in results.items()}
     rep = None
+    # Findings the cells already run support (no further cross-validation).
+    cells = dict(have)
+    for s, d in detectors.items():
+        cells.setdefault((det_fs, s), d)
+    found = protocol_findings(cells, data)
     if report:
-        have = {(feature_set, s): r for s, r in results.items()}
         rep = protocol_report(
             data, keys, seed=seed, cache=cache, progress=progress, have=have, source=source,
             cache_dir=cache_dir,
@@ -468,6 +474,7 @@ def reproduce(
         "tables": tables,
         "table_iv": table_iv,
         "events": events,
+        "findings": rep["findings"] if rep is not None else found,
         "report": rep,
     }
 
@@ -483,6 +490,7 @@ def to_json(out: dict, data: Dataset | None = None) -> dict:
             s: {"model": v["model"], "rows": v["rows"]} for s, v in out["table_iv"].items()
         },
         "events": out["events"],
+        "findings": [f.to_json() for f in out.get("findings", [])],
         "report": None
         if rep is None
         else {
@@ -559,12 +567,14 @@ def main(args) -> int:
         ev = out["events"][scheme]
         if ev["metrics"] is not None:
             blocks.append(_format_events(ev["metrics"], ev["model"]))
-    if out["report"] is not None:
+    if out["findings"]:
+        head = (
+            "What the protocol hides (each finding with its source):"
+            if out["report"] is not None
+            else "Findings from the schemes run (each with its source; --report for all):"
+        )
         blocks.append(
-            "What the protocol hides (each finding with its source):\n"
-            + "\n".join(
-                f"- {f.text} [{f.source}: {f.source_text}]" for f in out["report"]["findings"]
-            )
+            head + "\n" + "\n".join(f"- {f.text} [{f.source_text}]" for f in out["findings"])
         )
     print("\n\n".join(blocks))
     if args.json is not None:

@@ -159,3 +159,34 @@ def test_unwritable_json_exit_2(env, capsys):
     )
     assert code == 2
     assert "cannot write JSON" in capsys.readouterr().err
+
+
+def test_cv_runs_only_the_asked_schemes_and_names_sources(env, capsys):
+    """The issue's 'done when': --cv stratified,runs prints both tables and sourced findings."""
+    js = env / "o.json"
+    code = cli.main(
+        [
+            "reproduce",
+            "--simulated",
+            "--models",
+            "lr,nb",
+            "--cv",
+            "stratified,runs",
+            "--json",
+            str(js),
+        ]
+    )
+    out = capsys.readouterr()
+    assert code == 0
+    assert "Table III: stratified 5-fold" in out.out and "Table III: runs 5-fold" in out.out
+    assert "Table III: blocked" not in out.out
+    assert "blocked" not in out.err  # nothing ran under the scheme not asked for
+    assert "physics/" not in out.err  # nor the report's grid
+    doc = json.loads(js.read_text())
+    assert doc["report"] is None and set(doc["results"]) == {"stratified", "runs"}
+    assert doc["findings"] and all(f["text"] and f["source_text"] for f in doc["findings"])
+    assert "Findings from the schemes run" in out.out
+    # --report builds the grid behind the report even when one scheme is asked for
+    assert cli.main(["reproduce", "--simulated", "--models", "nb", "--cv", "runs", "--report"]) == 0
+    out = capsys.readouterr()
+    assert "physics/blocked:nb" in out.err and "What the protocol hides" in out.out
