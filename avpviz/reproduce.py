@@ -184,6 +184,37 @@ def _scheme_lines(grid: dict[tuple[str, str], CVResult]) -> list[str]:
     return out
 
 
+def _merge(a: CVResult, b: CVResult) -> CVResult:
+    """The models of two results of the same set-up (same data, scheme, folds) in one."""
+    import dataclasses
+
+    if a.fingerprint != b.fingerprint or not np.array_equal(a.fold, b.fold):
+        raise AVPDataError("cannot merge results of different data or folds", "reproduce")
+    keys = list(a.models) + [k for k in b.models if k not in a.models]
+
+    def both(name: str) -> dict:
+        return {**getattr(b, name), **getattr(a, name)}
+
+    return dataclasses.replace(
+        a,
+        models=keys,
+        **{
+            n: both(n)
+            for n in (
+                "scores",
+                "per_fold",
+                "summary",
+                "fit_seconds",
+                "predict_seconds",
+                "notes",
+                "thresholds",
+                "cached",
+                "entries",
+            )
+        },  # fmt: skip
+    )
+
+
 def protocol_report(
     data: Dataset | pd.DataFrame,
     models_: Iterable[str] = models.PAPER_MODELS,
@@ -225,17 +256,19 @@ def protocol_report(
     for fs in REPORT_FEATURES:
         for scheme in schemes:
             r = (have or {}).get((fs, scheme))
-            if r is None or not set(keys) <= set(r.models):
+            missing = [k for k in keys if r is None or k not in r.models]
+            if missing:
                 cell = f"{fs}/{scheme}"
                 prog = (
                     None
                     if progress is None
                     else (lambda m, k, n, c=cell: progress(f"{c}:{m}", k, n))
                 )
-                r = evaluate.cross_validate(
-                    data, keys, feature_set=fs, cv=scheme, seed=seed, cache=cache,
+                new = evaluate.cross_validate(
+                    data, missing, feature_set=fs, cv=scheme, seed=seed, cache=cache,
                     progress=prog, cache_dir=cache_dir,
                 )  # fmt: skip
+                r = new if r is None else _merge(r, new)
             grid[(fs, scheme)] = r
     findings = protocol_findings(grid, data)
     any_r = next(iter(grid.values()))
@@ -253,6 +286,11 @@ def protocol_report(
         "## The cross-validation schemes",
         "",
         *_scheme_lines(grid),
+        "",
+        "Row order: every result is computed on the rows sorted by subset name (time order "
+        "within each) and mapped back, so loading the same files in another order gives the same "
+        "scores; k-NN merges identical training rows and lets rows tied at the 5th distance share "
+        "the last places by their counts, so its vote does not depend on row order either.",
         "",
         "## Findings",
         "",

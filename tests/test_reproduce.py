@@ -190,3 +190,18 @@ def test_cv_runs_only_the_asked_schemes_and_names_sources(env, capsys):
     assert cli.main(["reproduce", "--simulated", "--models", "nb", "--cv", "runs", "--report"]) == 0
     out = capsys.readouterr()
     assert "physics/blocked:nb" in out.err and "What the protocol hides" in out.out
+
+
+def test_report_adds_only_the_missing_models_to_a_cell(sim_dir):
+    from avpviz import evaluate
+    from avpviz.errors import AVPDataError
+
+    ds = bundled_dataset(sim_dir)
+    lr = evaluate.cross_validate(ds, ["lr"], "paper", "runs", cache=False)
+    nb = evaluate.cross_validate(ds, ["nb"], "paper", "runs", cache=False)
+    both = reproduce._merge(lr, nb)
+    assert both.models == ["lr", "nb"]
+    np.testing.assert_array_equal(both.scores["nb"], nb.scores["nb"])
+    other = evaluate.cross_validate(ds, ["nb"], "paper", "stratified", cache=False)
+    with pytest.raises(AVPDataError, match="cannot merge results of different data or folds"):
+        reproduce._merge(lr, other)
