@@ -448,3 +448,25 @@ def test_load_order_check_catches_order_dependent_knn(parked_files, monkeypatch)
     )
     values = [v["knn"] for v in _f1_in_every_order(parked_files, ["knn"])]
     assert max(values) - min(values) > 0.05
+
+
+def test_runs_scheme_cuts_the_real_parked_file_into_chunks():
+    """The real parked attack file is one run: held out chunk by chunk, and said so."""
+    from conftest import REAL_DIR
+
+    from avpviz.dataset import read_subset
+
+    parked = REAL_DIR / "AVP-Abnormal-Dataset-2.csv"
+    moving = REAL_DIR / "AVP-Abnormal-Dataset-1.csv"
+    if not (parked.is_file() and moving.is_file()):
+        pytest.skip(f"real AVP files not present in {REAL_DIR}")
+    frames = [read_subset(p, label=1).frame for p in (moving, parked)]
+    sizes = [len(f) for f in frames]
+    run = np.concatenate([frames[0]["run"].to_numpy(), 1000 + frames[1]["run"].to_numpy()])
+    subset = np.repeat(["moving", "parked"], sizes)
+    y = np.ones(run.size, int)
+    assert np.unique(frames[1]["run"]).size == 1
+    groups, chunked = evaluate.run_groups(y, run, subset, n_splits=5)
+    names = sorted({"moving", "parked"})
+    assert [(names[s], n) for _, s, n in chunked] == [("parked", 1)]
+    assert np.unique(groups[subset == "parked"]).size == 10

@@ -180,3 +180,6 @@ def test_train_panel_offers_every_scheme_and_physics_for_detectors(small_state):
     assert panel.features.value == "physics"
     panel.cv.value = "runs"
     assert "runs held out" in panel.feature_help.value
+    panel.models.value = ("nb",)
+    panel.train()
+    assert "All attack rows come from one subset (attack.csv)." in panel.metrics.value

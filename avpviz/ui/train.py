@@ -203,7 +203,9 @@ class TrainPanel(Panel):
             self.chart_box.children = []
             return
         result = self.state.results[label]
-        self.metrics.value = metrics_table(result)
+        # What the scheme did on these data, computed from the result's folds.
+        cov = evaluate.fold_coverage(result.y, result.subset, result.fold)["text"]
+        self.metrics.value = metrics_table(result) + f"<small>{html.escape(cov)}</small>"
         from avpviz import charts
 
         self.chart_box.children = [chart_widget(charts.metric_bars(result.summary, metric="f1"))]
