@@ -171,9 +171,12 @@ def test_paper_checks_widget_lists_each_check():
     assert "78.1%" in w.value and "0.044145" in w.value
 
 
-def test_train_panel_offers_every_scheme_and_physics_for_detectors(small_state):
+def test_train_panel_offers_every_scheme_and_physics_for_detectors(
+    small_state, tmp_path, monkeypatch
+):
     from avpviz import evaluate
 
+    monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path))
     panel = TrainPanel(small_state)
     assert [v for _, v in panel.cv.options] == list(evaluate.CV_SCHEMES)
     panel.models.value = ("physres", "ocsvm")
