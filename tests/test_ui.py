@@ -153,7 +153,7 @@ def test_model_panel_draws_the_free_run_and_the_baseline(small_state):
     assert len(panel.free_box.children) == 2  # v_y and r
     assert "previous-sample RMSE" in panel.residual.value
     assert "free run RMSE, paper" in panel.residual.value
-    assert "started from its first measured state" in panel.free_text.value
+    assert "started from the measured state there" in panel.free_text.value
     assert "602.41 x the step of the logged yaw angle" in panel.spikes.value
     panel.delay.value = 0.12
     assert "command delay 0.12 s" in panel.residual.value

@@ -62,14 +62,24 @@ def free_run_range(frame: pd.DataFrame, params, lo: int, hi: int, delay: float =
     """Measured v_y and r beside both conventions' free runs, from the first measured state.
 
     The window starts at ``lo`` and spans at least :data:`FREE_RUN_SAMPLES`
-    samples; each run in it starts from its first measured ``[v_y, r]``.
+    samples, but stops at the end of the run ``lo`` is in; the free run starts
+    from the measured ``[v_y, r]`` at ``lo``.
     """
-    lo = max(0, int(lo))
+    lo = min(max(0, int(lo)), max(len(frame) - 1, 0))
     hi = min(len(frame), max(int(hi), lo + FREE_RUN_SAMPLES))
     part = frame.iloc[lo:hi]
+    # One run only: the free run starts from the first measured state of the run it
+    # is in, and the chart does not draw across the gap to the next run.
+    same = part["run"].to_numpy() == part["run"].to_numpy()[0] if len(part) else []
+    part = part[np.cumprod(same).astype(bool)] if len(part) else part
     t, run = part["t"].to_numpy(), part["run"].to_numpy()
     x0 = part[["v_y", "r"]].to_numpy(dtype=float)
-    out = {"t": t, "v_y": part["v_y"].to_numpy(), "r": part["r"].to_numpy()}
+    out = {
+        "t": t,
+        "v_x": part["v_x"].to_numpy(),
+        "v_y": part["v_y"].to_numpy(),
+        "r": part["r"].to_numpy(),
+    }
     for conv in vehicle.CONVENTIONS:
         vy, r = vehicle.free_run(
             t,
@@ -374,12 +384,26 @@ class ModelPanel(Panel):
                 notes.append(f"{conv} peak |{sig}| {peak:.3g}{clip}")
             notes.append(f"measured peak |{sig}| {scale:.3g}")
             charts_.append(chart_widget(charts.free_run_chart(frame, signal=sig, limit=limit)))
-        n_runs = int(np.unique(run).size)
+        rep = vehicle.model_report(self.state.params, convention="paper")
+        growth = max(re for re, _im in rep["eigenvalues"])
+        span = float(free["t"].iloc[-1] - free["t"].iloc[0]) if len(free) else 0.0
+        vx = free["v_x"].to_numpy(dtype=float)
+        moving = float(np.mean(vx > 0.1)) if vx.size else 0.0
+        grow = (
+            f"The paper model's fastest mode grows at {growth:+.3f} 1/s at "
+            f"{self.state.params.v_nominal:g} m/s (faster when slower, since A scales with "
+            f"1 / v_x); the car moves on {moving:.0%} of this {span:.1f} s window. "
+            + (
+                "With Cf = Cr = 1 N/rad both models are slow; the physical preset (65 N/rad) "
+                "shows the paper model leaving any range and the textbook model settling. "
+                if self.state.params.Cf < 10
+                else ""
+            )
+        )
         self.free_text.value = (
-            f"<small>{n_runs} run(s) in the window, each started from its first measured state; "
-            "below 0.1 m/s the state is held (the dynamic model is singular at rest). "
-            + "; ".join(notes)
-            + ".</small>"
+            f"<small>Window: one run, {span:.1f} s from the first sample of the range, started "
+            "from the measured state there; below 0.1 m/s the state is held (the dynamic model "
+            f"is singular at rest). {grow}" + "; ".join(notes) + ".</small>"
         )
         self.free_box.children = charts_
 
