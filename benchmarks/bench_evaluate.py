@@ -32,7 +32,7 @@ from avpviz import evaluate, models
 from avpviz.dataset import bundled_dataset
 
 
-def run(ds, exact: bool, seed: int, keys) -> dict:
+def run(ds, exact: bool, seed: int, keys, cv: str = "stratified") -> dict:
     start = time.perf_counter()
 
     def progress(model, fold, n):
@@ -43,11 +43,12 @@ def run(ds, exact: bool, seed: int, keys) -> dict:
         )
 
     t0 = time.perf_counter()
+    c0 = time.process_time()
     res = evaluate.cross_validate(
         ds,
         keys,
         feature_set="paper",
-        cv="stratified",
+        cv=cv,
         seed=seed,
         cache=False,
         exact=exact,
@@ -56,7 +57,10 @@ def run(ds, exact: bool, seed: int, keys) -> dict:
         n_jobs=1 if exact else None,
     )
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     return {
+        "cpu_seconds": cpu,
+        "cv": cv,
         "exact": exact,
         "wall_seconds": wall,
         "models": {
@@ -90,6 +94,9 @@ def table(fast: dict, naive: dict | None) -> str:
         else:
             lines.append(f"| {k} | {ft:.1f} | {f['f1']:.4f} | - | - | - |")
     lines.append(f"\nfast total wall: {fast['wall_seconds']:.1f} s")
+    if "cpu_seconds" in fast:
+        # CPU seconds of all threads: about what a quiet machine needs, wall >= cpu / cores.
+        lines.append(f"fast total CPU: {fast['cpu_seconds']:.1f} s (all threads)")
     if naive:
         lines.append(f"naive total wall: {naive['wall_seconds']:.1f} s")
         lines.append(f"ratio naive / fast: {naive['wall_seconds'] / fast['wall_seconds']:.1f}x")
@@ -101,6 +108,9 @@ def main(argv=None) -> int:
     p.add_argument("--data", type=Path, default=None, help="folder of the sim-*.csv.gz files")
     p.add_argument("--part", default="fast,naive", help="fast, naive or both (comma list)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--cv", default="stratified", help="comma list of schemes for the fast part (runs, blocked)"
+    )
     p.add_argument("--models", default=",".join(models.PAPER_MODELS))
     p.add_argument("--naive-json", type=Path, default=None, help="reuse a recorded naive run")
     p.add_argument("--out", type=Path, default=None, help="write the figures as JSON")
@@ -115,16 +125,20 @@ def main(argv=None) -> int:
         "rows": ds.rows,
         "seed": args.seed,
     }
+    schemes = [x.strip() for x in args.cv.split(",") if x.strip()]
     if "fast" in parts:
-        print("fast defaults ...", file=sys.stderr)
-        out["fast"] = run(ds, False, args.seed, keys)
+        for cv in schemes:
+            print(f"fast defaults, {cv} CV ...", file=sys.stderr)
+            out[f"fast_{cv}"] = run(ds, False, args.seed, keys, cv)
+        out["fast"] = out[f"fast_{schemes[0]}"]
     if args.naive_json:
         out["naive"] = json.loads(args.naive_json.read_text()).get("naive")
     elif "naive" in parts:
         print("naive reference (exact estimators) ...", file=sys.stderr)
         out["naive"] = run(ds, True, args.seed, keys)
-    if "fast" in out:
-        print(table(out["fast"], out.get("naive")))
+    for cv in schemes if "fast" in parts else []:
+        print(f"\n{cv} CV:")
+        print(table(out[f"fast_{cv}"], out.get("naive") if cv == "stratified" else None))
     if args.out:
         args.out.write_text(json.dumps(out, indent=2))
     return 0

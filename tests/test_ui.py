@@ -144,3 +144,45 @@ def test_charts_share_one_copy_of_the_vega_bundle():
     assert len(a._esm) < 2_000 and len(b._esm) < 2_000
     assert common._loader.source == bundle
     assert isinstance(b, common.shared_bundle_chart_class())
+
+
+def test_model_panel_draws_the_free_run_and_the_baseline(small_state):
+    panel = ModelPanel(small_state)
+    panel.range.value = (100, 400)
+    assert "avp-free-run" in panel.free_box._dom_classes
+    assert len(panel.free_box.children) == 2  # v_y and r
+    assert "previous-sample RMSE" in panel.residual.value
+    assert "free run RMSE, paper" in panel.residual.value
+    assert "started from the measured state there" in panel.free_text.value
+    assert "602.41 x the step of the logged yaw angle" in panel.spikes.value
+    panel.delay.value = 0.12
+    assert "command delay 0.12 s" in panel.residual.value
+    # the convention labels are short enough for their buttons
+    assert all(len(label) <= 24 for label in panel.convention._options_labels)
+
+
+def test_paper_checks_widget_lists_each_check():
+    from avpviz.findings import paper_checks
+    from avpviz.ui.paper import paper_checks_widget
+
+    w = paper_checks_widget()
+    assert "avp-paper" in w._dom_classes
+    assert w.value.count("<tr>") == len(paper_checks()) + 1  # header + one row per check
+    assert "78.1%" in w.value and "0.044145" in w.value
+
+
+def test_train_panel_offers_every_scheme_and_physics_for_detectors(
+    small_state, tmp_path, monkeypatch
+):
+    from avpviz import evaluate
+
+    monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path))
+    panel = TrainPanel(small_state)
+    assert [v for _, v in panel.cv.options] == list(evaluate.CV_SCHEMES)
+    panel.models.value = ("physres", "ocsvm")
+    assert panel.features.value == "physics"
+    panel.cv.value = "runs"
+    assert "runs held out" in panel.feature_help.value
+    panel.models.value = ("nb",)
+    panel.train()
+    assert "All attack rows come from one subset (attack.csv)." in panel.metrics.value
