@@ -29,6 +29,7 @@ from avpviz.errors import AVPDataError
 
 __all__ = [
     "BASE_URL",
+    "COMMIT",
     "REAL_FILES",
     "count_data_rows",
     "default_cache_dir",
@@ -36,8 +37,13 @@ __all__ = [
     "real_files_present",
 ]
 
-#: Where the raw files are served (branch ``main``; commit 991fedd, 2024-04-14).
-BASE_URL = "https://raw.githubusercontent.com/mehrab-abrar/AVP-Dataset/main/"
+#: The commit the hashes below were taken from (2024-04-14, the newest as of 2026-12).
+#: Pinned, not ``main``: a later push to the branch would change the files under the same
+#: URL and fail their checks for every user at once.
+COMMIT = "991fedd9662cf74fdf52d0e99e31a97fb2ec8fe5"
+
+#: Where the raw files are served: the repository at :data:`COMMIT`.
+BASE_URL = f"https://raw.githubusercontent.com/mehrab-abrar/AVP-Dataset/{COMMIT}/"
 
 #: The real files: name -> sha256 (``None``: not known, only the row count is
 #: checked), number of data rows (header excluded), the paper's subset, label.
