@@ -167,12 +167,44 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("app", help="serve the app with Voila")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address to listen on (default 127.0.0.1: this machine; 0.0.0.0: a class network)",
+    )
     p.add_argument("--port", type=int, default=8866)
     p.add_argument("--no-browser", action="store_true", help="do not open a browser")
     p.add_argument(
+        "--pool",
+        type=int,
+        default=None,
+        metavar="N",
+        help="preheated kernels kept ready (default 1, 0 below 2 GiB; about 320 MB each)",
+    )
+    p.add_argument(
         "--no-preheat",
         action="store_true",
-        help="keep no ready kernel (saves about 320 MB; each page load then waits ~6 s more)",
+        help="same as --pool 0 (saves about 320 MB; each page load then waits ~6 s more)",
+    )
+    p.add_argument(
+        "--max-kernels",
+        type=int,
+        default=None,
+        metavar="M",
+        help="most kernels at once, pool included; more page requests get a 'server full' "
+        "page (default: one per 512 MiB of memory beyond 512 MiB, at most 40)",
+    )
+    p.add_argument(
+        "--allow-host",
+        action="append",
+        metavar="NAME",
+        help="accept this host name in requests (repeatable; IP addresses, localhost and "
+        "this machine's names are always accepted)",
+    )
+    p.add_argument(
+        "--token",
+        default=None,
+        help="shared token students open once as ?token=... (default $AVPVIZ_TOKEN; none)",
     )
     p.set_defaults(func=_cmd_app)
     return parser

@@ -1,12 +1,38 @@
-"""Serve ``app.ipynb`` with Voila (``avpviz app``)."""
+"""Serve ``app.ipynb`` with Voila (``avpviz app``), bounded for a classroom.
+
+``avpviz app`` runs Voila standalone in a child process (this module's
+``__main__``) with these additions, all measured or reported in avpviz issue 13:
+
+- a bound on the kernels one server starts (:func:`default_max_kernels` from
+  the memory of the process's own cgroup, :func:`memory_limit`); a page request
+  beyond it gets a "server full, retry in a moment" page (HTTP 503), not a kernel;
+- ``Host`` headers checked against an allow-list (:func:`host_allowed`) and
+  cross-site sub-requests refused (:func:`cross_site_refused`), so another web
+  page cannot make a visitor's browser start kernels here;
+- kernels over the IPC transport (no TCP ports for concurrent starts to race
+  for), a start that fails retried once, and output waits sized for a loaded
+  server;
+- the ``avpviz`` Voila template: no render-blocking CDN request, and a watcher
+  that shows a message (CSS class ``avp-disconnected``) when the page's session
+  is cut off;
+- kernel websockets without Nagle's delay, and kernels no page is connected to
+  culled (both also a Jupyter Server extension for Binder).
+"""
 
 from __future__ import annotations
 
+import asyncio
+import contextvars
 import functools
+import ipaddress
 import os
+import shutil
 import signal
+import socket
 import subprocess
 import sys
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 
 from avpviz.errors import AVPDataError
@@ -34,23 +60,421 @@ CULL_INTERVAL_S = 30
 # (about 100 MB) would not fit in a 1 GB Binder-sized machine with room to spare.
 PREHEAT_MIN_MEMORY = 2 * 1024**3
 
+# What one page's kernel may come to [bytes]: about 460 MB measured after training all
+# seven classifiers on the bundled data (benchmarks/README.md), rounded up.
+KERNEL_MEMORY = 512 * 1024**2
+# Kept free for Voila itself (about 100 MB) and the rest of the machine [bytes].
+SERVER_MEMORY = 512 * 1024**2
+# The default bound never exceeds this many kernels, however large the machine: beyond
+# it the two cores, not memory, are what runs out (benchmarks/README.md).
+MAX_KERNELS_CAP = 40
 
-def memory_limit() -> int | None:
-    """The memory this process may use [bytes]: the cgroup limit, else physical RAM.
+# Voila's output wait after a cell's reply [s]; its default (4 s) left 4 of 15 and 19 of 20
+# pages opened together half-drawn without a message; 60 s let all 20 finish.
+IOPUB_TIMEOUT_S = 60
+# How often the server checks that each kernel is alive [s] (jupyter_client's default 3 s):
+# a dead kernel's page is told within about this long.
+KERNEL_POLL_S = 0.5
+# A page request beyond the kernel bound is asked to come back after this long [s].
+RETRY_AFTER_S = 15
 
-    None when neither can be read.
-    """
-    for path in ("/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"):
-        try:
-            text = Path(path).read_text().strip()
-        except OSError:
-            continue
-        if text.isdigit() and int(text) < 2**60:  # "max" or a huge number: no limit
-            return int(text)
+# The Voila template shipped with avpviz (package data): <root>/voila/templates/avpviz.
+TEMPLATE_NAME = "avpviz"
+TEMPLATE_ROOT = Path(__file__).resolve().parent / "templates"
+
+
+# --------------------------------------------------------------------------- memory
+
+
+def _read_limit(path: Path) -> int | None:
+    """A cgroup memory limit file [bytes]; None when unreadable or unlimited."""
     try:
-        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
+        text = path.read_text().strip()
+    except OSError:
         return None
+    # cgroup v2 says "max"; v1 says a huge number (about 2**63) when unlimited.
+    if text.isdigit() and int(text) < 2**60:
+        return int(text)
+    return None
+
+
+def cgroup_memory_limit(
+    proc_cgroup: str | os.PathLike = "/proc/self/cgroup",
+    cgroup_root: str | os.PathLike = "/sys/fs/cgroup",
+) -> int | None:
+    """The memory limit of this process's own cgroup [bytes], v1 or v2.
+
+    Reads the process's cgroup path from ``proc_cgroup`` (``0::/path`` for v2,
+    ``N:memory:/path`` or ``N:...,memory,...:/path`` for v1) and takes the
+    smallest limit set on that cgroup or any of its ancestors
+    (``memory.max`` for v2, ``memory/.../memory.limit_in_bytes`` for v1): a
+    parent's limit binds its children. A container that hides the host's
+    cgroup tree (its cgroup namespace shows ``/``) is read at the root.
+
+    Parameters
+    ----------
+    proc_cgroup : path-like
+        The ``/proc/<pid>/cgroup`` file to read.
+    cgroup_root : path-like
+        Where the cgroup file systems are mounted.
+
+    Returns
+    -------
+    int or None
+        The limit [bytes], or None when no limit is set or none can be read.
+    """
+    root = Path(cgroup_root)
+    try:
+        lines = Path(proc_cgroup).read_text().splitlines()
+    except OSError:
+        return None
+    limits = []
+    for line in lines:
+        parts = line.split(":", 2)
+        if len(parts) != 3:
+            continue
+        _, controllers, rel = parts
+        if controllers == "":  # v2: one unified hierarchy
+            base, name = root, "memory.max"
+        elif "memory" in controllers.split(","):
+            base, name = root / "memory", "memory.limit_in_bytes"
+        else:
+            continue
+        rel_path = Path(rel.strip() or "/")
+        # The cgroup and each ancestor up to the mount point.
+        chain = [rel_path, *rel_path.parents] if rel_path != Path("/") else [rel_path]
+        for part in chain:
+            directory = base / str(part).lstrip("/")
+            limit = _read_limit(directory / name)
+            if limit is not None:
+                limits.append(limit)
+    return min(limits) if limits else None
+
+
+def memory_limit(
+    proc_cgroup: str | os.PathLike = "/proc/self/cgroup",
+    cgroup_root: str | os.PathLike = "/sys/fs/cgroup",
+) -> int | None:
+    """The memory this process may use [bytes]: its own cgroup's limit, else physical RAM.
+
+    The smaller of the two when both are known (a limit above the machine's RAM
+    binds nothing). None when neither can be read. See :func:`cgroup_memory_limit`.
+    """
+    try:
+        ram = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        ram = None
+    limit = cgroup_memory_limit(proc_cgroup, cgroup_root)
+    known = [v for v in (limit, ram) if v is not None]
+    return min(known) if known else None
+
+
+def default_max_kernels(limit: int | None) -> int:
+    """How many kernels a server with ``limit`` bytes of memory may run [count].
+
+    ``(limit - SERVER_MEMORY) // KERNEL_MEMORY``, at least 1, at most
+    :data:`MAX_KERNELS_CAP` (also when the memory is unknown).
+    """
+    if limit is None:
+        return MAX_KERNELS_CAP
+    return int(min(MAX_KERNELS_CAP, max(1, (limit - SERVER_MEMORY) // KERNEL_MEMORY)))
+
+
+# --------------------------------------------------------------------------- options
+
+
+@dataclass(frozen=True)
+class ServeOptions:
+    """How ``avpviz app`` serves the notebook.
+
+    Parameters
+    ----------
+    host : str
+        Address to listen on (``127.0.0.1``: this machine only; ``0.0.0.0``: every
+        interface, for a class network).
+    port : int
+        TCP port [1-65535].
+    pool : int
+        Preheated kernels kept ready (each has already run the notebook, about
+        320 MB idle) [count]; 0 turns the pool off.
+    max_kernels : int
+        Most kernels the server runs at once, the pool included [count]; page
+        requests beyond it get a "server full" page.
+    allow_hosts : tuple of str
+        Host names accepted in the ``Host`` header besides ``localhost``, this
+        machine's names and IP addresses.
+    token : str or None
+        Shared token students add once as ``?token=...`` (Voila's own token
+        mechanism); None for no token.
+    open_browser : bool
+        Open the app in a browser on start.
+    """
+
+    host: str = "127.0.0.1"
+    port: int = 8866
+    pool: int = 1
+    max_kernels: int = MAX_KERNELS_CAP
+    allow_hosts: tuple[str, ...] = ()
+    token: str | None = None
+    open_browser: bool = False
+
+    def __post_init__(self):
+        if not 0 < self.port < 65536:
+            raise AVPDataError(f"port must be 1-65535, not {self.port}", "app")
+        if self.pool < 0:
+            raise AVPDataError(f"--pool must be 0 or more, not {self.pool}", "app")
+        if self.max_kernels < 1:
+            raise AVPDataError(f"--max-kernels must be at least 1, not {self.max_kernels}", "app")
+        if self.pool >= self.max_kernels:
+            raise AVPDataError(
+                f"--pool {self.pool} leaves no kernel for a page under --max-kernels "
+                f"{self.max_kernels} (the pool counts towards the bound)",
+                "app",
+            )
+        try:
+            socket.getaddrinfo(self.host, None, flags=socket.AI_NUMERICHOST)
+        except (socket.gaierror, UnicodeError):
+            raise AVPDataError(
+                f"--host must be an IP address such as 127.0.0.1 or 0.0.0.0, not {self.host!r}",
+                "app",
+            ) from None
+        for name in self.allow_hosts:
+            if not name or any(c in name for c in " /:@\\"):
+                raise AVPDataError(f"--allow-host takes a host name, not {name!r}", "app")
+        if self.token is not None and (len(self.token) < 8 or not self.token.isprintable()):
+            raise AVPDataError("--token must be at least 8 printable characters", "app")
+
+
+# --------------------------------------------------------------------------- guards
+
+
+def host_allowed(host_header: str, allowed: Iterable[str]) -> bool:
+    """Whether a request's ``Host`` header names this server.
+
+    IP addresses are always accepted (a DNS-rebinding page reaches the server
+    under its own domain name, never an address); names must be ``localhost``
+    or in ``allowed`` (case-insensitive).
+
+    Parameters
+    ----------
+    host_header : str
+        The header's value, with or without ``:port``; IPv6 in brackets.
+    allowed : iterable of str
+        Accepted host names.
+    """
+    host = host_header.strip().lower()
+    if host.startswith("["):
+        host = host[1:].split("]", 1)[0]
+    elif host.count(":") == 1:
+        host = host.rsplit(":", 1)[0]
+    if not host:
+        return False
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        names = {"localhost", *(a.lower() for a in allowed)}
+        return host.rstrip(".") in names
+    return True
+
+
+def machine_hostnames() -> tuple[str, ...]:
+    """This machine's own names (host name and fully qualified name)."""
+    names = {socket.gethostname()}
+    try:
+        names.add(socket.getfqdn())
+    except OSError:
+        pass
+    return tuple(sorted(n.lower() for n in names if n))
+
+
+def cross_site_refused(headers: Mapping[str, str]) -> bool:
+    """Whether a page request was made by another site's page, not by a person.
+
+    Browsers label each request (``Sec-Fetch-*`` headers): a student following a
+    link from a course page is a cross-site top-level navigation, and allowed;
+    an image, script, frame or ``fetch`` that another site's page makes a
+    visitor's browser send is refused, because each would start a kernel.
+    Requests without the headers (older browsers, scripts) are allowed.
+    """
+    site = headers.get("Sec-Fetch-Site", "").lower()
+    if site != "cross-site":
+        return False
+    mode = headers.get("Sec-Fetch-Mode", "").lower()
+    dest = headers.get("Sec-Fetch-Dest", "").lower()
+    return not (mode == "navigate" and dest in ("document", ""))
+
+
+class KernelBudget:
+    """The bound on the kernels one server runs, with admission of page requests.
+
+    A page request is admitted while the kernels running, starting, or promised
+    to admitted requests that have not started theirs yet, are fewer than
+    ``max_kernels`` (or a preheated kernel is waiting for it). Requests admitted
+    together are counted at once, so a rush of thirty cannot all pass before
+    the first kernel starts.
+
+    Parameters
+    ----------
+    max_kernels : int
+        The bound [count].
+    """
+
+    def __init__(self, max_kernels: int):
+        self.max_kernels = max_kernels
+        self.starting = 0  # kernel starts under way (not yet listed by the manager)
+        self.unclaimed = 0  # admitted page requests that have no kernel yet
+
+    def in_use(self, kernel_manager) -> int:
+        """Kernels counted against the bound [count]."""
+        return len(kernel_manager.list_kernel_ids()) + self.starting + self.unclaimed
+
+    def admit(self, kernel_manager, pooled: int = 0) -> dict | None:
+        """An admission ticket for one page request, or None when the server is full.
+
+        ``pooled`` preheated kernels are waiting; a request that takes one adds
+        no kernel of its own (the pool's refill is bounded separately).
+        """
+        if pooled <= 0 and self.in_use(kernel_manager) >= self.max_kernels:
+            return None
+        self.unclaimed += 1
+        return {"claimed": False}
+
+    def claim(self, ticket: dict | None) -> None:
+        """The ticket's request has its kernel (or gave up): stop counting the promise."""
+        if ticket is not None and not ticket["claimed"]:
+            ticket["claimed"] = True
+            self.unclaimed -= 1
+
+    def room(self, kernel_manager, pending: int = 0) -> int:
+        """Kernels that may still be started, ``pending`` ones already promised [count]."""
+        return self.max_kernels - self.in_use(kernel_manager) - pending
+
+
+def server_full_page(max_kernels: int, retry_after: int = RETRY_AFTER_S) -> str:
+    """The HTML answer to a page request beyond the kernel bound (no kernel started)."""
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1.0">
+<meta http-equiv="refresh" content="{int(retry_after)}">
+<title>avpviz: server full</title>
+<style>body {{ font: 16px/1.5 system-ui, sans-serif; max-width: 40em; margin: 4em auto;
+padding: 0 1em; }} button {{ font: inherit; padding: 4px 14px; cursor: pointer; }}</style>
+</head><body><div class="avp-server-full" role="alert">
+<h1>The server is full</h1>
+<p>All {int(max_kernels)} sessions this server runs at once are in use. Retry in a moment:
+this page tries again by itself in {int(retry_after)} s. Sessions of closed tabs are freed
+after about {CULL_IDLE_S // 60} minutes.</p>
+<p><button type="button" class="avp-reload" onclick="window.location.reload()">Retry now</button></p>
+</div></body></html>
+"""
+
+
+_TICKET: contextvars.ContextVar[dict | None] = contextvars.ContextVar("avpviz_ticket", default=None)
+
+
+def install_guards(max_kernels: int, allowed_hosts: Iterable[str]):
+    """Patch Voila's handlers and kernel manager in this process (the child ``avpviz app`` runs).
+
+    Host check on every Jupyter handler, cross-site refusal and the kernel
+    bound on the page handler, kernel start counted, retried once and bounded,
+    the preheated pool's refill bounded. Returns the budget and the function
+    that bounds a Voila kernel manager class's pool refill.
+    """
+    from jupyter_server.base.handlers import JupyterHandler
+    from jupyter_server.services.kernels.kernelmanager import AsyncMappingKernelManager
+    from tornado import web
+    from voila.handler import VoilaHandler
+
+    budget = KernelBudget(max_kernels)
+    allowed = (*allowed_hosts, *machine_hostnames())
+
+    def check_host(self) -> bool:
+        ok = host_allowed(self.request.host or "", allowed)
+        if not ok:
+            self.log.warning(
+                "avpviz: refused Host %r (add it with --allow-host)", self.request.host
+            )
+        return ok
+
+    JupyterHandler.check_host = check_host
+
+    original_prepare = VoilaHandler.prepare
+
+    async def prepare(self, *args, **kwargs):
+        await original_prepare(self, *args, **kwargs)
+        if self._finished or self.request.method != "GET":
+            return
+        if cross_site_refused(self.request.headers):
+            raise web.HTTPError(403)
+        km = self.kernel_manager
+        pools = getattr(km, "_pools", {})
+        pooled = sum(len(p) for p in pools.values())
+        ticket = budget.admit(km, pooled)
+        if ticket is None:
+            self.log.warning("avpviz: server full (%d kernels), page refused", max_kernels)
+            self.set_status(503)
+            self.set_header("Retry-After", str(RETRY_AFTER_S))
+            self.set_header("Content-Type", "text/html; charset=utf-8")
+            self.set_header("Cache-Control", "no-store")
+            self.finish(server_full_page(max_kernels))
+            return
+        self._avpviz_ticket = ticket
+        _TICKET.set(ticket)  # read by start_kernel below, in this request's task
+
+    VoilaHandler.prepare = prepare
+
+    original_on_finish = VoilaHandler.on_finish
+
+    def on_finish(self):
+        budget.claim(getattr(self, "_avpviz_ticket", None))
+        return original_on_finish(self)
+
+    VoilaHandler.on_finish = on_finish
+
+    original_start = AsyncMappingKernelManager.start_kernel
+
+    async def start_kernel(self, *args, **kwargs):
+        budget.claim(_TICKET.get())
+        budget.starting += 1
+        try:
+            try:
+                return await original_start(self, *args, **kwargs)
+            except Exception as exc:  # e.g. zmq "Address already in use" under a rush
+                if kwargs.get("kernel_id") is not None:
+                    raise
+                self.log.warning("avpviz: kernel start failed (%s), retrying once", exc)
+                await asyncio.sleep(0.5)
+                return await original_start(self, *args, **kwargs)
+        finally:
+            budget.starting -= 1
+
+    AsyncMappingKernelManager.start_kernel = start_kernel
+
+    def bound_fill(cls):
+        original_fill = cls.fill_if_needed
+
+        def fill_if_needed(self, delay=None, notebook_name=None, **kwargs):
+            pool = self._pools.get(notebook_name, [])
+            config = self.kernel_pools_config.get(
+                notebook_name, self.kernel_pools_config.get("default", {})
+            )
+            wanted = config.get("pool_size", 1) - len(pool)
+            pending = sum(1 for t in pool if not t.done())
+            if wanted > 0 and budget.room(self, pending) < wanted:
+                # Full: look again later rather than start kernels past the bound.
+                asyncio.get_event_loop().call_later(
+                    RETRY_AFTER_S,
+                    functools.partial(fill_if_needed, self, delay, notebook_name, **kwargs),
+                )
+                return None
+            return original_fill(self, delay=delay, notebook_name=notebook_name, **kwargs)
+
+        cls.fill_if_needed = fill_if_needed
+
+    return budget, bound_fill
+
+
+# --------------------------------------------------------------------------- websockets
 
 
 def nodelay_kernel_websockets() -> bool:
@@ -100,61 +524,145 @@ def _load_jupyter_server_extension(serverapp) -> None:
         )
 
 
-def voila_command(
-    notebook: Path, port: int = 8866, open_browser: bool = False, preheat: bool = True
-) -> list[str]:
-    """The command line that serves the notebook with Voila, standalone, on ``port``.
+def install_template(prefix: str | os.PathLike | None = None) -> Path:
+    """Copy the ``avpviz`` Voila template to ``<prefix>/share/jupyter/voila/templates``.
 
-    It runs this module (Voila with :func:`nodelay_kernel_websockets`). With
-    ``preheat``, Voila keeps one kernel that has already run the notebook
-    (Voila's preheated-kernel pool), so a page request gets a ready app instead
-    of waiting about 6 s for imports, data and charts (benchmarks/README.md); it
-    costs one idle kernel (about 320 MB) and is refilled 5 s after each page load.
+    For Voila as a Jupyter Server extension (Binder), which finds templates only
+    in Jupyter's data directories; ``avpviz app`` needs no copy. Returns the
+    template's new directory.
     """
+    prefix = Path(sys.prefix if prefix is None else prefix)
+    target = prefix / "share" / "jupyter" / "voila" / "templates" / TEMPLATE_NAME
+    shutil.copytree(
+        TEMPLATE_ROOT / "voila" / "templates" / TEMPLATE_NAME, target, dirs_exist_ok=True
+    )
+    return target
+
+
+# --------------------------------------------------------------------------- command
+
+
+def voila_command(notebook: Path, options: ServeOptions | None = None) -> list[str]:
+    """The command line that serves the notebook with Voila, standalone.
+
+    It runs this module (Voila with :func:`install_guards` and
+    :func:`nodelay_kernel_websockets`). With ``options.pool`` > 0, Voila keeps
+    that many kernels that have already run the notebook (Voila's
+    preheated-kernel pool), so a page request gets a ready app instead of
+    waiting about 6 s for imports, data and charts (benchmarks/README.md);
+    each costs one idle kernel (about 320 MB) and is refilled 5 s after use.
+    The bound, allow-list and token go to the child in its environment
+    (:func:`child_environment`), not on its command line where ``ps`` shows it.
+    """
+    options = options or ServeOptions()
     cmd = [
         sys.executable,
         "-m",
         "avpviz.serve",
         str(notebook),
-        f"--port={port}",
-        "--Voila.ip=127.0.0.1",
+        f"--port={options.port}",
+        f"--Voila.ip={options.host}",
+        f"--template={TEMPLATE_NAME}",
         # Tracebacks stay in the server log; the page shows the app's own messages.
         "--show_tracebacks=False",
+        # Output waits sized for a loaded server; an output still missing after them is
+        # an error the page shows, not a silently missing panel.
+        f"--VoilaExecutor.iopub_timeout={IOPUB_TIMEOUT_S}",
+        "--VoilaExecutor.raise_on_iopub_timeout=True",
+        "--VoilaExecutor.cell_timeout_instruction=The server is too busy to finish this "
+        "page: reload it in a minute.",
+        # Kernels over Unix sockets in Voila's private connection folder: concurrent TCP
+        # starts raced for the same port (zmq "Address already in use") and left a
+        # request hanging; loopback TCP is also readable by every local user.
+        "--KernelManager.transport=ipc",
+        f"--KernelRestarter.time_to_dead={KERNEL_POLL_S}",
     ]
     # A closed tab leaves its kernel running (about 300 MB): Voila's shutdown beacon is
     # refused for want of an _xsrf cookie (voila-dashboards/voila#1458). Kernels that no
     # page is connected to are shut down after 2 idle minutes; a connected page's never,
-    # nor the preheated one.
+    # nor the preheated ones.
     cmd += [
         f"--MappingKernelManager.cull_idle_timeout={CULL_IDLE_S}",
         f"--MappingKernelManager.cull_interval={CULL_INTERVAL_S}",
     ]
-    if preheat:
+    if options.pool > 0:
         # The refill waits 5 s so it does not compete with the browser drawing the page
         # it just served (two cores).
-        cmd += ["--preheat_kernel=True", "--pool_size=1", "--VoilaKernelManager.fill_delay=5"]
-    if not open_browser:
+        cmd += [
+            "--preheat_kernel=True",
+            f"--pool_size={options.pool}",
+            "--VoilaKernelManager.fill_delay=5",
+        ]
+    if not options.open_browser:
         cmd.append("--no-browser")
     return cmd
+
+
+def child_environment(options: ServeOptions, base: Mapping[str, str] | None = None) -> dict:
+    """The environment of the Voila child: template path, bound, allow-list, token."""
+    env = dict(os.environ if base is None else base)
+    env["JUPYTER_PATH"] = os.pathsep.join(
+        p for p in (str(TEMPLATE_ROOT), env.get("JUPYTER_PATH", "")) if p
+    )
+    env["AVPVIZ_MAX_KERNELS"] = str(options.max_kernels)
+    env["AVPVIZ_ALLOW_HOSTS"] = ",".join(options.allow_hosts)
+    if options.token:
+        env["AVPVIZ_TOKEN"] = options.token
+    else:
+        env.pop("AVPVIZ_TOKEN", None)
+    return env
+
+
+def options_from_args(args, limit: int | None) -> tuple[ServeOptions, list[str]]:
+    """:class:`ServeOptions` from ``avpviz app``'s arguments, and notes for stderr."""
+    notes = []
+    max_kernels = args.max_kernels if args.max_kernels is not None else default_max_kernels(limit)
+    explicit = args.pool is not None
+    pool = 0 if args.no_preheat else (args.pool if explicit else 1)
+    if pool and not explicit and limit is not None and limit < PREHEAT_MIN_MEMORY:
+        pool = 0
+        notes.append(
+            f"{limit / 2**30:.1f} GiB of memory: no preheated kernel "
+            "(each page load runs the notebook, about 6 s)"
+        )
+    if pool and pool >= max_kernels and not explicit:
+        pool = max_kernels - 1
+    token = args.token if args.token is not None else (os.environ.get("AVPVIZ_TOKEN") or None)
+    options = ServeOptions(
+        host=args.host,
+        port=args.port,
+        pool=pool,
+        max_kernels=max_kernels,
+        allow_hosts=tuple(args.allow_host or ()),
+        token=token,
+        open_browser=not args.no_browser,
+    )
+    return options, notes
 
 
 def main(args) -> int:
     """Entry point of ``avpviz app``: blocks until Voila stops."""
     notebook = find_notebook()
-    if not 0 < args.port < 65536:
-        raise AVPDataError(f"port must be 1-65535, not {args.port}", "app")
-    preheat = not args.no_preheat
     limit = memory_limit()
-    if preheat and limit is not None and limit < PREHEAT_MIN_MEMORY:
-        preheat = False
+    options, notes = options_from_args(args, limit)
+    for note in notes:
+        print(note, file=sys.stderr)
+    mem = "unknown memory" if limit is None else f"{limit / 2**30:.1f} GiB"
+    print(
+        f"at most {options.max_kernels} kernels ({mem}), {options.pool} preheated",
+        file=sys.stderr,
+    )
+    shown = "localhost" if options.host in ("127.0.0.1", "::1") else options.host
+    suffix = f"?token={options.token}" if options.token else ""
+    print(f"serving {notebook.name} on http://{shown}:{options.port}/{suffix}", file=sys.stderr)
+    if options.host not in ("127.0.0.1", "::1", "localhost"):
         print(
-            f"{limit / 2**30:.1f} GiB of memory: no preheated kernel "
-            "(each page load runs the notebook, about 6 s)",
+            "listening beyond this machine: plain HTTP; see the README's 'Serving a class'",
             file=sys.stderr,
         )
-    cmd = voila_command(notebook, args.port, open_browser=not args.no_browser, preheat=preheat)
-    print(f"serving {notebook.name} on http://localhost:{args.port}", file=sys.stderr)
-    proc = subprocess.Popen(cmd, cwd=notebook.parent)
+    proc = subprocess.Popen(
+        voila_command(notebook, options), cwd=notebook.parent, env=child_environment(options)
+    )
 
     def stop(_signum, _frame):
         raise KeyboardInterrupt
@@ -172,8 +680,33 @@ def main(args) -> int:
         return 0
 
 
-if __name__ == "__main__":  # what voila_command runs
+def _child_main() -> int:
+    """What :func:`voila_command` runs: Voila with avpviz's guards."""
     nodelay_kernel_websockets()
-    from voila.app import main as voila_main
+    max_kernels = int(os.environ.pop("AVPVIZ_MAX_KERNELS", MAX_KERNELS_CAP))
+    hosts = [h for h in os.environ.pop("AVPVIZ_ALLOW_HOSTS", "").split(",") if h]
+    # The token leaves the environment so kernels (and notebook code) do not inherit it.
+    token = os.environ.pop("AVPVIZ_TOKEN", None)
+    if token:
+        sys.argv.append(f"--Voila.token={token}")
+    _, bound_fill = install_guards(max_kernels, hosts)
 
-    sys.exit(voila_main())
+    from voila import voila_kernel_manager
+
+    original_factory = voila_kernel_manager.voila_kernel_manager_factory
+
+    def factory(*args, **kwargs):
+        cls = original_factory(*args, **kwargs)
+        if hasattr(cls, "fill_if_needed"):
+            bound_fill(cls)
+        return cls
+
+    voila_kernel_manager.voila_kernel_manager_factory = factory
+    import voila.app
+
+    voila.app.voila_kernel_manager_factory = factory
+    return voila.app.main()
+
+
+if __name__ == "__main__":
+    sys.exit(_child_main())

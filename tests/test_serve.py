@@ -1,35 +1,311 @@
-"""``avpviz app``'s server: the Voila command line and the kernel-websocket fix."""
+"""``avpviz app``'s server: command line, memory guard, kernel bound, host checks, template."""
 
 from __future__ import annotations
 
 import asyncio
+import logging
+import types
 from pathlib import Path
 
 import pytest
 
-from avpviz import cli, serve
+from avpviz import AVPDataError, cli, serve
 
 pytest.importorskip("jupyter_server")
 
+GiB = 1024**3
+
+
+# --------------------------------------------------------------------------- command line
+
 
 def test_voila_command_preheats_one_kernel_by_default():
-    cmd = serve.voila_command(Path("app.ipynb"), port=9000)
-    assert cmd[1:3] == ["-m", "avpviz.serve"]  # Voila with the websocket fix
+    cmd = serve.voila_command(Path("app.ipynb"), serve.ServeOptions(port=9000))
+    assert cmd[1:3] == ["-m", "avpviz.serve"]  # Voila with the guards and websocket fix
     assert "--port=9000" in cmd and "--no-browser" in cmd
+    assert "--Voila.ip=127.0.0.1" in cmd
     assert "--preheat_kernel=True" in cmd and "--pool_size=1" in cmd
     # closed tabs leave kernels behind (voila#1458): the disconnected ones are culled
     assert "--MappingKernelManager.cull_idle_timeout=120" in cmd
+    # no TCP port race between concurrent kernel starts; output waits for a loaded server
+    assert "--KernelManager.transport=ipc" in cmd
+    assert f"--VoilaExecutor.iopub_timeout={serve.IOPUB_TIMEOUT_S}" in cmd
+    assert "--template=avpviz" in cmd
 
 
-def test_voila_command_without_preheat_keeps_no_kernel_ready():
-    cmd = serve.voila_command(Path("app.ipynb"), preheat=False, open_browser=True)
+def test_voila_command_without_pool_keeps_no_kernel_ready():
+    cmd = serve.voila_command(Path("app.ipynb"), serve.ServeOptions(pool=0, open_browser=True))
     assert not any("preheat" in c or "pool_size" in c for c in cmd)
     assert "--no-browser" not in cmd
 
 
-def test_app_parser_has_no_preheat_switch():
-    args = cli.build_parser().parse_args(["app", "--no-preheat", "--port", "9001"])
-    assert args.no_preheat and args.port == 9001
+def test_classroom_options_reach_the_command_and_the_token_stays_off_it():
+    options = serve.ServeOptions(
+        host="0.0.0.0", pool=4, max_kernels=31, allow_hosts=("lab.school",), token="s3cret-class"
+    )
+    cmd = serve.voila_command(Path("app.ipynb"), options)
+    assert "--Voila.ip=0.0.0.0" in cmd and "--pool_size=4" in cmd
+    assert not any("s3cret" in c for c in cmd)  # `ps` shows a command line
+    env = serve.child_environment(options, base={"JUPYTER_PATH": "/x"})
+    assert env["AVPVIZ_TOKEN"] == "s3cret-class"
+    assert env["AVPVIZ_MAX_KERNELS"] == "31" and env["AVPVIZ_ALLOW_HOSTS"] == "lab.school"
+    assert env["JUPYTER_PATH"].split(":") == [str(serve.TEMPLATE_ROOT), "/x"]
+    no_token = serve.child_environment(serve.ServeOptions(), base={"AVPVIZ_TOKEN": "old-token"})
+    assert "AVPVIZ_TOKEN" not in no_token
+
+
+def test_app_parser_takes_the_classroom_switches():
+    args = cli.build_parser().parse_args(
+        ["app", "--host", "0.0.0.0", "--pool", "3", "--max-kernels", "30", "--token", "t0ken-abc"]
+        + ["--allow-host", "a.example", "--allow-host", "b.example", "--no-preheat"]
+    )
+    assert (args.host, args.pool, args.max_kernels, args.token) == ("0.0.0.0", 3, 30, "t0ken-abc")
+    assert args.allow_host == ["a.example", "b.example"] and args.no_preheat
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"port": 0}, "port must be 1-65535, not 0"),
+        ({"pool": -1}, "--pool must be 0 or more, not -1"),
+        ({"max_kernels": 0}, "--max-kernels must be at least 1, not 0"),
+        ({"pool": 3, "max_kernels": 3}, "--pool 3 leaves no kernel for a page"),
+        ({"host": "my.host.name"}, "--host must be an IP address"),
+        ({"allow_hosts": ("http://x",)}, "--allow-host takes a host name"),
+        ({"token": "short"}, "--token must be at least 8 printable characters"),
+    ],
+)
+def test_bad_serve_options_raise_one_specific_error(kwargs, match):
+    with pytest.raises(AVPDataError, match=match):
+        serve.ServeOptions(**kwargs)
+
+
+def test_cli_app_bad_option_exits_2_with_one_line(capsys):
+    assert cli.main(["app", "--host", "not-an-address", "--no-browser"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--host must be an IP address" in err[0]
+
+
+def _run_main(monkeypatch, argv, limit):
+    started = []
+
+    class Proc:
+        def wait(self, timeout=None):
+            return 0
+
+    monkeypatch.setattr(serve, "memory_limit", lambda: limit)
+    monkeypatch.setattr(serve.signal, "signal", lambda *_: None)  # keep pytest's handler
+    monkeypatch.setattr(
+        serve.subprocess, "Popen", lambda cmd, cwd, env: started.append((cmd, env)) or Proc()
+    )
+    assert cli.main(["app", "--no-browser", *argv]) == 0
+    (started,) = started
+    return started
+
+
+@pytest.mark.parametrize(("limit", "preheated"), [(1 * GiB, False), (8 * GiB, True)])
+def test_app_keeps_no_ready_kernel_on_a_small_machine(monkeypatch, capsys, limit, preheated):
+    cmd, env = _run_main(monkeypatch, ["--port", "9002"], limit)
+    assert ("--preheat_kernel=True" in cmd) is preheated
+    assert ("no preheated kernel" in capsys.readouterr().err) is not preheated
+    assert env["AVPVIZ_MAX_KERNELS"] == str(serve.default_max_kernels(limit))
+
+
+def test_app_bound_follows_the_cgroup_limit_not_the_machine(monkeypatch, tmp_path):
+    """A 1 GiB container on a 24 GB machine: one kernel, none preheated."""
+    proc, root = _fake_cgroup_v1(tmp_path, {"/": None, "/pod": 1 * GiB})
+    real = serve.memory_limit
+    monkeypatch.setattr(serve, "memory_limit", lambda: real(proc, root))
+    limit = real(proc, root)
+    assert limit == 1 * GiB
+    cmd, env = _run_main(monkeypatch, [], limit)
+    assert env["AVPVIZ_MAX_KERNELS"] == "1" and "--preheat_kernel=True" not in cmd
+
+
+# --------------------------------------------------------------------------- memory guard
+
+
+def _fake_cgroup_v1(tmp_path, limits: dict):
+    """/proc/self/cgroup and a v1 memory hierarchy with a limit file per cgroup."""
+    root = tmp_path / "cgroup"
+    deepest = max(limits, key=len)
+    for rel, limit in limits.items():
+        d = root / "memory" / rel.lstrip("/")
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "memory.limit_in_bytes").write_text(
+            f"{9223372036854771712 if limit is None else limit}\n"
+        )
+    proc = tmp_path / "proc-cgroup"
+    proc.write_text(f"9:name=systemd:/\n4:memory:{deepest}\n3:cpu,cpuacct:/\n")
+    return proc, root
+
+
+def _fake_cgroup_v2(tmp_path, limits: dict, own: str):
+    root = tmp_path / "unified"
+    for rel, limit in limits.items():
+        d = root / rel.lstrip("/")
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "memory.max").write_text("max\n" if limit is None else f"{limit}\n")
+    proc = tmp_path / "proc-cgroup"
+    proc.write_text(f"0::{own}\n")
+    return proc, root
+
+
+def test_cgroup_v1_limit_is_the_process_own_not_the_root(tmp_path):
+    proc, root = _fake_cgroup_v1(tmp_path, {"/": None, "/kubepods/pod1": 1 * GiB})
+    assert serve.cgroup_memory_limit(proc, root) == 1 * GiB
+
+
+def test_cgroup_v2_limit_of_a_parent_binds_the_child(tmp_path):
+    limits = {"/": None, "/user.slice": 3 * GiB, "/user.slice/app": None}
+    proc, root = _fake_cgroup_v2(tmp_path, limits, own="/user.slice/app")
+    assert serve.cgroup_memory_limit(proc, root) == 3 * GiB
+    limits["/user.slice/app"] = 2 * GiB
+    proc, root = _fake_cgroup_v2(tmp_path, limits, own="/user.slice/app")
+    assert serve.cgroup_memory_limit(proc, root) == 2 * GiB
+
+
+def test_cgroup_namespace_root_is_read(tmp_path):
+    proc, root = _fake_cgroup_v2(tmp_path, {"/": 1536 * 1024**2}, own="/")
+    assert serve.cgroup_memory_limit(proc, root) == 1536 * 1024**2
+
+
+def test_no_cgroup_limit_falls_back_to_ram(tmp_path):
+    proc, root = _fake_cgroup_v2(tmp_path, {"/": None, "/a": None}, own="/a")
+    assert serve.cgroup_memory_limit(proc, root) is None
+    assert serve.cgroup_memory_limit(tmp_path / "missing", root) is None
+    ram = serve.memory_limit(tmp_path / "missing", root)
+    assert ram is not None and ram > 100 * 1024**2
+    # a limit above the machine's RAM binds nothing
+    proc, root = _fake_cgroup_v2(tmp_path, {"/": 2**50}, own="/")
+    assert serve.memory_limit(proc, root) == ram
+
+
+@pytest.mark.parametrize(
+    ("limit", "expected"),
+    [(None, serve.MAX_KERNELS_CAP), (256 * 1024**2, 1), (1 * GiB, 1), (4 * GiB, 7), (64 * GiB, 40)],
+)
+def test_default_max_kernels_from_memory(limit, expected):
+    assert serve.default_max_kernels(limit) == expected
+
+
+# --------------------------------------------------------------------------- guards
+
+
+@pytest.mark.parametrize(
+    ("host", "ok"),
+    [
+        ("127.0.0.1:8866", True),
+        ("192.168.1.20:8866", True),
+        ("[::1]:8866", True),
+        ("localhost:8866", True),
+        ("LocalHost", True),
+        ("teacher-pc:8866", True),  # allow-listed
+        ("evil.example:8866", False),  # DNS rebinding arrives under the attacker's name
+        ("127.0.0.1.evil.example", False),
+        ("", False),
+    ],
+)
+def test_host_header_allow_list(host, ok):
+    assert serve.host_allowed(host, ["teacher-pc"]) is ok
+
+
+@pytest.mark.parametrize(
+    ("headers", "refused"),
+    [
+        ({}, False),  # curl, older browsers
+        ({"Sec-Fetch-Site": "same-origin", "Sec-Fetch-Mode": "navigate"}, False),
+        ({"Sec-Fetch-Site": "none", "Sec-Fetch-Mode": "navigate"}, False),  # typed URL
+        (  # a link from the course page
+            {
+                "Sec-Fetch-Site": "cross-site",
+                "Sec-Fetch-Mode": "navigate",
+                "Sec-Fetch-Dest": "document",
+            },
+            False,
+        ),
+        (
+            {
+                "Sec-Fetch-Site": "cross-site",
+                "Sec-Fetch-Mode": "no-cors",
+                "Sec-Fetch-Dest": "image",
+            },
+            True,
+        ),
+        (
+            {
+                "Sec-Fetch-Site": "cross-site",
+                "Sec-Fetch-Mode": "navigate",
+                "Sec-Fetch-Dest": "iframe",
+            },
+            True,
+        ),
+        (
+            {"Sec-Fetch-Site": "cross-site", "Sec-Fetch-Mode": "cors", "Sec-Fetch-Dest": "empty"},
+            True,
+        ),
+    ],
+)
+def test_cross_site_subrequests_are_refused(headers, refused):
+    assert serve.cross_site_refused(headers) is refused
+
+
+class FakeKernels:
+    def __init__(self):
+        self.ids = []
+
+    def list_kernel_ids(self):
+        return list(self.ids)
+
+
+def test_kernel_budget_counts_a_rush_before_any_kernel_starts():
+    km, budget = FakeKernels(), serve.KernelBudget(2)
+    tickets = [budget.admit(km) for _ in range(3)]
+    assert tickets[0] and tickets[1] and tickets[2] is None  # the third is refused at once
+    budget.claim(tickets[0])
+    km.ids.append("k1")  # its kernel now counts instead of the promise
+    assert budget.admit(km) is None
+    budget.claim(tickets[1])  # the second request gave up before starting a kernel
+    budget.claim(tickets[1])  # claiming twice does not free two places
+    assert budget.in_use(km) == 1
+    assert budget.admit(km) is not None
+
+
+def test_kernel_budget_lets_a_request_take_a_preheated_kernel_when_full():
+    km, budget = FakeKernels(), serve.KernelBudget(2)
+    km.ids += ["pool", "page"]
+    assert budget.admit(km, pooled=0) is None
+    assert budget.admit(km, pooled=1) is not None
+    assert budget.room(km, pending=0) == -1  # the refill waits: no kernel past the bound
+
+
+def test_server_full_page_asks_to_retry_and_starts_nothing():
+    page = serve.server_full_page(30)
+    assert 'class="avp-server-full"' in page and "All 30 sessions" in page
+    assert 'http-equiv="refresh" content="15"' in page and "avp-reload" in page
+
+
+# --------------------------------------------------------------------------- template
+
+
+TEMPLATE = serve.TEMPLATE_ROOT / "voila" / "templates" / "avpviz"
+
+
+def test_template_loads_nothing_from_outside_the_server():
+    for path in TEMPLATE.iterdir():
+        text = path.read_text()
+        assert "cdn." not in text and 'href="http' not in text and 'src="http' not in text, path
+    assert '"base_template": "lab"' in (TEMPLATE / "conf.json").read_text()
+    assert 'include "avp_session_watch.html.j2"' in (TEMPLATE / "index.html.j2").read_text()
+
+
+def test_install_template_copies_it_where_jupyter_server_looks(tmp_path):
+    target = serve.install_template(tmp_path)
+    assert target == tmp_path / "share/jupyter/voila/templates/avpviz"
+    assert sorted(p.name for p in target.iterdir()) == sorted(p.name for p in TEMPLATE.iterdir())
+
+
+# --------------------------------------------------------------------------- websockets, Binder
 
 
 def test_kernel_websocket_sets_nodelay_before_opening(monkeypatch):
@@ -58,28 +334,8 @@ def test_server_extension_points_at_this_module():
 
 @pytest.mark.parametrize(("configured", "expected"), [(0, serve.CULL_IDLE_S), (900, 900)])
 def test_server_extension_culls_orphan_kernels_unless_configured(configured, expected):
-    import logging
-    import types
-
     km = types.SimpleNamespace(cull_idle_timeout=configured, cull_interval=300)
     app = types.SimpleNamespace(kernel_manager=km, log=logging.getLogger("test"))
     serve._load_jupyter_server_extension(app)
     assert km.cull_idle_timeout == expected
     assert km.cull_interval == (serve.CULL_INTERVAL_S if configured == 0 else 300)
-
-
-@pytest.mark.parametrize(("limit", "preheated"), [(1 * 1024**3, False), (8 * 1024**3, True)])
-def test_app_keeps_no_ready_kernel_on_a_small_machine(monkeypatch, capsys, limit, preheated):
-    started = []
-
-    class Proc:
-        def wait(self, timeout=None):
-            return 0
-
-    monkeypatch.setattr(serve, "memory_limit", lambda: limit)
-    monkeypatch.setattr(serve.signal, "signal", lambda *_: None)  # keep pytest's handler
-    monkeypatch.setattr(serve.subprocess, "Popen", lambda cmd, cwd: started.append(cmd) or Proc())
-    assert cli.main(["app", "--no-browser", "--port", "9002"]) == 0
-    (cmd,) = started
-    assert ("--preheat_kernel=True" in cmd) is preheated
-    assert ("no preheated kernel" in capsys.readouterr().err) is not preheated
