@@ -1,0 +1,221 @@
+"""``avpviz app`` under stress in a real browser: pages that say when they are cut off,
+the kernel bound, the security checks that held (avpviz issue 13).
+
+A one-cell notebook (a slider and a label) stands in for the app so each server
+starts in seconds; the watcher and the guards do not depend on what the page shows.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+playwright_sync = pytest.importorskip("playwright.sync_api")
+
+from browser import ARTIFACTS, chromium_path, launch, serve  # noqa: E402
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+TIMEOUT = 60_000  # ms: a kernel start on a busy 2-core machine
+NOTICE_MS = 2_000  # the message must appear within 2 s of the cut
+
+CELL = """\
+import ipywidgets as w
+s = w.IntSlider(description="x", value=1)
+out = w.Label("1")
+out.add_class("avp-echo")
+s.observe(lambda ch: setattr(out, "value", str(ch["new"])), "value")
+w.VBox([s, out])
+"""
+
+
+@pytest.fixture(scope="module")
+def notebook(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("nb") / "one.ipynb"
+    nb = {
+        "cells": [
+            {
+                "cell_type": "code",
+                "metadata": {},
+                "source": CELL,
+                "outputs": [],
+                "execution_count": None,
+            }
+        ],
+        "metadata": {
+            "kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}
+        },
+        "nbformat": 4,
+        "nbformat_minor": 5,
+    }
+    path.write_text(json.dumps(nb))
+    return path
+
+
+@pytest.fixture(scope="module")
+def browser():
+    ARTIFACTS.mkdir(exist_ok=True)
+    with playwright_sync.sync_playwright() as pw:
+        try:
+            b = launch(pw)
+        except Exception as exc:  # no browser on this machine
+            pytest.skip(f"no Chromium for playwright ({chromium_path() or 'not installed'}): {exc}")
+        yield b
+        b.close()
+
+
+def _server_pid(url: str) -> int:
+    """The ``avpviz app`` process serving ``url`` (its process group holds Voila and kernels)."""
+    port = url.rstrip("/").rsplit(":", 1)[1]
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                cmd = (proc / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"avpviz.cli" in cmd and b"app" in cmd and port.encode() in cmd:
+                return int(proc.name)
+    raise LookupError(url)
+
+
+def _ppid(pid: int) -> int:
+    stat = Path(f"/proc/{pid}/stat").read_text()
+    return int(stat.rsplit(")", 1)[1].split()[1])
+
+
+def _kernel_id(page) -> str:
+    return page.evaluate(
+        "JSON.parse(document.getElementById('jupyter-config-data').textContent).kernelId"
+    )
+
+
+def _kernel_pids(server_pid: int, kernel_id: str = "") -> list[int]:
+    """ipykernel processes descended from the server (kernels run in their own session),
+    only ``kernel_id``'s when given (the test helper's readiness probe starts one too)."""
+    pids = []
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            cmd = (proc / "cmdline").read_bytes()
+            if b"ipykernel" not in cmd or kernel_id.encode() not in cmd:
+                continue
+            pid = parent = int(proc.name)
+            while parent > 1 and parent != server_pid:
+                parent = _ppid(parent)
+        except (OSError, ValueError):
+            continue
+        if parent == server_pid:
+            pids.append(pid)
+    return pids
+
+
+def _open(browser, url):
+    page = browser.new_page()
+    page.set_default_timeout(TIMEOUT)
+    page.goto(url, timeout=TIMEOUT)
+    page.wait_for_selector(".avp-echo", timeout=TIMEOUT)
+    page.wait_for_function("window.avpPageComplete === true")
+    return page
+
+
+def _slider_echoes(page, value: int) -> None:
+    page.locator(".ui-slider-handle, .noUi-handle").first.focus()
+    page.keyboard.press("ArrowRight")
+    page.wait_for_function(
+        f"document.querySelector('.avp-echo').innerText.trim() === '{value}'", timeout=10_000
+    )
+
+
+def test_killed_kernel_is_announced_within_2_s(browser, notebook):
+    with serve(notebook, args=("--pool", "0")) as url:
+        page = _open(browser, url)
+        _slider_echoes(page, 2)
+        time.sleep(1.0)  # a healthy page stays quiet
+        assert page.locator(".avp-disconnected").count() == 0
+        (kernel,) = _kernel_pids(_server_pid(url), _kernel_id(page))
+        os.kill(kernel, signal.SIGKILL)  # as the kernel OOM killer would
+        t0 = time.monotonic()
+        page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_MS + 500)
+        elapsed = time.monotonic() - t0
+        page.screenshot(path=str(ARTIFACTS / "serve-kernel-killed.png"))
+        box = page.locator(".avp-disconnected")
+        assert "session was interrupted" in box.inner_text()
+        assert "kernel stopped" in box.inner_text()
+        assert elapsed <= NOTICE_MS / 1000, elapsed
+        # The reload control reloads this address, query included, into a working page.
+        page.goto(url + "?lesson=threshold", timeout=TIMEOUT)
+        page.wait_for_selector(".avp-echo", timeout=TIMEOUT)
+        assert page.locator(".avp-disconnected").count() == 0
+        page.evaluate("window.avpShowDisconnected('test')")
+        with page.expect_navigation(timeout=TIMEOUT):
+            page.locator(".avp-disconnected .avp-reload").click()
+        assert page.url.endswith("?lesson=threshold")
+        page.wait_for_selector(".avp-echo", timeout=TIMEOUT)
+        assert page.locator(".avp-disconnected").count() == 0
+        _slider_echoes(page, 2)
+        page.close()
+
+
+def test_stopped_server_is_announced_within_2_s(browser, notebook):
+    with serve(notebook, args=("--pool", "0")) as url:
+        page = _open(browser, url)
+        os.killpg(_server_pid(url), signal.SIGTERM)
+        t0 = time.monotonic()
+        page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_MS + 500)
+        elapsed = time.monotonic() - t0
+        assert "connection to the server was lost" in page.locator(".avp-disconnected").inner_text()
+        assert elapsed <= NOTICE_MS / 1000, elapsed
+        page.screenshot(path=str(ARTIFACTS / "serve-server-stopped.png"))
+        page.close()
+
+
+def _get(url, headers=None):
+    req = urllib.request.Request(url, headers=headers or {})
+    try:
+        with urllib.request.urlopen(req, timeout=60) as r:
+            return r.status, r.headers, r.read().decode()
+    except urllib.error.HTTPError as e:
+        return e.code, e.headers, e.read().decode()
+
+
+def test_kernel_limit_answers_server_full_and_security_checks_hold(browser, notebook):
+    # Two kernels: the test helper's readiness probe holds one, the page the other.
+    with serve(notebook, args=("--pool", "0", "--max-kernels", "2")) as url:
+        page = _open(browser, url)
+        status, headers, body = _get(url)
+        assert status == 503 and headers["Retry-After"] == "15"
+        assert 'class="avp-server-full"' in body
+        assert len(_kernel_pids(_server_pid(url))) == 2  # the refused request started none
+        full = browser.new_page()
+        full.goto(url)
+        assert "The server is full" in full.locator(".avp-server-full").inner_text()
+        assert "All 2 sessions" in full.locator(".avp-server-full").inner_text()
+        full.close()
+        # A foreign Host (DNS rebinding) is refused, the page and the kernel API alike.
+        kernel_id = _kernel_id(page)
+        assert _get(url, {"Host": "evil.example"})[0] == 403
+        assert _get(f"{url}api/kernels/{kernel_id}", {"Host": "evil.example"})[0] == 403
+        # Anonymous clients cannot start kernels or read the server's files.
+        req = urllib.request.Request(f"{url}api/kernels", data=b"{}", method="POST")
+        with pytest.raises(urllib.error.HTTPError) as err:
+            urllib.request.urlopen(req, timeout=30)
+        assert err.value.code in (403, 404, 405)
+        for path in (
+            "voila/files/pyproject.toml",
+            "voila/files/one.ipynb",
+            "voila/files/../.git/config",
+        ):
+            status, _, body = _get(url + path)
+            assert status in (403, 404), path
+            assert (
+                "Traceback" not in body and "/tmp" not in body and str(notebook.parent) not in body
+            )
+        page.close()
