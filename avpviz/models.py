@@ -35,7 +35,6 @@ from sklearn.pipeline import Pipeline, make_pipeline
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
 from sklearn.utils.validation import check_is_fitted
-from xgboost import XGBClassifier
 
 from avpviz.errors import AVPDataError
 
@@ -176,6 +175,9 @@ def _supervised(key: str, seed: int, exact: bool):
             n_estimators=50, max_samples=0.5, random_state=seed, n_jobs=-1
         )
     if key == "xgb":
+        # Imported here: xgboost costs each page's kernel about 0.5 s and 20 MB at start.
+        from xgboost import XGBClassifier
+
         # One thread: the same trees (hist is deterministic), and no spin-waiting of
         # idle threads on a shared or single-CPU machine.
         return XGBClassifier(random_state=seed, n_jobs=None if exact else 1, verbosity=0)

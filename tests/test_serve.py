@@ -339,3 +339,16 @@ def test_server_extension_culls_orphan_kernels_unless_configured(configured, exp
     serve._load_jupyter_server_extension(app)
     assert km.cull_idle_timeout == expected
     assert km.cull_interval == (serve.CULL_INTERVAL_S if configured == 0 else 300)
+
+
+# --------------------------------------------------------------------------- start-up
+
+
+def test_page_kernel_start_does_not_import_xgboost():
+    """The app's imports leave xgboost for the first training (about 0.5 s, 20 MB a page)."""
+    import subprocess
+    import sys
+
+    code = "import sys, avpviz.ui; print('xgboost' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
