@@ -85,6 +85,7 @@ def test_postbuild_prebuilt_the_vega_bundle_and_template(binder_env):
     assert list(Path(env["AVPVIZ_CACHE"]).glob("jupyterchart-*.js"))
     assert list(venv.glob("share/jupyter/voila/templates/avpviz/index.html.j2"))
     assert list(venv.glob("etc/jupyter/jupyter_server_config.d/avpviz.json"))
+    assert "avpviz" in (venv / "etc/jupyter/jupyter_server_config.json").read_text()
 
 
 def test_jupyter_server_serves_the_app_with_the_avpviz_template(binder_env):
@@ -99,6 +100,7 @@ def test_jupyter_server_serves_the_app_with_the_avpviz_template(binder_env):
             f"--port={port}",
             "--ServerApp.token=",
             "--ServerApp.default_url=/voila/render/app.ipynb",
+            "--allow-root",  # this machine runs as root; Binder and JupyterHub do not
             f"--ServerApp.root_dir={repo}",
         ],
         cwd=repo,

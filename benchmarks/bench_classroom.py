@@ -1,0 +1,211 @@
+"""A class opening the app together: one ``avpviz app`` server, N concurrent page requests.
+
+Run: ``python benchmarks/bench_classroom.py [--n 10 20 30] [--pool P] [--slider-moves 40]
+[--json OUT]``. Loopback only; every loop is bounded (N requests, M slider moves).
+
+For each N a fresh server is started (``avpviz app --pool P``, the default kernel
+bound from this machine's memory) and N clients request the page at once, each
+reading the whole HTML. Server-side figures, without browsers:
+
+- the time until each page's HTML is complete (Voila streams it as the notebook
+  runs; complete = the template's last script, ``avpPageComplete``, arrived);
+- failures: a status other than 200, a page cut short, a cell error or an
+  output-wait timeout in the page, or a client that gave up (``--timeout``);
+- kernel CPU time [s] and resident memory [MB] per page, read from /proc of
+  each kernel process of the server once all pages are in.
+
+Then, with ``--slider-moves`` > 0: one real browser page (headless Chromium)
+with ``--others`` pages open beside it (requested over HTTP: kernels alive, no
+browser drawing them, as a class whose students have the page open and idle),
+and the threshold slider's latency over the moves (the readout text and the
+histogram rule both updated; bench_app.py's measure).
+
+The machine's two cores are shared with other work: wall times are pessimistic.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import threading
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_app import percentile, slider_latency
+from browser import launch, serve
+
+BAD_MARKERS = (
+    "There was an error when executing cell",
+    "The server is too busy to finish this page",
+    "avp-error-page",
+)
+
+
+def fetch_page(url: str, timeout: float) -> dict:
+    """Request the page and read it to the end; status, seconds, whether complete."""
+    t0 = time.perf_counter()
+    try:
+        with urllib.request.urlopen(url, timeout=timeout) as r:
+            body = r.read().decode(errors="replace")
+            status = r.status
+    except urllib.error.HTTPError as e:
+        body, status = e.read().decode(errors="replace"), e.code
+    except OSError as e:  # gave up: timeout, connection reset
+        return {"status": None, "s": time.perf_counter() - t0, "ok": False, "why": str(e)}
+    elapsed = time.perf_counter() - t0
+    complete = "avpPageComplete = true" in body
+    bad = [m for m in BAD_MARKERS if m in body]
+    ok = status == 200 and complete and not bad
+    why = "" if ok else f"status {status}, complete {complete}, {bad}"
+    return {"status": status, "s": elapsed, "ok": ok, "why": why}
+
+
+def _ppid(pid: int) -> int:
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+
+
+def kernels_of(server_pid: int) -> dict[int, dict]:
+    """CPU [s] and RSS [MB] of each ipykernel process descended from the server."""
+    ticks = 100.0  # os.sysconf("SC_CLK_TCK") on Linux
+    out = {}
+    for proc in Path("/proc").iterdir():
+        if not proc.name.isdigit():
+            continue
+        try:
+            if b"ipykernel" not in (proc / "cmdline").read_bytes():
+                continue
+            parent = pid = int(proc.name)
+            while parent > 1 and parent != server_pid:
+                parent = _ppid(parent)
+            if parent != server_pid:
+                continue
+            fields = (proc / "stat").read_text().rsplit(")", 1)[1].split()
+            cpu = (int(fields[11]) + int(fields[12])) / ticks  # utime + stime
+            rss = next(
+                int(line.split()[1]) / 1024
+                for line in (proc / "status").read_text().splitlines()
+                if line.startswith("VmRSS")
+            )
+        except (OSError, ValueError, StopIteration):
+            continue
+        out[pid] = {"cpu_s": cpu, "rss_mb": rss}
+    return out
+
+
+def server_pid_for(url: str) -> int:
+    port = url.rstrip("/").rsplit(":", 1)[1].encode()
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                cmd = (proc / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"avpviz.cli" in cmd and port in cmd:
+                return int(proc.name)
+    raise LookupError(url)
+
+
+def rush(url: str, n: int, timeout: float) -> list[dict]:
+    """``n`` requests started together (one thread each), all read to the end."""
+    results: list[dict | None] = [None] * n
+    barrier = threading.Barrier(n)
+
+    def one(i):
+        barrier.wait()
+        results[i] = fetch_page(url, timeout)
+
+    threads = [threading.Thread(target=one, args=(i,)) for i in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout + 30)
+    return [r or {"status": None, "s": timeout, "ok": False, "why": "no answer"} for r in results]
+
+
+def summarise(n: int, pages: list[dict], kernels: dict[int, dict], baseline: int) -> dict:
+    times = [p["s"] for p in pages if p["ok"]]
+    cpu = sorted(k["cpu_s"] for k in kernels.values())
+    rss = sorted(k["rss_mb"] for k in kernels.values())
+    return {
+        "n": n,
+        "served": len(times),
+        "failed": n - len(times),
+        "failures": sorted({p["why"] for p in pages if not p["ok"]}),
+        "first_s": min(times) if times else None,
+        "median_s": statistics.median(times) if times else None,
+        "last_s": max(times) if times else None,
+        "kernels": len(kernels),
+        "kernels_before_rush": baseline,
+        "kernel_cpu_s_median": statistics.median(cpu) if cpu else None,
+        "kernel_cpu_s_total": sum(cpu),
+        "kernel_rss_mb_median": statistics.median(rss) if rss else None,
+        "kernel_rss_mb_total": sum(rss),
+    }
+
+
+def slider_with_others(args) -> dict:
+    from playwright.sync_api import sync_playwright
+
+    with serve(args=("--pool", str(args.pool))) as url:
+        others = rush(url, args.others, args.timeout)
+        with sync_playwright() as pw:
+            browser = launch(pw)
+            page = browser.new_page(viewport={"width": 1280, "height": 2400})
+            page.goto(url, timeout=180_000)
+            page.wait_for_selector(".avp-threshold", timeout=180_000)
+            page.wait_for_function("window.avpPageComplete === true", timeout=180_000)
+            time.sleep(2)
+            lat = slider_latency(page, args.slider_moves)
+            disconnected = page.locator(".avp-disconnected").count()
+            browser.close()
+    return {
+        "others_open": sum(p["ok"] for p in others),
+        "moves": len(lat),
+        "slider_ms_median": statistics.median(lat),
+        "slider_ms_p95": percentile(lat, 0.95),
+        "slider_ms_max": max(lat),
+        "disconnected_messages": disconnected,
+    }
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, nargs="+", default=[10, 20, 30])
+    parser.add_argument("--pool", type=int, default=1)
+    parser.add_argument("--timeout", type=float, default=300.0, help="client give-up [s]")
+    parser.add_argument("--others", type=int, default=10)
+    parser.add_argument("--slider-moves", type=int, default=40)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args(argv)
+
+    rows = []
+    for n in args.n:
+        with serve(args=("--pool", str(args.pool))) as url:
+            pid = server_pid_for(url)
+            time.sleep(15 if args.pool else 2)  # let the pool fill, as before a lesson
+            before = kernels_of(pid)
+            pages = rush(url, n, args.timeout)
+            # Pages' kernels: those started by the rush (a page that took a preheated
+            # kernel is among the refills' count instead; medians are robust to that).
+            kernels = {k: v for k, v in kernels_of(pid).items() if k not in before}
+            row = summarise(n, pages, kernels, baseline=len(before))
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    result = {"rush": rows}
+    if args.slider_moves > 0:
+        result["slider"] = slider_with_others(args)
+        print(json.dumps(result["slider"]), flush=True)
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
