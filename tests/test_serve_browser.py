@@ -7,6 +7,8 @@ starts in seconds; the watcher and the guards do not depend on what the page sho
 
 from __future__ import annotations
 
+import asyncio
+import concurrent.futures
 import json
 import os
 import signal
@@ -149,6 +151,7 @@ def test_killed_kernel_is_announced_within_2_s(browser, notebook):
         box = page.locator(".avp-disconnected")
         assert "session was interrupted" in box.inner_text()
         assert "kernel stopped" in box.inner_text()
+        print(f"kernel killed -> notice after {elapsed:.2f} s")
         assert elapsed <= NOTICE_MS / 1000, elapsed
         # The reload control reloads this address, query included, into a working page.
         page.goto(url + "?lesson=threshold", timeout=TIMEOUT)
@@ -172,6 +175,7 @@ def test_stopped_server_is_announced_within_2_s(browser, notebook):
         page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_MS + 500)
         elapsed = time.monotonic() - t0
         assert "connection to the server was lost" in page.locator(".avp-disconnected").inner_text()
+        print(f"server stopped -> notice after {elapsed:.2f} s")
         assert elapsed <= NOTICE_MS / 1000, elapsed
         page.screenshot(path=str(ARTIFACTS / "serve-server-stopped.png"))
         page.close()
@@ -219,3 +223,70 @@ def test_kernel_limit_answers_server_full_and_security_checks_hold(browser, note
                 "Traceback" not in body and "/tmp" not in body and str(notebook.parent) not in body
             )
         page.close()
+
+
+async def _ws_try_execute(ws_url: str, marker: Path) -> list[str]:
+    """Send ``kernel_info_request`` then ``execute_request`` over the page's kernel websocket;
+    the reply types received within 3 s."""
+    import uuid
+
+    from tornado.websocket import websocket_connect
+
+    def msg(msg_type, content):
+        return json.dumps(
+            {
+                "header": {
+                    "msg_id": uuid.uuid4().hex,
+                    "msg_type": msg_type,
+                    "username": "x",
+                    "session": uuid.uuid4().hex,
+                    "date": "",
+                    "version": "5.3",
+                },
+                "parent_header": {},
+                "metadata": {},
+                "content": content,
+                "channel": "shell",
+            }
+        )
+
+    ws = await websocket_connect(ws_url)
+    await ws.write_message(msg("kernel_info_request", {}))
+    code = f"open({str(marker)!r}, 'w').write('ran')"
+    await ws.write_message(msg("execute_request", {"code": code, "silent": False}))
+    seen = []
+    deadline = time.monotonic() + 3
+    while time.monotonic() < deadline:
+        try:
+            raw = await asyncio.wait_for(ws.read_message(), deadline - time.monotonic())
+        except TimeoutError:
+            break
+        if raw is None:
+            break
+        if isinstance(raw, str):
+            seen.append(json.loads(raw)["header"]["msg_type"])
+    ws.close()
+    return seen
+
+
+def test_kernel_websocket_refuses_code_from_the_client(browser, notebook, tmp_path):
+    with serve(notebook, args=("--pool", "0")) as url:
+        page = _open(browser, url)
+        ws_url = url.replace("http", "ws", 1) + f"api/kernels/{_kernel_id(page)}/channels"
+        marker = tmp_path / "ran.txt"
+        # In a thread: playwright's sync API keeps an event loop running in this one.
+        with concurrent.futures.ThreadPoolExecutor(1) as pool:
+            seen = pool.submit(asyncio.run, _ws_try_execute(ws_url, marker)).result(timeout=30)
+        assert "kernel_info_reply" in seen  # the channel works: the refusal is real
+        assert "execute_reply" not in seen and not marker.exists()
+        page.close()
+
+
+def test_token_gates_the_page(notebook):
+    token = "class-token-123"
+    with serve(notebook, args=("--pool", "0", "--token", token)) as url:
+        status, _, body = _get(url)
+        assert status in (401, 403) or "login" in body.lower()
+        assert "avp-echo" not in body  # no page, so no kernel, without the token
+        status, _, body = _get(f"{url}?token={token}")
+        assert status == 200 and "avpPageComplete = true" in body
