@@ -14,7 +14,9 @@ reading the whole HTML. Server-side figures, without browsers:
 - kernel CPU time [s] and resident memory [MB] per page, read from /proc of
   each kernel process of the server once all pages are in.
 
-Then, with ``--slider-moves`` > 0: one real browser page (headless Chromium)
+Then, with ``--cold`` > 0: sequential cold page loads (no pool, as on Binder) of
+the app and of a one-cell notebook served the same way, HTML complete, and each
+page kernel's CPU. Then, with ``--slider-moves`` > 0: one real browser page (headless Chromium)
 with ``--others`` pages open beside it (requested over HTTP: kernels alive, no
 browser drawing them, as a class whose students have the page open and idle),
 and the threshold slider's latency over the moves (the readout text and the
@@ -175,13 +177,45 @@ def slider_with_others(args) -> dict:
     }
 
 
+def cold_pages(loads: int, timeout: float) -> dict:
+    """Sequential cold page loads (``--pool 0``, as on Binder): the app against a one-cell
+    notebook served the same way, HTML complete, and the page kernel's CPU."""
+    import tempfile
+
+    from bench_app import one_cell_notebook
+
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, nb in (("app", None), ("one_cell", one_cell_notebook(Path(tmp) / "one.ipynb"))):
+            with serve(notebook=nb, args=("--pool", "0")) as url:
+                pid = server_pid_for(url)
+                times, cpus = [], []
+                for _ in range(loads):
+                    time.sleep(2)
+                    before = kernels_of(pid)
+                    page = fetch_page(url, timeout)
+                    if page["ok"]:
+                        times.append(page["s"])
+                    new = [k for p, k in kernels_of(pid).items() if p not in before]
+                    cpus += [k["cpu_s"] for k in new]
+                out[name] = {
+                    "s_median": statistics.median(times) if times else None,
+                    "kernel_cpu_s_median": statistics.median(cpus) if cpus else None,
+                    "failed": loads - len(times),
+                }
+    if out["app"]["s_median"] and out["one_cell"]["s_median"]:
+        out["app_over_baseline_s"] = out["app"]["s_median"] - out["one_cell"]["s_median"]
+    return out
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, nargs="+", default=[10, 20, 30])
+    parser.add_argument("--n", type=int, nargs="*", default=[10, 20, 30])
     parser.add_argument("--pool", type=int, default=1)
     parser.add_argument("--timeout", type=float, default=300.0, help="client give-up [s]")
     parser.add_argument("--others", type=int, default=10)
     parser.add_argument("--slider-moves", type=int, default=40)
+    parser.add_argument("--cold", type=int, default=3, help="sequential cold loads of each")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
 
@@ -199,6 +233,9 @@ def main(argv=None) -> int:
             rows.append(row)
             print(json.dumps(row), flush=True)
     result = {"rush": rows}
+    if args.cold > 0:
+        result["cold"] = cold_pages(args.cold, args.timeout)
+        print(json.dumps(result["cold"]), flush=True)
     if args.slider_moves > 0:
         result["slider"] = slider_with_others(args)
         print(json.dumps(result["slider"]), flush=True)
