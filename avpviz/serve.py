@@ -376,7 +376,7 @@ def install_guards(max_kernels: int, allowed_hosts: Iterable[str]):
     """Patch Voila's handlers and kernel manager in this process (the child ``avpviz app`` runs).
 
     Host check on every Jupyter handler, cross-site refusal and the kernel
-    bound on the page handler, kernel start counted, retried once and bounded,
+    bound on the page handler, 404 (not 500) for malformed template-file paths, kernel start counted, retried once and bounded,
     the preheated pool's refill bounded. Returns the budget and the function
     that bounds a Voila kernel manager class's pool refill.
     """
@@ -430,6 +430,19 @@ def install_guards(max_kernels: int, allowed_hosts: Iterable[str]):
         return original_on_finish(self)
 
     VoilaHandler.on_finish = on_finish
+
+    from voila.static_file_handler import TemplateStaticFileHandler
+
+    original_parse = TemplateStaticFileHandler.parse_url_path
+
+    def parse_url_path(self, path):
+        # Voila unpacks "<template>/static/<file>" and answers anything else with a 500.
+        try:
+            return original_parse(self, path)
+        except (ValueError, AssertionError):
+            raise web.HTTPError(404) from None
+
+    TemplateStaticFileHandler.parse_url_path = parse_url_path
 
     original_start = AsyncMappingKernelManager.start_kernel
 

@@ -212,6 +212,9 @@ def test_kernel_limit_answers_server_full_and_security_checks_hold(browser, note
         with pytest.raises(urllib.error.HTTPError) as err:
             urllib.request.urlopen(req, timeout=30)
         assert err.value.code in (403, 404, 405)
+        # Malformed template-file paths are not found, not a server error.
+        for path in ("voila/templates/..%2F..", "voila/templates/avpviz/conf.json"):
+            assert _get(url + path)[0] == 404, path
         for path in (
             "voila/files/pyproject.toml",
             "voila/files/one.ipynb",
