@@ -352,3 +352,72 @@ def test_page_kernel_start_does_not_import_xgboost():
     code = "import sys, avpviz.ui; print('xgboost' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+@pytest.fixture
+def guards(monkeypatch):
+    """install_guards on this process's classes, put back after the test."""
+    from jupyter_server.base.handlers import JupyterHandler
+    from jupyter_server.services.kernels.kernelmanager import AsyncMappingKernelManager
+    from voila.handler import VoilaHandler
+    from voila.static_file_handler import TemplateStaticFileHandler
+
+    for cls, name in [
+        (JupyterHandler, "check_host"),
+        (VoilaHandler, "prepare"),
+        (VoilaHandler, "on_finish"),
+        (AsyncMappingKernelManager, "start_kernel"),
+        (TemplateStaticFileHandler, "parse_url_path"),
+    ]:
+        monkeypatch.setattr(cls, name, getattr(cls, name))
+    return AsyncMappingKernelManager
+
+
+@pytest.mark.parametrize(("failures", "started"), [(0, True), (1, True), (2, False)])
+def test_kernel_start_is_retried_once(guards, monkeypatch, failures, started):
+    calls = []
+
+    async def flaky_start(self, *args, **kwargs):
+        calls.append(kwargs)
+        if len(calls) <= failures:
+            raise RuntimeError("zmq.error.ZMQError: Address already in use")
+        return "k1"
+
+    monkeypatch.setattr(guards, "start_kernel", flaky_start)
+    budget, _ = serve.install_guards(3, [])
+    km = types.SimpleNamespace(log=logging.getLogger("test"), list_kernel_ids=lambda: [])
+    start = guards.start_kernel
+    if started:
+        assert asyncio.run(start(km, kernel_name="python3")) == "k1"
+    else:
+        with pytest.raises(RuntimeError, match="Address already in use"):
+            asyncio.run(start(km, kernel_name="python3"))
+    assert len(calls) == min(failures, 1) + 1
+    assert budget.starting == 0  # counted while starting, not after
+
+
+def test_kernel_budget_refill_waits_when_full(guards):
+    budget, bound_fill = serve.install_guards(2, [])
+    filled = []
+
+    class Manager:
+        kernel_pools_config = {"default": {"pool_size": 1}}
+
+        def __init__(self, ids):
+            self._pools = {"app.ipynb": []}
+            self.ids = ids
+
+        def list_kernel_ids(self):
+            return self.ids
+
+        def fill_if_needed(self, delay=None, notebook_name=None, **kwargs):
+            filled.append(notebook_name)
+
+    bound_fill(Manager)
+
+    async def run():
+        Manager(["a"]).fill_if_needed(notebook_name="app.ipynb")  # room for one: filled
+        Manager(["a", "b"]).fill_if_needed(notebook_name="app.ipynb")  # full: later
+
+    asyncio.run(run())
+    assert filled == ["app.ipynb"]
