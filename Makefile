@@ -2,7 +2,7 @@
 PYTHON ?= python3
 PORT ?= 8866
 
-.PHONY: app test install install-test lint format data benchmark
+.PHONY: app test install install-test lint format data benchmark binder-test
 
 install:
 	$(PYTHON) -m pip install -q -e .
@@ -19,6 +19,9 @@ test: install-test
 	$(PYTHON) -m ruff check avpviz tests benchmarks
 	$(PYTHON) -m ruff format --check avpviz tests benchmarks
 	$(PYTHON) -m pytest
+
+binder-test:  # builds the Binder environment in a clean venv (minutes, needs the package index)
+	AVPVIZ_BINDER_TEST=1 $(PYTHON) -m pytest tests/test_binder.py
 
 lint:
 	$(PYTHON) -m ruff check avpviz tests benchmarks

@@ -589,6 +589,10 @@ def voila_command(notebook: Path, options: ServeOptions | None = None) -> list[s
         # request hanging; loopback TCP is also readable by every local user.
         "--KernelManager.transport=ipc",
         f"--KernelRestarter.time_to_dead={KERNEL_POLL_S}",
+        # A dead kernel is not restarted: a restarted one has none of the page's state, and
+        # a notebook run waiting on it would wait for ever (the page half-drawn, no word).
+        # The server reports it dead instead, which the page's watcher shows.
+        "--KernelRestarter.restart_limit=0",
     ]
     # A closed tab leaves its kernel running (about 300 MB): Voila's shutdown beacon is
     # refused for want of an _xsrf cookie (voila-dashboards/voila#1458). Kernels that no
@@ -665,7 +669,9 @@ def main(args) -> int:
         f"at most {options.max_kernels} kernels ({mem}), {options.pool} preheated",
         file=sys.stderr,
     )
-    shown = "localhost" if options.host in ("127.0.0.1", "::1") else options.host
+    shown = {"127.0.0.1": "localhost", "::1": "localhost", "0.0.0.0": socket.gethostname()}.get(
+        options.host, options.host
+    )
     suffix = f"?token={options.token}" if options.token else ""
     print(f"serving {notebook.name} on http://{shown}:{options.port}/{suffix}", file=sys.stderr)
     if options.host not in ("127.0.0.1", "::1", "localhost"):

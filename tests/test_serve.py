@@ -29,6 +29,7 @@ def test_voila_command_preheats_one_kernel_by_default():
     assert "--MappingKernelManager.cull_idle_timeout=120" in cmd
     # no TCP port race between concurrent kernel starts; output waits for a loaded server
     assert "--KernelManager.transport=ipc" in cmd
+    assert "--KernelRestarter.restart_limit=0" in cmd  # a dead page kernel is reported, not revived
     assert f"--VoilaExecutor.iopub_timeout={serve.IOPUB_TIMEOUT_S}" in cmd
     assert "--template=avpviz" in cmd
 

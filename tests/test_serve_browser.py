@@ -293,3 +293,36 @@ def test_token_gates_the_page(notebook):
         assert "avp-echo" not in body  # no page, so no kernel, without the token
         status, _, body = _get(f"{url}?token={token}")
         assert status == 200 and "avpPageComplete = true" in body
+
+
+def test_kernel_dying_while_the_page_renders_is_announced(browser, tmp_path):
+    """As an out-of-memory kill in the middle of the notebook: the page says so."""
+    path = tmp_path / "dies.ipynb"
+    cells = [CELL, "import os, time\ntime.sleep(1)\nos._exit(1)", "print('never shown')"]
+    nb = {
+        "cells": [
+            {
+                "cell_type": "code",
+                "metadata": {},
+                "source": c,
+                "outputs": [],
+                "execution_count": None,
+            }
+            for c in cells
+        ],
+        "metadata": {
+            "kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}
+        },
+        "nbformat": 4,
+        "nbformat_minor": 5,
+    }
+    path.write_text(json.dumps(nb))
+    with serve(path, args=("--pool", "0")) as url:
+        page = browser.new_page()
+        page.set_default_timeout(TIMEOUT)
+        page.goto(url, timeout=TIMEOUT)
+        page.wait_for_selector(".avp-disconnected", state="visible", timeout=TIMEOUT)
+        page.screenshot(path=str(ARTIFACTS / "serve-kernel-died-rendering.png"))
+        assert "session was interrupted" in page.locator(".avp-disconnected").inner_text()
+        assert "never shown" not in page.content()
+        page.close()
