@@ -12,6 +12,7 @@ otherwise, also in ``make test``.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -85,7 +86,9 @@ def test_postbuild_prebuilt_the_vega_bundle_and_template(binder_env):
     assert list(Path(env["AVPVIZ_CACHE"]).glob("jupyterchart-*.js"))
     assert list(venv.glob("share/jupyter/voila/templates/avpviz/index.html.j2"))
     assert list(venv.glob("etc/jupyter/jupyter_server_config.d/avpviz.json"))
-    assert "avpviz" in (venv / "etc/jupyter/jupyter_server_config.json").read_text()
+    config = json.loads((venv / "etc/jupyter/jupyter_server_config.json").read_text())
+    assert config["VoilaConfiguration"]["template"] == "avpviz"
+    assert config["KernelRestarter"] == {"time_to_dead": 0.5, "restart_limit": 0}
 
 
 def test_jupyter_server_serves_the_app_with_the_avpviz_template(binder_env):
