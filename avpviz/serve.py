@@ -376,7 +376,8 @@ def install_guards(max_kernels: int, allowed_hosts: Iterable[str]):
     """Patch Voila's handlers and kernel manager in this process (the child ``avpviz app`` runs).
 
     Host check on every Jupyter handler, cross-site refusal and the kernel
-    bound on the page handler, 404 (not 500) for malformed template-file paths, kernel start counted, retried once and bounded,
+    bound on the page handler, 404 (not 500) for malformed template-file paths, the
+    closing tab's shutdown request accepted, kernel start counted, retried once and bounded,
     the preheated pool's refill bounded. Returns the budget and the function
     that bounds a Voila kernel manager class's pool refill.
     """
@@ -443,6 +444,8 @@ def install_guards(max_kernels: int, allowed_hosts: Iterable[str]):
             raise web.HTTPError(404) from None
 
     TemplateStaticFileHandler.parse_url_path = parse_url_path
+
+    accept_shutdown_beacon()
 
     original_start = AsyncMappingKernelManager.start_kernel
 
@@ -520,15 +523,43 @@ def nodelay_kernel_websockets() -> bool:
     return True
 
 
+def accept_shutdown_beacon() -> bool:
+    """Let a closing Voila tab shut its kernel down at once.
+
+    Voila's page asks for its kernel's shutdown (``POST /voila/api/shutdown/<id>``)
+    when the tab closes, with a beacon that carries no ``_xsrf`` token, so
+    Jupyter Server refuses it (voila-dashboards/voila#1458) and each closed tab
+    held its kernel (about 300 MB, and a place under the kernel bound) until
+    culled. The kernel id in the URL is a random UUID only that page knows; a
+    request another site's page sends is still refused. Returns False when
+    Voila's handler is not found.
+    """
+    try:
+        from tornado import web
+        from voila.shutdown_kernel_handler import VoilaShutdownKernelHandler
+    except ImportError:
+        return False
+
+    def check_xsrf_cookie(self):
+        if self.request.headers.get("Sec-Fetch-Site", "").lower() == "cross-site":
+            raise web.HTTPError(403)
+
+    VoilaShutdownKernelHandler.check_xsrf_cookie = check_xsrf_cookie
+    return True
+
+
 def _jupyter_server_extension_points():
     """The Jupyter Server extension (Binder's postBuild turns it on): the fixes below."""
     return [{"module": "avpviz.serve"}]
 
 
 def _load_jupyter_server_extension(serverapp) -> None:
-    """Both fixes of ``avpviz app`` under Jupyter Server (Binder): no Nagle, culling."""
+    """The fixes of ``avpviz app`` under Jupyter Server (Binder): no Nagle, closed tabs'
+    kernels shut down, culling of the rest."""
     if nodelay_kernel_websockets():
         serverapp.log.info("avpviz: kernel websockets send without Nagle delay (TCP_NODELAY)")
+    if accept_shutdown_beacon():
+        serverapp.log.info("avpviz: a closing Voila tab shuts its kernel down")
     km = serverapp.kernel_manager
     if getattr(km, "cull_idle_timeout", None) == 0:  # an explicit setting is left alone
         km.cull_idle_timeout, km.cull_interval = CULL_IDLE_S, CULL_INTERVAL_S

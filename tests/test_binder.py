@@ -124,4 +124,6 @@ def test_jupyter_server_serves_the_app_with_the_avpviz_template(binder_env):
     finally:
         proc.terminate()
         proc.wait(timeout=30)
-    assert "avpviz: kernel websockets send without Nagle delay" in (repo / "server.log").read_text()
+    log_text = (repo / "server.log").read_text()
+    assert "avpviz: kernel websockets send without Nagle delay" in log_text
+    assert "avpviz: a closing Voila tab shuts its kernel down" in log_text

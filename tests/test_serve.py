@@ -334,7 +334,14 @@ def test_server_extension_points_at_this_module():
 
 
 @pytest.mark.parametrize(("configured", "expected"), [(0, serve.CULL_IDLE_S), (900, 900)])
-def test_server_extension_culls_orphan_kernels_unless_configured(configured, expected):
+def test_server_extension_culls_orphan_kernels_unless_configured(monkeypatch, configured, expected):
+    from voila.shutdown_kernel_handler import VoilaShutdownKernelHandler
+
+    monkeypatch.setattr(
+        VoilaShutdownKernelHandler,
+        "check_xsrf_cookie",
+        VoilaShutdownKernelHandler.check_xsrf_cookie,
+    )
     km = types.SimpleNamespace(cull_idle_timeout=configured, cull_interval=300)
     app = types.SimpleNamespace(kernel_manager=km, log=logging.getLogger("test"))
     serve._load_jupyter_server_extension(app)
@@ -361,6 +368,7 @@ def guards(monkeypatch):
     from jupyter_server.base.handlers import JupyterHandler
     from jupyter_server.services.kernels.kernelmanager import AsyncMappingKernelManager
     from voila.handler import VoilaHandler
+    from voila.shutdown_kernel_handler import VoilaShutdownKernelHandler
     from voila.static_file_handler import TemplateStaticFileHandler
 
     for cls, name in [
@@ -369,6 +377,7 @@ def guards(monkeypatch):
         (VoilaHandler, "on_finish"),
         (AsyncMappingKernelManager, "start_kernel"),
         (TemplateStaticFileHandler, "parse_url_path"),
+        (VoilaShutdownKernelHandler, "check_xsrf_cookie"),
     ]:
         monkeypatch.setattr(cls, name, getattr(cls, name))
     return AsyncMappingKernelManager
@@ -422,3 +431,22 @@ def test_kernel_budget_refill_waits_when_full(guards):
 
     asyncio.run(run())
     assert filled == ["app.ipynb"]
+
+
+def test_shutdown_beacon_accepted_unless_cross_site(monkeypatch):
+    from tornado import web
+    from voila.shutdown_kernel_handler import VoilaShutdownKernelHandler
+
+    monkeypatch.setattr(
+        VoilaShutdownKernelHandler,
+        "check_xsrf_cookie",
+        VoilaShutdownKernelHandler.check_xsrf_cookie,
+    )
+    assert serve.accept_shutdown_beacon()
+
+    def handler(headers):
+        return types.SimpleNamespace(request=types.SimpleNamespace(headers=headers))
+
+    VoilaShutdownKernelHandler.check_xsrf_cookie(handler({"Sec-Fetch-Site": "same-origin"}))
+    with pytest.raises(web.HTTPError, match="403"):
+        VoilaShutdownKernelHandler.check_xsrf_cookie(handler({"Sec-Fetch-Site": "cross-site"}))

@@ -326,3 +326,16 @@ def test_kernel_dying_while_the_page_renders_is_announced(browser, tmp_path):
         assert "session was interrupted" in page.locator(".avp-disconnected").inner_text()
         assert "never shown" not in page.content()
         page.close()
+
+
+def test_closing_a_tab_ends_its_kernel_at_once(browser, notebook):
+    """Voila's shutdown beacon is accepted: the kernel bound frees without waiting for culling."""
+    with serve(notebook, args=("--pool", "0")) as url:
+        page = _open(browser, url)
+        server, kernel_id = _server_pid(url), _kernel_id(page)
+        assert len(_kernel_pids(server, kernel_id)) == 1
+        page.goto("about:blank")  # leaving the page, as a tab closing does
+        deadline = time.monotonic() + 10
+        while _kernel_pids(server, kernel_id) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert _kernel_pids(server, kernel_id) == []
