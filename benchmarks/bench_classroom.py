@@ -20,7 +20,8 @@ page kernel's CPU. Then, with ``--slider-moves`` > 0: one real browser page (hea
 with ``--others`` pages open beside it (requested over HTTP: kernels alive, no
 browser drawing them, as a class whose students have the page open and idle),
 and the threshold slider's latency over the moves (the readout text and the
-histogram rule both updated; bench_app.py's measure).
+histogram rule both updated; bench_app.py's measure). With ``--browsers K``: K
+headless Chromium pages opened at once, each waited for until fully drawn.
 
 The machine's two cores are shared with other work: wall times are pessimistic.
 """
@@ -40,7 +41,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_app import percentile, slider_latency
+from bench_app import ALL_DRAWN_JS, percentile, slider_latency
 from browser import launch, serve
 
 BAD_MARKERS = (
@@ -208,6 +209,37 @@ def cold_pages(loads: int, timeout: float) -> dict:
     return out
 
 
+def browsers_together(k: int, timeout: float) -> dict:
+    """``k`` headless Chromium pages opened at once: seconds until each is fully drawn
+    (every panel and chart, bench_app.py's test), pages not drawn in time, banners shown."""
+    from playwright.sync_api import sync_playwright
+
+    with serve(args=("--pool", "1")) as url, sync_playwright() as pw:
+        time.sleep(15)  # the pool filled, as before a lesson
+        browser = launch(pw)
+        pages = [browser.new_page(viewport={"width": 1280, "height": 2400}) for _ in range(k)]
+        t0 = time.perf_counter()
+        for page in pages:  # navigations start together; each is awaited below
+            page.evaluate(f"window.location.href = {url!r}")
+        drawn, missing, banners = [], 0, 0
+        for page in pages:
+            try:
+                page.wait_for_function(ALL_DRAWN_JS, timeout=timeout * 1000, polling=200)
+                drawn.append(time.perf_counter() - t0)
+            except Exception:  # not drawn in time: half-drawn or never
+                missing += 1
+            banners += page.locator(".avp-disconnected").count()
+        browser.close()
+    return {
+        "browsers": k,
+        "drawn": len(drawn),
+        "not_drawn": missing,
+        "banners": banners,
+        "median_s": statistics.median(drawn) if drawn else None,
+        "last_s": max(drawn) if drawn else None,
+    }
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, nargs="*", default=[10, 20, 30])
@@ -216,6 +248,7 @@ def main(argv=None) -> int:
     parser.add_argument("--others", type=int, default=10)
     parser.add_argument("--slider-moves", type=int, default=40)
     parser.add_argument("--cold", type=int, default=3, help="sequential cold loads of each")
+    parser.add_argument("--browsers", type=int, default=0, help="real pages opened together")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
 
@@ -236,6 +269,9 @@ def main(argv=None) -> int:
     if args.cold > 0:
         result["cold"] = cold_pages(args.cold, args.timeout)
         print(json.dumps(result["cold"]), flush=True)
+    if args.browsers > 0:
+        result["browsers"] = browsers_together(args.browsers, args.timeout)
+        print(json.dumps(result["browsers"]), flush=True)
     if args.slider_moves > 0:
         result["slider"] = slider_with_others(args)
         print(json.dumps(result["slider"]), flush=True)
