@@ -362,8 +362,8 @@ padding: 0 1em; }} button {{ font: inherit; padding: 4px 14px; cursor: pointer; 
 </head><body><div class="avp-server-full" role="alert">
 <h1>The server is full</h1>
 <p>All {int(max_kernels)} sessions this server runs at once are in use. Retry in a moment:
-this page tries again by itself in {int(retry_after)} s. Sessions of closed tabs are freed
-after about {CULL_IDLE_S // 60} minutes.</p>
+this page tries again by itself in {int(retry_after)} s. A session is freed when its tab
+closes, or {CULL_IDLE_S // 60} minutes after its page was lost.</p>
 <p><button type="button" class="avp-reload" onclick="window.location.reload()">Retry now</button></p>
 </div></body></html>
 """
