@@ -615,16 +615,21 @@ def voila_command(notebook: Path, options: ServeOptions | None = None) -> list[s
         "--VoilaExecutor.raise_on_iopub_timeout=True",
         "--VoilaExecutor.cell_timeout_instruction=The server is too busy to finish this "
         "page: reload it in a minute.",
-        # Kernels over Unix sockets in Voila's private connection folder: concurrent TCP
-        # starts raced for the same port (zmq "Address already in use") and left a
-        # request hanging; loopback TCP is also readable by every local user.
-        "--KernelManager.transport=ipc",
         f"--KernelRestarter.time_to_dead={KERNEL_POLL_S}",
         # A dead kernel is not restarted: a restarted one has none of the page's state, and
         # a notebook run waiting on it would wait for ever (the page half-drawn, no word).
         # The server reports it dead instead, which the page's watcher shows.
         "--KernelRestarter.restart_limit=0",
     ]
+    if os.name == "posix":
+        # Kernels over Unix sockets in Voila's private connection folder: concurrent TCP
+        # starts raced for the same port (zmq "Address already in use") and left a
+        # request hanging; loopback TCP is also readable by every local user. The folder
+        # goes under /tmp: a socket path must stay under 104 bytes (macOS's $TMPDIR is
+        # long). Windows has no IPC transport in ZeroMQ and keeps TCP.
+        cmd += ["--KernelManager.transport=ipc"]
+        if Path("/tmp").is_dir():
+            cmd += ["--Voila.connection_dir_root=/tmp"]
     # A closed tab leaves its kernel running (about 300 MB): Voila's shutdown beacon is
     # refused for want of an _xsrf cookie (voila-dashboards/voila#1458). Kernels that no
     # page is connected to are shut down after 2 idle minutes; a connected page's never,

@@ -34,6 +34,13 @@ def test_voila_command_preheats_one_kernel_by_default():
     assert "--template=avpviz" in cmd
 
 
+def test_windows_keeps_tcp_kernels(monkeypatch):
+    notebook = Path("app.ipynb")  # before os.name changes what Path builds
+    monkeypatch.setattr(serve.os, "name", "nt")  # ZeroMQ has no IPC transport there
+    cmd = serve.voila_command(notebook)
+    assert not any("transport" in c or "connection_dir_root" in c for c in cmd)
+
+
 def test_voila_command_without_pool_keeps_no_kernel_ready():
     cmd = serve.voila_command(Path("app.ipynb"), serve.ServeOptions(pool=0, open_browser=True))
     assert not any("preheat" in c or "pool_size" in c for c in cmd)
