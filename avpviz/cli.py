@@ -92,12 +92,14 @@ def _cmd_simulate(args) -> int:
 def _cmd_compare(args) -> int:
     from avpviz import realism
 
-    rows = realism.compare_files(args.sim, args.real)
+    rows = realism.compare_files(args.sim, args.real, two_sample=not args.no_two_sample)
+    ok = realism.passed(rows)
     if args.json:
-        _print_json(rows)
+        auc = rows[-1]["sim"] if rows[-1]["kind"] == "max" else None
+        _print_json({"passed": ok, "auc": auc, "metrics": rows})
     else:
         print(realism.format_comparison(rows))
-    return 0 if all(r["ok"] for r in rows) else 1
+    return 0 if ok else 1
 
 
 def _cmd_fetch(args) -> int:
@@ -151,10 +153,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-compress", action="store_true", help="write plain .csv, not .csv.gz")
     p.set_defaults(func=_cmd_simulate)
 
-    p = sub.add_parser("compare", help="compare a simulated log with a real one")
+    p = sub.add_parser(
+        "compare", help="compare a simulated log with a real one (exit 0 alike, 1 not, 2 bad input)"
+    )
     p.add_argument("sim", type=Path, metavar="SIM")
     p.add_argument("real", type=Path, metavar="REAL")
     p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument(
+        "--no-two-sample", action="store_true", help="skip the classifier two-sample test"
+    )
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("fetch", help="download the real AVP-Dataset files")

@@ -1,16 +1,35 @@
 """How much a simulated AVP log looks like a real one, measured.
 
-:func:`compare` computes the same statistics on a simulated and a real log
-(sampling, per-signal update periods, value ranges, zero or empty distance
-share, speed / steering / throttle distributions, run and gap lengths, the
-released-data conventions) and checks each difference against a stated
-tolerance. The tolerances are those the bundled simulated moving-attack
-subset is held to against the real subset-2 file (``data/DATA.md``).
+:func:`compare` computes the same statistics on a simulated and a real log and
+checks each difference against a stated tolerance. Marginal quantiles alone
+cannot tell a log from the same log reversed in time or with its distance
+readings shuffled, so the suite also measures structure:
+
+- the **clock**: median step and the mix of 1.0 / 1.6 / 1.7 / 2.0 ms steps;
+- **runs**: how many per 10,000 rows, their durations and the gaps between them;
+- **held signals**: update periods, the share of rows that repeat the previous
+  row exactly and the share that are exactly 0, per column;
+- **distance dropouts**: 0 and empty shares, median durations of 0/empty and
+  of valid stretches, and the autocorrelation of "valid reading" at 0.5 s;
+- **autocorrelation** of speed, throttle and steering at 0.1 s and 1 s;
+- **cross-signal behaviour**: the speed change and the mean throttle in the
+  0.5 s after a dropout of a moving car, and "speed command 0 iff distance 0";
+- **marginals**: quantiles of speed, throttle, steering and valid distance;
+- a **classifier two-sample test** (:func:`two_sample_auc`): a random forest
+  on the paper's Table I columns, with folds that are contiguous fifths of
+  each log, tries to tell simulated rows from real ones; its out-of-fold ROC
+  AUC must stay at or below :data:`AUC_MAX` (0.5: indistinguishable).
+
+Each tolerance has its reason next to it in :data:`METRICS`. They were set
+from what the quantity can vary by on the same testbed (the first half of a
+real file against its second half, see ``tests/test_realism.py``) and from
+the quantity's resolution, not from one simulated seed.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -18,42 +37,49 @@ import pandas as pd
 
 from avpviz.errors import AVPDataError
 
-__all__ = ["METRICS", "compare", "compare_files", "format_comparison", "measure"]
+__all__ = [
+    "AUC_MAX",
+    "METRICS",
+    "Metric",
+    "compare",
+    "compare_files",
+    "format_comparison",
+    "measure",
+    "passed",
+    "two_sample_auc",
+]
 
 _NEEDED = ("t", "v_x", "d_obs", "delta", "v_cmd", "throttle")
 
+#: Largest two-sample ROC AUC of a simulated log that passes [-] (the issue's target).
+AUC_MAX = 0.65
 
-def _runs(frame: pd.DataFrame) -> np.ndarray:
-    if "run" in frame:
-        return frame["run"].to_numpy()
-    from avpviz.dataset import segment_runs
+#: Rows per 0.1 s and per 1 s at the logs' ~600 Hz (median step 1.7 ms).
+_LAG_01S, _LAG_1S, _LAG_05S = 60, 600, 300
 
-    return segment_runs(frame["t"].to_numpy(float))
-
-
-def _in_run_steps(frame: pd.DataFrame) -> np.ndarray:
-    t = frame["t"].to_numpy(float)
-    same = np.diff(_runs(frame)) == 0
-    return np.diff(t)[same]
+_STEPS_MS = (1.0, 1.6, 1.7, 2.0)
 
 
-def _update_period(frame: pd.DataFrame, column: str) -> float:
-    """Median time between changes of a held signal [s], within runs."""
-    x = frame[column].to_numpy(float)
-    t = frame["t"].to_numpy(float)
-    run = _runs(frame)
-    x = np.where(np.isnan(x), -1e9, x)  # an empty reading counts as a value
-    change = np.flatnonzero((np.diff(x) != 0) & (np.diff(run) == 0)) + 1
-    if change.size < 2:
-        return float("nan")
-    same = np.diff(run[change]) == 0
-    periods = np.diff(t[change])[same]
-    return float(np.median(periods)) if periods.size else float("nan")
+class _Log:
+    """Arrays of one log, computed once and shared by every metric."""
 
+    def __init__(self, frame: pd.DataFrame) -> None:
+        self.frame = frame
+        self.t = frame["t"].to_numpy(float)
+        if "run" in frame:
+            self.run = frame["run"].to_numpy()
+        else:
+            from avpviz.dataset import segment_runs
 
-def _valid_d(frame: pd.DataFrame) -> np.ndarray:
-    d = frame["d_obs"].to_numpy(float)
-    return d[d > 0]
+            self.run = segment_runs(self.t)
+        self.same = np.diff(self.run) == 0  # step k -> k+1 inside one run
+        self.steps = np.diff(self.t)[self.same]
+        self.d = frame["d_obs"].to_numpy(float)
+        self.no_d = ~(self.d > 0)  # 0 or empty
+        self.v = frame["v_x"].to_numpy(float)
+
+    def col(self, name: str) -> np.ndarray:
+        return self.frame[name].to_numpy(float)
 
 
 def _q(x: np.ndarray, q: float) -> float:
@@ -62,93 +88,415 @@ def _q(x: np.ndarray, q: float) -> float:
     return float(np.quantile(x, q)) if x.size else float("nan")
 
 
-def _run_seconds(frame: pd.DataFrame) -> np.ndarray:
-    t = frame["t"].to_numpy(float)
-    run = _runs(frame)
-    return np.array([t[run == k][-1] - t[run == k][0] for k in np.unique(run)])
+def _median(x: np.ndarray) -> float:
+    return float(np.median(x)) if len(x) else float("nan")
 
 
-def _gaps(frame: pd.DataFrame) -> np.ndarray:
-    t = frame["t"].to_numpy(float)
-    return np.diff(t)[np.diff(_runs(frame)) != 0]
+def _step_share(g: _Log, ms: float) -> float:
+    return float(np.mean(np.abs(1e3 * g.steps - ms) < 0.05)) if g.steps.size else float("nan")
 
 
-def _convention_share(frame: pd.DataFrame) -> float:
-    """Share of rows with ``LateralSpeed = |v_x tan(Steering)|`` (1e-4 m/s)."""
-    if "v_y" not in frame:
+def _update_period(g: _Log, column: str) -> float:
+    """Median time between changes of a held signal [s], within runs."""
+    x = g.col(column)
+    x = np.where(np.isnan(x), -1e9, x)  # an empty reading counts as a value
+    change = np.flatnonzero((np.diff(x) != 0) & g.same) + 1
+    if change.size < 2:
         return float("nan")
-    expected = np.abs(frame["v_x"].to_numpy(float) * np.tan(frame["delta"].to_numpy(float)))
-    return float(np.mean(np.abs(frame["v_y"].to_numpy(float) - expected) <= 1e-4 + 1e-3 * expected))
+    periods = np.diff(g.t[change])[np.diff(g.run[change]) == 0]
+    return _median(periods)
 
 
-def _gate_share(frame: pd.DataFrame) -> float:
-    """Share of rows where ``SystemCmdSpeed`` is 0 exactly when the distance is 0 or empty."""
-    d = frame["d_obs"].to_numpy(float)
-    no_d = np.isnan(d) | (d == 0)
-    return float(np.mean((frame["v_cmd"].to_numpy(float) == 0) == no_d))
+def _repeat_share(g: _Log, column: str) -> float:
+    """Share of in-run rows that repeat the previous row exactly (NaN = NaN)."""
+    x = g.col(column)
+    eq = (x[1:] == x[:-1]) | (np.isnan(x[1:]) & np.isnan(x[:-1]))
+    return float(np.mean(eq[g.same])) if g.same.any() else float("nan")
 
 
-#: (metric, unit, function of a frame, absolute tolerance). Tolerances are
-#: chosen so that they separate "same testbed behaviour" from "different":
-#: e.g. 1 ms on the 8.4 ms steering period, 0.1 on the zero-distance share.
-METRICS: tuple[tuple[str, str, Callable[[pd.DataFrame], float], float], ...] = (
-    ("median time step", "ms", lambda f: 1e3 * float(np.median(_in_run_steps(f))), 0.1),
-    ("time step 5th percentile", "ms", lambda f: 1e3 * _q(_in_run_steps(f), 0.05), 0.2),
-    ("time step 95th percentile", "ms", lambda f: 1e3 * _q(_in_run_steps(f), 0.95), 0.2),
-    ("steering update period (median)", "ms", lambda f: 1e3 * _update_period(f, "delta"), 1.0),
-    ("distance update period (median)", "ms", lambda f: 1e3 * _update_period(f, "d_obs"), 2.0),
-    (
-        "distance 0 or empty",
-        "share",
-        lambda f: float(np.mean(~(f["d_obs"].to_numpy(float) > 0))),
-        0.10,
+def _zero_share(g: _Log, column: str) -> float:
+    return float(np.mean(g.col(column) == 0))
+
+
+def _stretches(g: _Log, mask: np.ndarray) -> np.ndarray:
+    """Durations [s] of the in-run stretches where ``mask`` holds."""
+    out = []
+    for k in np.unique(g.run):
+        sel = g.run == k
+        m, t = mask[sel], g.t[sel]
+        if not m.any():
+            continue
+        edge = np.diff(np.concatenate([[0], m.astype(np.int8), [0]]))
+        starts, ends = np.flatnonzero(edge == 1), np.flatnonzero(edge == -1) - 1
+        out.append(t[ends] - t[starts] + (np.median(np.diff(t)) if t.size > 1 else 0.0))
+    return np.concatenate(out) if out else np.empty(0)
+
+
+def _acf(x: np.ndarray, run: np.ndarray, lag: int) -> float:
+    """Autocorrelation at ``lag`` rows over pairs inside one run; NaN for a constant signal."""
+    if x.size <= lag:
+        return float("nan")
+    a, b = x[:-lag], x[lag:]
+    ok = (run[:-lag] == run[lag:]) & np.isfinite(a) & np.isfinite(b)
+    a, b = a[ok], b[ok]
+    if a.size < 10 or np.std(a) < 1e-9 or np.std(b) < 1e-9:
+        return float("nan")
+    return float(np.corrcoef(a, b)[0, 1])
+
+
+def _dropout_onsets(g: _Log) -> np.ndarray:
+    """Rows where a valid reading turns 0/empty while the car moves (> 0.3 m/s)."""
+    k = np.flatnonzero(g.no_d[1:] & ~g.no_d[:-1] & g.same) + 1
+    return k[g.v[k] > 0.3]
+
+
+def _after_dropout(g: _Log, values: np.ndarray, change: bool) -> float:
+    """Mean over moving-car dropouts of ``values`` 0.5 s later (minus at onset if ``change``)."""
+    k = _dropout_onsets(g)
+    k = k[k + _LAG_05S < g.t.size]
+    k = k[g.run[k + _LAG_05S] == g.run[k]]
+    if k.size < 3:
+        return float("nan")
+    if change:
+        return float(np.mean(values[k + _LAG_05S] - values[k]))
+    return float(np.mean([values[i : i + _LAG_05S].mean() for i in k]))
+
+
+def _leads(g: _Log, x: np.ndarray, lag: int) -> float:
+    """Correlation of ``x[k]`` with the speed change from row ``k`` to ``k + lag`` (in one run)."""
+    if g.t.size <= lag:
+        return float("nan")
+    ok = g.run[lag:] == g.run[:-lag]
+    dv = (g.v[lag:] - g.v[:-lag])[ok]
+    a = x[:-lag][ok]
+    if dv.size < 10 or np.std(dv) < 1e-9 or np.std(a) < 1e-9:
+        return float("nan")
+    return float(np.corrcoef(a, dv)[0, 1])
+
+
+def _gate_share(g: _Log) -> float:
+    """Share of armed rows where ``SystemCmdSpeed`` is 0 exactly when the distance is 0 or empty."""
+    armed = g.col("armed") > 0 if "armed" in g.frame else np.ones(g.t.size, bool)
+    if not armed.any():
+        return float("nan")  # disarmed: no speed command at all
+    return float(np.mean(((g.col("v_cmd") == 0) == g.no_d)[armed]))
+
+
+def _convention_share(g: _Log) -> float:
+    """Share of rows with ``LateralSpeed = |v_x tan(Steering)|`` (1e-4 m/s)."""
+    if "v_y" not in g.frame:
+        return float("nan")
+    expected = np.abs(g.v * np.tan(g.col("delta")))
+    return float(np.mean(np.abs(g.col("v_y") - expected) <= 1e-4 + 1e-3 * expected))
+
+
+def _steer_step(g: _Log) -> float:
+    """Median size of a steering update [rad] (non-zero in-run changes)."""
+    dx = np.abs(np.diff(g.col("delta")))[g.same]
+    dx = dx[dx > 0]
+    return _median(dx)
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One statistic of a log and how far a simulated log may be from the real one.
+
+    Parameters
+    ----------
+    name, unit : str
+        What is measured, and in which unit.
+    func : callable
+        The statistic of a prepared log.
+    tolerance : float
+        Largest allowed ``|sim - real|`` (``kind="abs"``) or largest allowed
+        ratio ``max(sim, real) / min(sim, real)`` (``kind="factor"``, for
+        durations that spread over orders of magnitude).
+    why : str
+        The reason for the tolerance.
+    kind : {"abs", "factor"}
+    testbed : bool
+        True for a property of the car, controller and logger, which the
+        first and second half of one real file share; False for one that
+        depends on what was driven or how hard the laser hit in that stretch
+        (the real files change from run to run: e.g. the moving file's first
+        half has no 1.0 or 2.0 ms steps, its second half 64 %).
+    """
+
+    name: str
+    unit: str
+    func: Callable[[_Log], float]
+    tolerance: float
+    why: str
+    kind: str = "abs"
+    testbed: bool = True
+
+    def ok(self, sim: float, real: float) -> bool:
+        a, b = float(sim), float(real)
+        if np.isnan(a) and np.isnan(b):
+            return True  # not applicable to either log (e.g. speed of a parked car)
+        if not (np.isfinite(a) and np.isfinite(b)):
+            return False
+        if self.kind == "factor":
+            if a <= 0 or b <= 0:
+                return a == b
+            return max(a, b) / min(a, b) <= self.tolerance + 1e-12
+        return abs(a - b) <= self.tolerance + 1e-12
+
+
+_SHARE = "a share of rows: sampling error < 0.01, so 0.05 separates another behaviour"
+_RUNS = "what the car did in that stretch: differs between runs of one real file"
+
+#: The suite. Tolerances: see each ``why``; ``testbed=False`` marks the
+#: quantities that differ between the halves of one real file.
+METRICS: tuple[Metric, ...] = (
+    # --- clock
+    Metric("median time step", "ms", lambda g: 1e3 * _median(g.steps), 0.1,
+           "the log's resolution is 0.1 ms; a wrong sampling rate moves it by more"),
+    Metric("time step 95th percentile", "ms", lambda g: 1e3 * _q(g.steps, 0.95), 0.35,
+           "1.7 or 2.0 ms in the real files; a wrong rate moves it by more than 0.35"),
+    Metric("time steps off the 1.0/1.6/1.7/2.0 ms grid", "share",
+           lambda g: float(np.mean(~np.isin(np.round(1e3 * g.steps, 1), _STEPS_MS))), 0.02,
+           "the logger only writes these steps (0 real rows off the grid)"),
+    *(
+        Metric(f"time steps of {ms:.1f} ms", "share", lambda g, ms=ms: _step_share(g, ms), 0.1,
+               "the mix of the whole file; it changes from run to run (a real half has "
+               "no 1.0 ms step, the other 21 %), so 0.1", testbed=False)
+        for ms in _STEPS_MS
     ),
-    ("valid distance min", "m", lambda f: _q(_valid_d(f), 0.0), 0.10),
-    ("valid distance median", "m", lambda f: _q(_valid_d(f), 0.5), 0.25),
-    ("valid distance max", "m", lambda f: _q(_valid_d(f), 1.0), 0.20),
-    ("speed max", "m/s", lambda f: _q(f["v_x"], 1.0), 0.25),
-    ("speed 1st percentile", "m/s", lambda f: _q(f["v_x"], 0.01), 0.10),
-    ("moving (|v_x| > 0.05 m/s)", "share", lambda f: float(np.mean(np.abs(f["v_x"]) > 0.05)), 0.12),
-    ("speed 90th percentile", "m/s", lambda f: _q(f["v_x"], 0.9), 0.30),
-    ("steering 5th percentile", "rad", lambda f: _q(f["delta"], 0.05), 0.10),
-    ("steering median", "rad", lambda f: _q(f["delta"], 0.5), 0.10),
-    ("steering 95th percentile", "rad", lambda f: _q(f["delta"], 0.95), 0.10),
-    ("steering max |delta|", "rad", lambda f: float(np.nanmax(np.abs(f["delta"]))), 0.001),
-    ("steering at the clip", "share", lambda f: float(np.mean(np.abs(f["delta"]) >= 0.4999)), 0.01),
-    ("throttle min", "-", lambda f: _q(f["throttle"], 0.0), 0.25),
-    ("throttle max", "-", lambda f: _q(f["throttle"], 1.0), 0.15),
-    ("throttle 5th percentile", "-", lambda f: _q(f["throttle"], 0.05), 0.10),
-    ("throttle 95th percentile", "-", lambda f: _q(f["throttle"], 0.95), 0.15),
-    ("speed command 0 iff distance 0", "share", _gate_share, 0.01),
-    ("LateralSpeed = |v_x tan(delta)|", "share", _convention_share, 0.01),
-    ("run duration (median)", "s", lambda f: float(np.median(_run_seconds(f))), 3.0),
-    (
-        "gap between runs (median)",
-        "s",
-        lambda f: float(np.median(_gaps(f))) if _gaps(f).size else float("nan"),
-        5.0,
+    # --- runs
+    Metric("runs per 10,000 rows", "-",
+           lambda g: 1e4 * np.unique(g.run).size / g.t.size, 2.0,
+           "a file of 16k rows with 5 runs reads 3.1; +/-2 allows a few runs more or fewer "
+           "but not a continuous log (0.4) against one cut into many runs (3.1)"),
+    Metric("run duration (median)", "s",
+           lambda g: _median([g.t[g.run == k][-1] - g.t[g.run == k][0] for k in np.unique(g.run)]),
+           2.5, "real runs last 1.3-12 s; the median of about 5 runs spreads by ~2 s",
+           testbed=False),
+    Metric("gap between runs (median)", "s",
+           lambda g: _median(np.diff(g.t)[~g.same]), 6.0,
+           "real gaps are 9-21 s; the median of 2-4 gaps spreads by ~5 s", testbed=False),
+    # --- held signals
+    Metric("steering update period (median)", "ms", lambda g: 1e3 * _update_period(g, "delta"),
+           1.0, "8.4 ms on the real logs; 1 ms is 60 % of one log step"),
+    Metric("distance update period (median)", "ms", lambda g: 1e3 * _update_period(g, "d_obs"),
+           2.0, "10 ms (the depth camera); 2 ms is about one log step either side"),
+    *(
+        Metric(f"{c} repeats the previous row", "share", lambda g, c=c: _repeat_share(g, c), 0.08,
+               "a held signal repeats between sensor updates; " + _SHARE, testbed=t)
+        for c, t in (("delta", True), ("d_obs", True))
     ),
-)
+    *(
+        Metric(f"{c} repeats the previous row", "share", lambda g, c=c: _repeat_share(g, c), 0.1,
+               "repeats only at rest (the encoder decays to a floor): " + _RUNS, testbed=False)
+        for c in ("v_x", "throttle")
+    ),
+    *(
+        Metric(f"{c} exactly 0", "share", lambda g, c=c: _zero_share(g, c), 0.02,
+               "exact zeros are a property of the controller and the logger "
+               "(none in the real moving file); 0.02 rejects a stop held at 0")
+        for c in ("v_x", "throttle", "delta")
+    ),
+    # --- distance
+    Metric("distance 0", "share", lambda g: float(np.mean(g.d == 0)), 0.1,
+           "the attack's main effect on the whole file; how hard the laser hits changes "
+           "over a file (real halves: 0.23 and 0.51 parked)", testbed=False),
+    Metric("distance empty", "share", lambda g: float(np.mean(np.isnan(g.d))), 0.04,
+           "0.04 % and 11 % in the two real files; the halves differ by 0.03"),
+    Metric("0/empty stretch (median)", "s", lambda g: _median(_stretches(g, g.no_d)), 1.5,
+           "dropout timing; durations spread over decades, so a factor; 1.5 rejects "
+           "18 ms against 110 ms", kind="factor"),
+    Metric("valid stretch (median)", "s", lambda g: _median(_stretches(g, ~g.no_d)), 2.0,
+           "as for 0/empty stretches; real halves differ by a factor 1.6", kind="factor"),
+    Metric("valid reading, autocorrelation at 0.5 s", "-",
+           lambda g: _acf((~g.no_d).astype(float), g.run, _LAG_05S), 0.15,
+           "dropouts come in bursts, shuffled blocks break them; halves differ by 0.1"),
+    Metric("valid distance min", "m", lambda g: _q(g.d[g.d > 0], 0.0), 0.10,
+           "the camera's minimum range, ~0.96 m"),
+    *(
+        Metric(f"valid distance {p}th percentile", "m",
+               lambda g, p=p: _q(g.d[g.d > 0], p / 100), 0.2,
+               "the scene; 0.2 m is a seventh of the camera's 1.5 m window", testbed=False)
+        for p in (5, 25, 50, 75, 95)
+    ),
+    Metric("valid distance max", "m", lambda g: _q(g.d[g.d > 0], 1.0), 0.15,
+           "the camera's maximum range, ~2.44 m", testbed=False),
+    # --- speed and throttle
+    Metric("moving (|v_x| > 0.05 m/s)", "share", lambda g: float(np.mean(np.abs(g.v) > 0.05)),
+           0.12, "how much the car drives; the halves of the real file differ by ~0.1"),
+    *(
+        Metric(f"speed {name}", "m/s", lambda g, q=q: _q(g.v, q), tol, why, testbed=tb)
+        for name, q, tol, why, tb in (
+            ("1st percentile", 0.01, 0.1, "rolling back after hard stops (real: -0.03)", True),
+            ("90th percentile", 0.9, 0.3, "cruise share; the halves differ by ~0.1", True),
+            ("max", 1.0, 0.25, "the set speed (real 1.75 m/s) plus overshoot", True),
+        )
+    ),
+    *(
+        Metric(f"throttle {name}", "-", lambda g, q=q: _q(g.col("throttle"), q), tol, why)
+        for name, q, tol, why in (
+            ("min", 0.0, 0.25, "hardest braking; an extreme, so loose"),
+            ("5th percentile", 0.05, 0.1, "braking; the halves differ by ~0.04"),
+            ("median", 0.5, 0.05, "the throttle held by a stopped car (real: -0.014)"),
+            ("95th percentile", 0.95, 0.15, "accelerating; the halves differ by ~0.01"),
+            ("max", 1.0, 0.15, "the throttle clip (real 0.77)"),
+        )
+    ),
+    *(
+        Metric(f"{c} autocorrelation at {lag_name}", "-",
+               lambda g, c=c, lag=lag: _acf(g.col(c), g.run, lag), tol,
+               "how smooth the signal is; noise in place of a signal drops it to ~0" + why,
+               testbed=tb)
+        for c, lag_name, lag, tol, why, tb in (
+            ("v_x", "0.1 s", _LAG_01S, 0.15, "; halves differ by 0.01", True),
+            ("v_x", "1 s", _LAG_1S, 0.25, "; " + _RUNS, False),
+            ("throttle", "0.1 s", _LAG_01S, 0.15, "; halves differ by 0.1", True),
+            ("throttle", "1 s", _LAG_1S, 0.15, "; halves differ by 0.08", True),
+            ("delta", "0.1 s", _LAG_01S, 0.2, "; " + _RUNS, False),
+            ("delta", "1 s", _LAG_1S, 0.2, "; " + _RUNS, False),
+        )
+    ),
+    Metric("speed change 0.5 s after a dropout", "m/s",
+           lambda g: _after_dropout(g, g.v, change=True), 0.2,
+           "the perception gate brakes the car (real: -0.3); a log reversed in time "
+           "or with shuffled distances shows ~0 or a rise; halves differ by 0.14"),
+    Metric("throttle in the 0.5 s after a dropout", "-",
+           lambda g: _after_dropout(g, g.col("throttle"), change=False), 0.1,
+           "the controller's answer to a dropout; halves differ by 0.09"),
+    Metric("throttle vs speed change in the next 0.1 s", "corr.",
+           lambda g: _leads(g, g.col("throttle"), _LAG_01S), 0.25,
+           "the motor drives the speed (real: 0.47); time-reversed, the sign flips"),
+    Metric("command - speed vs speed change in the next 0.05 s", "corr.",
+           lambda g: _leads(g, g.col("v_cmd") - g.v, _LAG_01S // 2), 0.25,
+           "the speed follows its command (real: 0.64); a command re-gated on "
+           "shuffled distances does not lead the speed (~0)"),
+    Metric("speed command 0 iff distance 0 (armed rows)", "share", _gate_share, 0.01,
+           "holds on 99.96 % of real armed rows: the perception gate"),
+    # --- steering
+    *(
+        Metric(f"steering {name}", "rad", lambda g, q=q: _q(g.col("delta"), q), tol, why,
+               testbed=False)
+        for name, q, tol, why in (
+            ("1st percentile", 0.01, 0.1, "the track's sharpest opposite curve"),
+            ("5th percentile", 0.05, 0.1, "the track"),
+            ("median", 0.5, 0.05, "the track's mean curvature (parked: the servo's offset)"),
+            ("95th percentile", 0.95, 0.1, "the track"),
+        )
+    ),
+    Metric("steering update size (median)", "rad", _steer_step, 2.0,
+           "line-follower jitter (real: 7 mrad moving, 2 mrad parked); " + _RUNS,
+           kind="factor", testbed=False),
+    Metric("steering max |delta|", "rad", lambda g: float(np.nanmax(np.abs(g.col("delta")))),
+           0.001, "the servo clip is exactly 0.5 rad; both real files reach it", testbed=False),
+    Metric("steering at the clip", "share",
+           lambda g: float(np.mean(np.abs(g.col("delta")) >= 0.4999)), 0.01,
+           "0.5 % and 0.14 % of real rows", testbed=False),
+    Metric("LateralSpeed = |v_x tan(delta)|", "share", _convention_share, 0.01,
+           "the released files' convention, 99.99 % of real rows"),
+)  # fmt: skip
 
 
 def _check(frame: Any, what: str) -> pd.DataFrame:
     if not isinstance(frame, pd.DataFrame):
-        raise AVPDataError(f"{what} must be a pandas DataFrame, got {type(frame).__name__}")
+        raise AVPDataError(f"{what} log must be a pandas DataFrame, got {type(frame).__name__}")
     missing = [c for c in _NEEDED if c not in frame]
     if missing:
         raise AVPDataError(f"{what} log lacks column(s) {', '.join(missing)}")
     if len(frame) < 2:
         raise AVPDataError(f"{what} log has fewer than 2 rows")
+    t = frame["t"].to_numpy(float)
+    if not np.all(np.isfinite(t)) or np.any(np.diff(t) < 0):
+        raise AVPDataError(f"{what} log's timestamps must be finite and non-decreasing")
     return frame
 
 
 def measure(frame: pd.DataFrame) -> dict[str, float]:
     """All :data:`METRICS` of one log (canonical columns), by metric name."""
-    frame = _check(frame, "the")
-    return {name: func(frame) for name, _, func, _ in METRICS}
+    g = _Log(_check(frame, "the"))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return {m.name: float(m.func(g)) for m in METRICS}
 
 
-def compare(sim: pd.DataFrame, real: pd.DataFrame) -> list[dict]:
+def two_sample_auc(
+    sim: pd.DataFrame,
+    real: pd.DataFrame,
+    seed: int = 0,
+    n_folds: int = 5,
+    max_rows: int = 6000,
+    n_estimators: int = 60,
+) -> dict:
+    """Classifier two-sample test: can a random forest tell simulated rows from real ones?
+
+    Each log is cut into ``n_folds`` contiguous parts in time; fold ``i``
+    tests on part ``i`` of both logs and trains on the rest, so held values
+    shared by neighbouring rows cannot leak across folds. Features: the
+    paper's Table I columns (empty distance read as 0).
+
+    Parameters
+    ----------
+    sim, real : pandas.DataFrame
+        Logs in canonical columns.
+    seed : int
+        Seed of the subsampling and of the forest.
+    n_folds : int
+        Contiguous folds per log (at least 2).
+    max_rows : int
+        Rows kept per log, evenly spaced (the test's cost) [-].
+    n_estimators : int
+        Trees.
+
+    Returns
+    -------
+    dict
+        ``auc`` (out-of-fold ROC AUC, 0.5 = indistinguishable), ``fold_auc``
+        (per fold) and ``importances`` (mean impurity importance by column).
+
+    Raises
+    ------
+    AVPDataError
+        A log without a Table I column, or too short for the folds.
+    """
+    from sklearn.ensemble import RandomForestClassifier
+    from sklearn.metrics import roc_auc_score
+
+    from avpviz.features import PAPER_COLUMNS
+
+    if isinstance(n_folds, bool) or not isinstance(n_folds, int) or n_folds < 2:
+        raise AVPDataError(f"n_folds must be an integer of at least 2, got {n_folds!r}")
+    parts = []
+    for label, (frame, what) in enumerate(((real, "real"), (sim, "simulated"))):
+        missing = [c for c in PAPER_COLUMNS if c not in frame]
+        if missing:
+            raise AVPDataError(f"{what} log lacks Table I column(s) {', '.join(missing)}")
+        if len(frame) < 10 * n_folds:
+            raise AVPDataError(f"{what} log has fewer than {10 * n_folds} rows for the test")
+        keep = np.unique(np.linspace(0, len(frame) - 1, min(max_rows, len(frame))).astype(int))
+        x = np.nan_to_num(frame[list(PAPER_COLUMNS)].to_numpy(float)[keep], nan=0.0)
+        fold = (np.arange(keep.size) * n_folds) // keep.size
+        parts.append((x, np.full(keep.size, label), fold))
+    x = np.concatenate([p[0] for p in parts])
+    y = np.concatenate([p[1] for p in parts])
+    fold = np.concatenate([p[2] for p in parts])
+    score = np.empty(y.size)
+    fold_auc, importances = [], np.zeros(x.shape[1])
+    for i in range(n_folds):
+        test = fold == i
+        model = RandomForestClassifier(
+            n_estimators=n_estimators, min_samples_leaf=5, random_state=seed + i, n_jobs=1
+        )
+        model.fit(x[~test], y[~test])
+        score[test] = model.predict_proba(x[test])[:, 1]
+        fold_auc.append(float(roc_auc_score(y[test], score[test])))
+        importances += model.feature_importances_ / n_folds
+    return {
+        "auc": float(roc_auc_score(y, score)),
+        "fold_auc": fold_auc,
+        "importances": dict(zip(PAPER_COLUMNS, importances.round(4).tolist(), strict=True)),
+    }
+
+
+def compare(
+    sim: pd.DataFrame, real: pd.DataFrame, two_sample: bool = True, seed: int = 0
+) -> list[dict]:
     """Compare a simulated log with a real one, metric by metric.
 
     Parameters
@@ -156,13 +504,20 @@ def compare(sim: pd.DataFrame, real: pd.DataFrame) -> list[dict]:
     sim, real : pandas.DataFrame
         Logs in canonical columns (as :func:`avpviz.dataset.read_log` returns;
         ``run`` is derived from the timestamps when absent).
+    two_sample : bool
+        Also run :func:`two_sample_auc` (a few seconds), as the last row.
+    seed : int
+        Seed of the two-sample test.
 
     Returns
     -------
     list of dict
         One row per metric: ``metric``, ``unit``, ``sim``, ``real``,
-        ``tolerance`` (absolute), ``ok`` (``|sim - real| <= tolerance``; a
-        metric that cannot be computed on both is not ok).
+        ``tolerance``, ``kind`` ("abs": ``|sim - real| <= tolerance``;
+        "factor": the ratio of the two at most ``tolerance``; "max": ``sim``
+        at most ``tolerance``), ``why`` and ``ok``. A metric that applies to
+        neither log (NaN on both) is ok; one that applies to one only is not.
+        The two-sample row also has ``importances``.
 
     Raises
     ------
@@ -172,30 +527,51 @@ def compare(sim: pd.DataFrame, real: pd.DataFrame) -> list[dict]:
     s = measure(_check(sim, "simulated"))
     r = measure(_check(real, "real"))
     rows = []
-    for name, unit, _, tol in METRICS:
-        a, b = s[name], r[name]
-        ok = bool(np.isfinite(a) and np.isfinite(b) and abs(a - b) <= tol + 1e-12)
-        rows.append({"metric": name, "unit": unit, "sim": a, "real": b, "tolerance": tol, "ok": ok})
+    for m in METRICS:
+        a, b = s[m.name], r[m.name]
+        rows.append(
+            {
+                "metric": m.name, "unit": m.unit, "sim": a, "real": b, "tolerance": m.tolerance,
+                "kind": m.kind, "why": m.why, "testbed": m.testbed, "ok": m.ok(a, b),
+            }
+        )  # fmt: skip
+    if two_sample:
+        test = two_sample_auc(sim, real, seed=seed)
+        rows.append(
+            {
+                "metric": "two-sample AUC (random forest, contiguous folds)", "unit": "-",
+                "sim": test["auc"], "real": 0.5, "tolerance": AUC_MAX, "kind": "max",
+                "why": "0.5: the forest cannot tell the logs apart; the issue's target",
+                "testbed": False,
+                "ok": bool(test["auc"] <= AUC_MAX), "importances": test["importances"],
+            }
+        )  # fmt: skip
     return rows
 
 
-def compare_files(sim_path: Any, real_path: Any) -> list[dict]:
+def passed(rows: list[dict]) -> bool:
+    """Whether every row of :func:`compare` is within tolerance."""
+    return all(r["ok"] for r in rows)
+
+
+def compare_files(sim_path: Any, real_path: Any, two_sample: bool = True) -> list[dict]:
     """:func:`compare` on two files read with :func:`avpviz.dataset.read_log`."""
     from avpviz.dataset import read_log
 
-    return compare(read_log(sim_path), read_log(real_path))
+    return compare(read_log(sim_path), read_log(real_path), two_sample=two_sample)
 
 
 def format_comparison(rows: list[dict]) -> str:
     """A fixed-width text table of :func:`compare` rows (also valid Markdown)."""
     header = ("metric", "unit", "simulated", "real", "tolerance", "ok")
+    sign = {"abs": "±", "factor": "×", "max": "≤"}
     body = [
         (
             r["metric"],
             r["unit"],
             f"{r['sim']:.4g}",
             f"{r['real']:.4g}",
-            f"±{r['tolerance']:g}",
+            f"{sign[r.get('kind', 'abs')]}{r['tolerance']:g}",
             "yes" if r["ok"] else "NO",
         )
         for r in rows

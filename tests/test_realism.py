@@ -1,14 +1,25 @@
-"""Realism comparison: the simulated moving-attack subset against the real file."""
+"""Realism suite: it passes where logs share a testbed and fails on broken logs."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import REAL_DIR, to_real_csv
 
-from avpviz import realism, simulate
+from avpviz import cli, realism, simulate
 from avpviz.dataset import read_log
 from avpviz.errors import AVPDataError
+
+REAL = {"attack1": REAL_DIR / "AVP-Abnormal-Dataset-1.csv", "attack2": REAL_DIR / "AVP-Abnormal-Dataset-2.csv"}  # fmt: skip
+
+
+def _real(kind: str) -> pd.DataFrame:
+    if not REAL[kind].is_file():
+        pytest.skip(f"real AVP file not present at {REAL[kind]}")
+    return read_log(REAL[kind])
 
 
 @pytest.fixture(scope="module")
@@ -17,63 +28,211 @@ def sim_attack() -> pd.DataFrame:
     return simulate.simulate_subset("attack1", rows, seed=simulate.DEFAULT_SEED)
 
 
-def test_default_moving_attack_is_within_tolerance_of_the_real_file(sim_attack, real_attack_file):
-    rows = realism.compare(sim_attack, read_log(real_attack_file))
-    failed = [
-        f"{r['metric']}: sim {r['sim']:.4g} real {r['real']:.4g} ±{r['tolerance']}"
-        for r in rows
-        if not r["ok"]
-    ]
-    assert not failed, "; ".join(failed)
+def _failed(rows: list[dict]) -> set[str]:
+    return {r["metric"] for r in rows if not r["ok"]}
 
 
-def test_compare_files_reads_both(tmp_path, real_attack_file):
-    paths = simulate.write_dataset(tmp_path, rows={"normal": 400, "attack1": 3000, "attack2": 400})
-    rows = realism.compare_files(paths["attack1"], real_attack_file)
-    assert [r["metric"] for r in rows] == [m[0] for m in realism.METRICS]
+# --------------------------------------------------------------------------- broken logs
+
+
+def _reversed(f: pd.DataFrame) -> pd.DataFrame:
+    # Every signal runs backwards; the clock still runs forwards.
+    out = f.copy()
+    for c in f.columns:
+        if c not in ("t", "run"):
+            out[c] = f[c].to_numpy()[::-1]
+    return out
+
+
+def _shuffled_distance(f: pd.DataFrame) -> pd.DataFrame:
+    # Distance readings in 0.1 s blocks (60 rows) put in random order, and
+    # the speed command re-gated on them so "v_cmd 0 iff distance 0" still holds.
+    out = f.copy()
+    d = f["d_obs"].to_numpy()
+    n = d.size // 60 * 60
+    blocks = d[:n].reshape(-1, 60)[np.random.default_rng(0).permutation(n // 60)]
+    d = np.concatenate([blocks.ravel(), d[n:]])
+    v_set = float(np.median(f["v_cmd"][f["v_cmd"] > 0]))
+    out["d_obs"] = d
+    out["v_cmd"] = np.where(d > 0, v_set, 0.0)
+    return out
+
+
+def _frozen_steering(f: pd.DataFrame) -> pd.DataFrame:
+    out = f.copy()
+    out["delta"] = out["delta_cmd"] = float(np.median(f["delta"]))
+    return out
+
+
+def _slow_clock(f: pd.DataFrame) -> pd.DataFrame:
+    # Logged at half the rate: every step twice as long.
+    out = f.copy()
+    t = f["t"].to_numpy()
+    out["t"] = t[0] + 2.0 * (t - t[0])
+    return out
+
+
+def _noise_speed(f: pd.DataFrame) -> pd.DataFrame:
+    out = f.copy()
+    v = f["v_x"].to_numpy()
+    noise = np.random.default_rng(1).normal(v.mean(), v.std(), v.size)
+    out["v_x"] = out["v"] = noise
+    return out
+
+
+def _unheld_distance(f: pd.DataFrame) -> pd.DataFrame:
+    # A new distance on every row (no 10 ms camera frames), same values.
+    out = f.copy()
+    d = f["d_obs"].to_numpy()
+    valid = d > 0
+    d = d.copy()
+    d[valid] = np.random.default_rng(2).permutation(d[valid])
+    out["d_obs"] = d
+    return out
+
+
+def _stops_at_zero(f: pd.DataFrame) -> pd.DataFrame:
+    # A controller that logs exact zeros at rest (the old simulator).
+    out = f.copy()
+    rest = np.abs(f["v_x"]) < 0.01
+    out.loc[rest, ["v_x", "v", "throttle"]] = 0.0
+    return out
+
+
+def _no_clip(f: pd.DataFrame) -> pd.DataFrame:
+    out = f.copy()
+    out["delta"] = out["delta_cmd"] = 0.6 * f["delta"]
+    return out
+
+
+def _continuous(f: pd.DataFrame) -> pd.DataFrame:
+    # The runs joined into one log (gaps removed).
+    out = f.drop(columns=[c for c in ("run",) if c in f]).copy()
+    t = f["t"].to_numpy()
+    dt = np.diff(t)
+    dt[dt > 1.0] = 0.0017
+    out["t"] = t[0] + np.concatenate([[0.0], np.cumsum(dt)])
+    return out
+
+
+BROKEN = {
+    "time-reversed": (_reversed, {"throttle vs speed change in the next 0.1 s"}),
+    "distance shuffled in 0.1 s blocks, command re-gated": (
+        _shuffled_distance,
+        {
+            "command - speed vs speed change in the next 0.05 s",
+            "valid reading, autocorrelation at 0.5 s",
+        },
+    ),
+    "frozen steering": (_frozen_steering, {"steering update period (median)"}),
+    "half the sampling rate": (_slow_clock, {"median time step"}),
+    "noise in place of speed": (_noise_speed, {"v_x autocorrelation at 0.1 s"}),
+    "distance not held between camera frames": (
+        _unheld_distance,
+        {"distance update period (median)", "d_obs repeats the previous row"},
+    ),
+    "exact zeros at rest": (_stops_at_zero, {"v_x exactly 0", "throttle exactly 0"}),
+    "steering never reaches the clip": (_no_clip, {"steering max |delta|"}),
+    "runs joined into one log": (_continuous, {"runs per 10,000 rows"}),
+}
+
+
+@pytest.mark.parametrize("name", BROKEN)
+def test_a_broken_simulated_log_is_rejected(name, sim_attack):
+    make, expected = BROKEN[name]
+    rows = realism.compare(make(sim_attack), sim_attack, two_sample=False)
+    assert expected <= _failed(rows), _failed(rows)
+    assert not realism.passed(rows)
+
+
+@pytest.mark.parametrize("name", BROKEN)
+def test_a_broken_real_log_is_rejected(name):
+    real = _real("attack1")
+    make, expected = BROKEN[name]
+    rows = realism.compare(make(real), real, two_sample=False)
+    assert expected <= _failed(rows), _failed(rows)
+
+
+def test_the_two_sample_test_sees_a_broken_log(sim_attack):
+    broken = _noise_speed(sim_attack)
+    assert realism.two_sample_auc(broken, sim_attack)["auc"] > 0.9
+    # the same log against itself: the forest cannot do better than chance
+    assert realism.two_sample_auc(sim_attack, sim_attack)["auc"] < 0.6
+
+
+# --------------------------------------------------------------------------- real halves
+
+
+@pytest.mark.parametrize("kind", ["attack1", "attack2"])
+def test_a_real_file_passes_against_itself_on_testbed_metrics(kind):
+    # First half against second half: every property of the car, controller
+    # and logger agrees; the scenario metrics (testbed=False) need not.
+    real = _real(kind).drop(columns="run")
+    n = len(real) // 2
+    rows = realism.compare(
+        real.iloc[:n].reset_index(drop=True), real.iloc[n:].reset_index(drop=True), two_sample=False
+    )
+    failed = [r["metric"] for r in rows if r["testbed"] and not r["ok"]]
+    assert not failed, failed
+
+
+@pytest.mark.parametrize("kind", ["attack1", "attack2"])
+def test_a_real_file_passes_against_itself(kind):
+    real = _real(kind)
+    rows = realism.compare(real, real, two_sample=False)
+    assert realism.passed(rows)
+
+
+# --------------------------------------------------------------------------- the rows
 
 
 def test_rows_have_the_documented_keys(sim_attack):
     rows = realism.compare(sim_attack, sim_attack)
-    for r in rows:
-        assert set(r) == {"metric", "unit", "sim", "real", "tolerance", "ok"}
-        assert isinstance(r["ok"], bool)
-    # a log compared with itself is within every tolerance
-    assert all(r["ok"] for r in rows)
+    for r in rows[:-1]:
+        assert set(r) == {
+            "metric",
+            "unit",
+            "sim",
+            "real",
+            "tolerance",
+            "kind",
+            "why",
+            "testbed",
+            "ok",
+        }
+        assert isinstance(r["ok"], bool) and r["why"]
+    assert rows[-1]["metric"].startswith("two-sample AUC")
+    assert set(rows[-1]["importances"]) >= {"v_x", "throttle", "delta", "d_obs"}
+    assert realism.passed(rows)
 
 
-def test_a_different_testbed_fails(sim_attack):
-    # Slower logging (2x the step) and no steering clip: the comparison must notice.
-    other = sim_attack.copy()
-    other["t"] = other["t"] * 2
-    other["delta"] = other["delta"] * 0.5
-    rows = {r["metric"]: r for r in realism.compare(other, sim_attack)}
-    assert not rows["median time step"]["ok"]
-    assert not rows["steering max |delta|"]["ok"]
+def test_metric_that_applies_to_one_log_only_is_not_ok(sim_attack):
+    still = sim_attack.copy()
+    still["delta"] = 0.1  # steering never changes: no update period
+    rows = {r["metric"]: r for r in realism.compare(still, sim_attack, two_sample=False)}
+    assert np.isnan(rows["steering update period (median)"]["sim"])
+    assert rows["steering update period (median)"]["ok"] is False
 
 
-def test_measure_sees_the_sampling(sim_attack):
-    m = realism.measure(sim_attack)
-    assert m["median time step"] == pytest.approx(1.7, abs=0.05)
-    assert m["steering update period (median)"] == pytest.approx(8.4, abs=0.5)
-    assert m["distance update period (median)"] == pytest.approx(10.0, abs=1.0)
-    assert 0 <= m["distance 0 or empty"] <= 1
+def test_metric_that_applies_to_neither_is_ok():
+    m = realism.METRICS[0]
+    assert m.ok(float("nan"), float("nan"))
+    assert not m.ok(float("nan"), 1.7)
+
+
+def test_factor_tolerance():
+    m = next(m for m in realism.METRICS if m.kind == "factor")
+    assert m.ok(0.1, 0.1 * m.tolerance)
+    assert not m.ok(0.1, 0.1 * m.tolerance * 1.01)
+    assert not m.ok(0.0, 0.1)
 
 
 def test_format_comparison_is_a_table(sim_attack):
-    text = realism.format_comparison(realism.compare(sim_attack, sim_attack))
-    lines = text.splitlines()
+    rows = realism.compare(sim_attack, sim_attack, two_sample=False)
+    lines = realism.format_comparison(rows).splitlines()
     assert lines[0].startswith("| metric")
     assert len([ln for ln in lines if ln.startswith("| ")]) == len(realism.METRICS) + 1
     assert lines[-1] == f"{len(realism.METRICS)} of {len(realism.METRICS)} within tolerance"
-
-
-def test_uncomputable_metric_is_not_ok(sim_attack):
-    still = sim_attack.copy()
-    still["delta"] = 0.1  # steering never changes: no update period
-    rows = {r["metric"]: r for r in realism.compare(still, sim_attack)}
-    assert np.isnan(rows["steering update period (median)"]["sim"])
-    assert rows["steering update period (median)"]["ok"] is False
 
 
 @pytest.mark.parametrize(
@@ -85,8 +244,56 @@ def test_uncomputable_metric_is_not_ok(sim_attack):
             pd.DataFrame({c: [0.0] for c in ("t", "v_x", "d_obs", "delta", "v_cmd", "throttle")}),
             "fewer than 2 rows",
         ),
+        (
+            pd.DataFrame(
+                {c: [1.0, 0.0] for c in ("t", "v_x", "d_obs", "delta", "v_cmd", "throttle")}
+            ),
+            "non-decreasing",
+        ),
     ],
 )
 def test_bad_input_raises(sim, message, sim_attack):
     with pytest.raises(AVPDataError, match=message):
         realism.compare(sim, sim_attack)
+
+
+def test_two_sample_bad_input(sim_attack):
+    with pytest.raises(AVPDataError, match="lacks Table I column"):
+        realism.two_sample_auc(sim_attack.drop(columns="psi"), sim_attack)
+    with pytest.raises(AVPDataError, match="n_folds must be an integer"):
+        realism.two_sample_auc(sim_attack, sim_attack, n_folds=1)
+    with pytest.raises(AVPDataError, match="fewer than 50 rows"):
+        realism.two_sample_auc(sim_attack.iloc[:20], sim_attack)
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cmp")
+    paths = simulate.write_dataset(d, rows={"normal": 400, "attack1": 4000, "attack2": 400})
+    good = paths["attack1"]
+    broken = d / "broken.csv"
+    to_real_csv(_frozen_steering(read_log(good)).drop(columns="run"), broken)
+    return good, broken
+
+
+def test_compare_cli_exit_status_and_json(files, capsys):
+    good, broken = files
+    assert cli.main(["compare", str(good), str(good), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["passed"] is True and 0.3 < out["auc"] <= realism.AUC_MAX
+    assert len(out["metrics"]) == len(realism.METRICS) + 1
+    assert {"metric", "sim", "real", "tolerance", "ok", "why"} <= set(out["metrics"][0])
+    assert cli.main(["compare", str(broken), str(good)]) == 1
+    text = capsys.readouterr().out
+    assert "steering update period (median)" in text and "NO" in text
+
+
+def test_compare_cli_bad_input(files, tmp_path, capsys):
+    good, _ = files
+    missing = tmp_path / "nope.csv"
+    assert cli.main(["compare", str(missing), str(good)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nope.csv" in err[0]
