@@ -81,8 +81,9 @@ def _cmd_simulate(args) -> int:
             if value < 2:
                 raise AVPDataError(f"--{kind}-rows must be at least 2, not {value}", "simulate")
             rows[kind] = value
+    config = simulate.SimConfig(normal_mix=simulate.NORMAL_MIXES[args.normal_mix])
     paths = simulate.write_dataset(
-        args.out, seed=args.seed, rows=rows, compress=not args.no_compress
+        args.out, seed=args.seed, rows=rows, compress=not args.no_compress, config=config
     )
     for kind, path in paths.items():
         print(f"{kind:8} {rows[kind]:>7,} rows  {path}")
@@ -151,6 +152,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--attack1-rows", type=int, default=None)
     p.add_argument("--attack2-rows", type=int, default=None)
     p.add_argument("--no-compress", action="store_true", help="write plain .csv, not .csv.gz")
+    p.add_argument(
+        "--normal-mix",
+        choices=("paper", "with-parked"),
+        default="paper",
+        help="scenario mix of the normal subset, an assumption: the paper's list (driving, "
+        "obstacle braking, following; default) or that plus a parked, disarmed car",
+    )
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser(

@@ -133,12 +133,19 @@ def _stretches(g: _Log, mask: np.ndarray) -> np.ndarray:
 
 
 def _acf(x: np.ndarray, run: np.ndarray, lag: int) -> float:
-    """Autocorrelation at ``lag`` rows over pairs inside one run; NaN for a constant signal."""
+    """Rank autocorrelation at ``lag`` rows over pairs inside one run; NaN for a constant signal.
+
+    Ranks, so that a few spikes (the servo's -0.5 rad at start-up) do not
+    decide it.
+    """
     if x.size <= lag:
         return float("nan")
     a, b = x[:-lag], x[lag:]
     ok = (run[:-lag] == run[lag:]) & np.isfinite(a) & np.isfinite(b)
     a, b = a[ok], b[ok]
+    if a.size:
+        r = pd.Series(np.concatenate([a, b])).rank().to_numpy()
+        a, b = r[: a.size], r[a.size :]
     if a.size < 10 or np.std(a) < 1e-9 or np.std(b) < 1e-9:
         return float("nan")
     return float(np.corrcoef(a, b)[0, 1])
@@ -350,7 +357,7 @@ METRICS: tuple[Metric, ...] = (
             ("v_x", "0.1 s", _LAG_01S, 0.15, "; halves differ by 0.01", True),
             ("v_x", "1 s", _LAG_1S, 0.25, "; " + _RUNS, False),
             ("throttle", "0.1 s", _LAG_01S, 0.15, "; halves differ by 0.1", True),
-            ("throttle", "1 s", _LAG_1S, 0.15, "; halves differ by 0.08", True),
+            ("throttle", "1 s", _LAG_1S, 0.3, "; halves differ by 0.25: " + _RUNS, False),
             ("delta", "0.1 s", _LAG_01S, 0.2, "; " + _RUNS, False),
             ("delta", "1 s", _LAG_1S, 0.2, "; " + _RUNS, False),
         )

@@ -61,7 +61,9 @@ __all__ = [
     "DEFAULT_SEED",
     "FILE_NAMES",
     "KINDS",
+    "NORMAL_MIXES",
     "SIM_VERSION",
+    "ParkedConfig",
     "LaserConfig",
     "SimConfig",
     "derived_columns",
@@ -71,7 +73,7 @@ __all__ = [
 ]
 
 #: Version of the simulator; changes whenever the same seed gives other rows.
-SIM_VERSION = "1.0"
+SIM_VERSION = "2.0"
 
 #: Seed of the bundled dataset in ``data/``.
 DEFAULT_SEED = 2023
@@ -99,6 +101,22 @@ COLUMNS: tuple[str, ...] = schema.CANONICAL + tuple(c.name for c in schema.SIM_C
 
 _SCENARIOS = ("cruise", "obstacle", "follow", "parked")
 
+#: Named scenario mixes of the normal subset, an assumption either way (the
+#: real normal file is not on hand). ``paper``: the paper's list of normal
+#: behaviour, "driving at different speeds, obstacle detection and braking,
+#: obstacle following", in equal parts. ``with-parked``: the same plus a
+#: parked, disarmed car (35 % of runs), so ``ArmDisarm`` 0 occurs in normal
+#: data too; no evidence on hand says the real normal file has such runs.
+NORMAL_MIXES: dict[str, tuple[tuple[str, float], ...]] = {
+    "paper": (("cruise", 1.0), ("obstacle", 1.0), ("follow", 1.0)),
+    "with-parked": (
+        ("cruise", 0.65 / 3),
+        ("obstacle", 0.65 / 3),
+        ("follow", 0.65 / 3),
+        ("parked", 0.35),
+    ),
+}
+
 
 def _pair(value: tuple[float, float], name: str, lo: float = 0.0) -> None:
     if len(value) != 2 or not (lo <= value[0] <= value[1]) or not all(map(math.isfinite, value)):
@@ -109,52 +127,212 @@ def _pair(value: tuple[float, float], name: str, lo: float = 0.0) -> None:
 
 @dataclass(frozen=True)
 class LaserConfig:
-    """Laser-blinding attack on the depth camera.
+    """Laser-blinding attack on the depth camera of a driving car.
 
-    The laser is switched on and off in bursts: first onset after ``onset``
-    seconds of a run, then on for ``on_duration``, off for ``off_duration``,
-    and so on; a burst blinds fully (``full_share``) or draws its ``intensity``. While on, a camera frame is
-    blinded with probability ``intensity`` (read 0, or empty with probability
-    ``empty_share``); otherwise it is a spurious short reading with probability
-    ``spurious_share`` (uniform between the camera's minimum range and the true
-    depth) or the true reading.
+    From ``onset`` seconds into an attacked run on, the beam alternates
+    between blinded stretches (every frame reads 0, or empty with probability
+    ``empty_share``) and clear ones (a frame reads short with probability
+    ``spurious_share``, uniformly between the camera's minimum range and the
+    true depth, else true); both durations are log-normal. Calibrated to the
+    real moving-attack file (*measured*: 0/empty stretches median 40 ms, 90th
+    percentile 0.72 s; valid ones median 20 ms, 90th percentile 0.18 s; one
+    run of five without attack).
 
     Parameters
     ----------
     onset : (float, float)
-        Range of the first onset after a run starts [s].
-    on_duration, off_duration : (float, float)
-        Ranges of burst and pause lengths [s].
-    intensity : (float, float)
-        Range of the blinded-frame probability of a partial burst [-], within
-        [0, 1] (the beam wanders off the lens now and then: the car lurches).
-    full_share : float
-        Share of bursts that blind every frame [-] (the car stands still).
+        Range of the onset after a run starts [s].
+    clean_runs : float
+        Share of runs with no attack [-].
+    blinded_median, clear_median : float
+        Median durations of blinded and clear stretches [s].
+    blinded_sigma, clear_sigma : float
+        Their log-normal spreads [-].
     empty_share : float
         Share of blinded frames logged empty (NaN) rather than 0 [-].
     spurious_share : float
-        Share of unblinded frames during a burst that read short [-].
+        Share of clear frames under attack that read short [-].
+    swing, swing_time : float
+        How much the attack's strength wanders (log factor on the durations)
+        [-] and its time scale [s] (dark spells of seconds between flicker).
+    slip : float
+        Rate per m/s of speed at which the beam slips off the lens of a
+        moving car, ending the blinded stretch [1/m] (*measured*: dropouts
+        of the real car at speed last 28 ms (median), at rest far longer).
     """
 
-    onset: tuple[float, float] = (0.2, 1.5)
-    on_duration: tuple[float, float] = (2.0, 8.0)
-    off_duration: tuple[float, float] = (0.3, 1.5)
-    intensity: tuple[float, float] = (0.6, 0.95)
-    full_share: float = 0.7
-    empty_share: float = 0.01
-    spurious_share: float = 0.8
+    onset: tuple[float, float] = (0.0, 0.5)
+    clean_runs: float = 0.2
+    blinded_median: float = 0.09
+    blinded_sigma: float = 2.0
+    clear_median: float = 0.02
+    clear_sigma: float = 1.6
+    empty_share: float = 0.0005
+    spurious_share: float = 0.7
+    swing: float = 0.8
+    swing_time: float = 2.0
+    slip: float = 20.0
 
     def __post_init__(self) -> None:
-        for name in ("onset", "on_duration", "off_duration"):
-            _pair(getattr(self, name), f"laser.{name}")
-        if self.on_duration[0] <= 0 or self.off_duration[0] <= 0:
-            raise AVPDataError("SimConfig laser on/off durations must be positive [s]")
-        _pair(self.intensity, "laser.intensity")
-        if self.intensity[1] > 1:
-            raise AVPDataError(f"laser intensity must lie in [0, 1], got {self.intensity!r}")
-        for name in ("empty_share", "spurious_share", "full_share"):
+        _pair(self.onset, "laser.onset")
+        for name in ("blinded_median", "clear_median", "swing_time"):
+            if not getattr(self, name) > 0:
+                raise AVPDataError(
+                    f"laser {name} must be positive [s], got {getattr(self, name)!r}"
+                )
+        for name in ("blinded_sigma", "clear_sigma", "swing", "slip"):
+            if not getattr(self, name) >= 0:
+                raise AVPDataError(f"laser {name} must be >= 0, got {getattr(self, name)!r}")
+        for name in ("empty_share", "spurious_share", "clean_runs"):
             if not 0 <= getattr(self, name) <= 1:
                 raise AVPDataError(f"laser {name} must lie in [0, 1], got {getattr(self, name)!r}")
+
+
+def _alternating(
+    rng: np.random.Generator,
+    duration: float,
+    medians: tuple[float, float],
+    sigmas: tuple[float, float],
+    floor: float,
+    start_on: bool,
+    swing: float = 0.0,
+    swing_time: float = 1.0,
+) -> list[tuple[float, float]]:
+    """(start, end) of the "on" stretches of a log-normal on/off process over ``duration``.
+
+    The attack's strength wanders (an AR(1) of time scale ``swing_time``
+    [s], about a fixed mean over the log): it multiplies the "on" medians by
+    ``exp(swing z)`` and divides the "off" medians by it.
+    """
+    step = 0.5  # the strength process on a 0.5 s grid [s]
+    n_sw = int(duration / step) + 2
+    strength = _ar1(rng, n_sw, 1.0, math.exp(-step / swing_time))
+    strength -= strength.mean()
+    s, on, out = 0.0, start_on, []
+    while s < duration:
+        i = 0 if on else 1
+        z = swing * strength[min(int(s / step), n_sw - 1)]
+        median = medians[i] * math.exp(z if on else -z)
+        length = max(floor, median * math.exp(sigmas[i] * rng.standard_normal()))
+        if on:
+            out.append((s, s + length))
+        s += length
+        on = not on
+    return out
+
+
+@dataclass(frozen=True)
+class ParkedConfig:
+    """A parked, disarmed car whose depth camera is watched (and attacked).
+
+    Calibrated to the real stationary-attack file (``AVP-Abnormal-Dataset-2``,
+    one continuous 46.4 s log; marked *measured*). The car does not move, so
+    no closed loop runs: speeds, throttle, yaw and commands are exactly 0 as
+    in the real file, and the rows are generated vectorised.
+
+    Parameters
+    ----------
+    dt_choices, dt_weights : tuple of float
+        Log steps [s] and their frequencies [-] (*measured*: 1.6 and 1.7 ms,
+        26 % and 74 %).
+    steer_level, steer_sd : float
+        The idle servo's reading: jitter around ``steer_level`` [rad] with
+        standard deviation ``steer_sd`` [rad] (*measured*: median 1.9 mrad,
+        5th-95th percentile -1.8 to 5.1 mrad).
+    steer_memory, steer_slow : float
+        The jitter is white noise plus a slow AR(1) part with coefficient
+        ``steer_memory`` per update [-] and share ``steer_slow`` of the
+        variance [-] (*measured*: autocorrelation 0.43 at one update, 0.18
+        at five, 0.04 at twenty).
+    steer_period : float
+        Steering update period [s] (*measured*: 8.4 ms).
+    steer_skip : float
+        Share of updates that repeat the last value [-] (*measured*: about a
+        quarter of the update intervals are 16.7 ms).
+    steer_spike_prob, steer_spike : float
+        Probability [-] and size [rad] of a single-update spike (*measured*: 4
+        of 3,770 updates near +/-0.09 rad).
+    startup : (float, float)
+        Window after the log starts in which the servo reads -0.5 rad [s]
+        (*measured*: 40 rows between 0.025 and 0.107 s).
+    background, background_sd : float
+        Depth of the scene in front of the car [m] and the slow wander of that
+        depth [m] (*measured*: valid readings' median 2.09 m, 2-s medians
+        1.93-2.18 m).
+    depth_sd : float
+        Frame-to-frame depth noise [m].
+    camera_period, camera_hold : float
+        Frame period [s] (*measured*: 10 ms) and share of frames that repeat
+        the last value [-].
+    spurious_share : float
+        Share of unblinded frames that read short under attack, uniformly
+        between the camera's minimum range and the background [-]
+        (*measured*: 5th percentile of valid readings 1.28 m).
+    blinded_median, clear_median : float
+        Median durations of blinded (0/empty) and clear stretches [s]
+        (*measured*: 0.11 and 0.12 s).
+    stretch_sigma : float
+        Log-normal spread of those durations [-] (*measured*: 10th-90th
+        percentile 0.03-0.57 s).
+    swing, swing_time : float
+        How much the attack's strength wanders (log factor on the durations)
+        [-] and its time scale [s] (*measured*: 0/empty share per 2 s window
+        from 0.06 to 0.88).
+    zero_run, empty_run : float
+        Mean lengths, in frames, of the 0 and empty runs that alternate inside
+        a blinded stretch [-] (*measured*: 37 % of rows 0, 11 % empty; 0 and
+        empty frames alternate).
+    depth_empty : float
+        Probability of an empty frame without attack [-] (assumed).
+    """
+
+    dt_choices: tuple[float, ...] = (0.0016, 0.0017)
+    dt_weights: tuple[float, ...] = (0.26, 0.74)
+    steer_level: float = 0.0017
+    steer_sd: float = 0.0021
+    steer_memory: float = 0.94
+    steer_slow: float = 0.45
+    steer_period: float = 0.00835
+    steer_skip: float = 0.2
+    steer_spike_prob: float = 0.001
+    steer_spike: float = 0.09
+    startup: tuple[float, float] = (0.025, 0.107)
+    background: float = 2.09
+    background_sd: float = 0.05
+    depth_sd: float = 0.06
+    camera_period: float = 0.010
+    camera_hold: float = 0.05
+    spurious_share: float = 0.15
+    blinded_median: float = 0.11
+    clear_median: float = 0.12
+    stretch_sigma: float = 1.3
+    swing: float = 0.3
+    swing_time: float = 8.0
+    zero_run: float = 3.5
+    empty_run: float = 1.2
+    depth_empty: float = 0.0005
+
+    def __post_init__(self) -> None:
+        if len(self.dt_choices) != len(self.dt_weights) or not self.dt_choices:
+            raise AVPDataError("ParkedConfig.dt_choices and dt_weights must have the same length")
+        if min(self.dt_choices) <= 0 or min(self.dt_weights) < 0 or sum(self.dt_weights) <= 0:
+            raise AVPDataError("ParkedConfig.dt_choices must be positive [s], dt_weights >= 0")
+        _pair(self.startup, "parked.startup")
+        positive = (
+            "steer_period", "camera_period", "background", "blinded_median", "clear_median",
+            "swing_time", "zero_run", "empty_run",
+        )  # fmt: skip
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise AVPDataError(
+                    f"ParkedConfig.{name} must be positive, got {getattr(self, name)!r}"
+                )
+        for name in ("steer_memory", "steer_slow", "steer_skip", "steer_spike_prob", "camera_hold",
+                     "spurious_share", "depth_empty"):  # fmt: skip
+            if not 0 <= getattr(self, name) < 1:
+                raise AVPDataError(
+                    f"ParkedConfig.{name} must lie in [0, 1), got {getattr(self, name)!r}"
+                )
 
 
 @dataclass(frozen=True)
@@ -195,17 +373,22 @@ class SimConfig:
     breakaway : float
         Motor acceleration needed to move a car at rest [m/s^2] (dead band).
     kp, ki : float
-        PI gains of the throttle, [1/(m/s)] and [1/m] (*measured* kp 0.45).
-        The integrator resets when the speed command drops to 0 and while
-        the car stands (the real log holds a small negative constant there
-        instead, unique to each stop: a per-stop fingerprint a classifier
-        memorises, left out).
+        PI gains of the throttle, [1/(m/s)] and [1/m] (*measured*: a fit
+        ``throttle = 0.27 (v_des - v) + 0.17 v_des - 0.017`` holds on the real
+        log with an error of 0.027).
+    feedforward : float
+        Throttle per unit desired speed [1/(m/s)] (*measured*: 0.17). The integrator resets when the speed command drops to 0 and
+        then integrates the braking, so a stopped car holds a small negative
+        throttle, different at each stop, as in the real log.
     throttle_range : (float, float)
         Throttle clip [-] (*measured*: -0.54 to 0.77).
     integral_limit : float
         Largest throttle share of the integral term [-] (anti-windup).
     ramp_start, ramp_rate : float
         Speed ramp start [m/s] and rate [m/s^2] (*measured*: 0.42, 1.0).
+    ramp_share : float
+        Share of runs that start with the ramp; the others are cut from a
+        drive already at its set speed [-] (*measured*: 1 of 5 real runs).
     corner_gain, corner_power : float
         Slow-down in curves, ``v_des = v_cmd (1 - g |delta_cmd|^p)`` [-]
         (*measured* fit: g = 1.414, p = 1.5; 0.5 at the 0.5 rad clip).
@@ -218,6 +401,14 @@ class SimConfig:
         Range of a twitch's speed kick [m/s] (real: spikes to 0.3 m/s).
     encoder_noise, encoder_noise_rel : float
         Encoder speed noise, ``sigma = a + b |v|`` [m/s], [-].
+    encoder_tau, encoder_floor : float
+        The logged speed is the encoder's through a first-order filter of
+        time constant ``encoder_tau`` [s]; at rest it decays to a floor of
+        ``+/-encoder_floor`` [m/s] (*measured*: 3 % per 1.7 ms step at rest,
+        floor 1.86e-13 m/s; the real moving file has no exact 0).
+    stop_rebound : (float, float)
+        Range of the logged speed's rebound below 0 when the car stops [m/s]
+        (*measured*: 1st percentile -0.03 m/s).
     steer_period : float
         Steering command update period [s] (*measured*: 8.4 ms).
     track : tuple of (float, float)
@@ -266,11 +457,18 @@ class SimConfig:
     parked_views : tuple of float
         Depths of the scene at the lab's parking spots [m] (inf: nothing in
         range); a parked run starts at one and returns to them.
-    normal_mix, attack1_mix : tuple of (str, float)
-        Scenario weights of normal and moving-attack runs; ``attack2`` runs
-        are parked.
-    laser_moving, laser_parked : LaserConfig
-        Attack on a driving car (``attack1``) and on a parked one (``attack2``).
+    normal_mix : tuple of (str, float)
+        Scenario weights of the normal runs: an **assumption** (the real
+        normal file cannot be had offline); see :data:`NORMAL_MIXES`. The
+        default is the paper's own list of normal scenarios.
+    attack1_mix : tuple of (str, float)
+        Scenario weights of the moving-attack runs (``attack2`` is one
+        parked log).
+    laser_moving : LaserConfig
+        Attack on a driving car (``attack1``).
+    parked : ParkedConfig
+        The parked, disarmed car: ``attack2`` (attacked) and the normal mix's
+        ``parked`` runs (not attacked).
     """
 
     dt_choices: tuple[float, ...] = (0.0010, 0.0016, 0.0017, 0.0020)
@@ -281,17 +479,19 @@ class SimConfig:
     params: vehicle.VehicleParams = vehicle.QCAR_PHYSICAL
     kinematic_below: float = 0.3
     motor_gain: float = 8.5
-    brake_gain: float = 15.0
+    brake_gain: float = 40.0
     motor_lag: float = 0.03
-    drag: float = 0.23
-    rolling: float = 0.4
+    drag: float = 0.6
+    rolling: float = 0.64
     breakaway: float = 0.9
-    kp: float = 0.45
-    ki: float = 1.0
+    kp: float = 0.28
+    ki: float = 0.3
+    feedforward: float = 0.114
     throttle_range: tuple[float, float] = (-0.55, 0.8)
     integral_limit: float = 0.2
     ramp_start: float = 0.42
     ramp_rate: float = 1.0
+    ramp_share: float = 0.2
     corner_gain: float = 1.414
     corner_power: float = 1.5
     cruise_speeds: tuple[float, ...] = (1.0, 1.25, 1.5, 1.75, 1.75, 1.75, 1.75, 1.75)
@@ -299,6 +499,9 @@ class SimConfig:
     twitch_speed: tuple[float, float] = (0.03, 0.3)
     encoder_noise: float = 0.003
     encoder_noise_rel: float = 0.01
+    encoder_tau: float = 0.056
+    encoder_floor: float = 1.86e-13
+    stop_rebound: tuple[float, float] = (0.0, 0.06)
     steer_period: float = 0.0084
     track: tuple[tuple[float, float], ...] = (
         (2.0, 0.02), (1.5, 0.26), (1.0, 0.18), (1.5, -0.2), (2.0, 0.22), (1.0, 0.28), (1.5, 0.10),
@@ -336,23 +539,14 @@ class SimConfig:
         math.inf,
         math.inf,
     )
-    normal_mix: tuple[tuple[str, float], ...] = (
-        ("cruise", 0.25),
-        ("obstacle", 0.2),
-        ("follow", 0.2),
-        ("parked", 0.35),
-    )
+    normal_mix: tuple[tuple[str, float], ...] = NORMAL_MIXES["paper"]
     attack1_mix: tuple[tuple[str, float], ...] = (
         ("cruise", 0.35),
         ("obstacle", 0.35),
         ("follow", 0.3),
     )
     laser_moving: LaserConfig = field(default_factory=LaserConfig)
-    laser_parked: LaserConfig = field(
-        default_factory=lambda: LaserConfig(
-            intensity=(0.2, 0.8), full_share=0.2, empty_share=0.2, spurious_share=0.9
-        )
-    )
+    parked: ParkedConfig = field(default_factory=ParkedConfig)
 
     def __post_init__(self) -> None:
         if len(self.dt_choices) != len(self.dt_weights) or not self.dt_choices:
@@ -368,6 +562,7 @@ class SimConfig:
             "gap",
             "start_time",
             "twitch_speed",
+            "stop_rebound",
             "view",
             "dwell",
             "lead_speed",
@@ -456,18 +651,23 @@ def _scenario_draw(rng: np.random.Generator, mix: tuple[tuple[str, float], ...])
     return names[int(rng.choice(len(names), p=w / w.sum()))]
 
 
-def _laser_schedule(
-    rng: np.random.Generator, duration: float, laser: LaserConfig
-) -> list[tuple[float, float, float]]:
-    """Bursts (start [s], end [s], intensity) covering a run of ``duration``."""
-    bursts = []
-    t = rng.uniform(*laser.onset)
-    while t < duration:
-        on = rng.uniform(*laser.on_duration)
-        full = rng.random() < laser.full_share
-        bursts.append((t, t + on, 1.0 if full else rng.uniform(*laser.intensity)))
-        t += on + rng.uniform(*laser.off_duration)
-    return bursts
+def _blinded_frames(
+    rng: np.random.Generator, n_cam: int, period: float, laser: LaserConfig
+) -> tuple[float, list[bool]]:
+    """Attack onset [s] (inf: a clean run) and, per camera frame, whether it is blinded."""
+    if rng.random() < laser.clean_runs:
+        return math.inf, [False] * n_cam
+    onset = rng.uniform(*laser.onset)
+    frame_t = onset + np.arange(n_cam) * period
+    blind = np.zeros(n_cam, dtype=bool)
+    stretches = _alternating(
+        rng, n_cam * period, (laser.blinded_median, laser.clear_median),
+        (laser.blinded_sigma, laser.clear_sigma), period, bool(rng.random() < 0.8),
+        laser.swing, laser.swing_time,
+    )  # fmt: skip
+    for a, b in stretches:
+        blind[(frame_t - onset >= a) & (frame_t - onset < b)] = True
+    return onset, blind.tolist()
 
 
 def _simulate_run(
@@ -521,8 +721,11 @@ def _simulate_run(
     n_cam = int(tau[-1] / cfg.camera_period) + 3
     cam_u = rng.random((n_cam, 4)).tolist()
     cam_noise = rng.standard_normal(n_cam).tolist()
-    bursts = _laser_schedule(rng, float(tau[-1]), laser) if laser is not None else []
-    bursts.append((math.inf, math.inf, 0.0))  # sentinel
+    if laser is not None:
+        onset, blind = _blinded_frames(rng, n_cam, cfg.camera_period, laser)
+        slip = laser.slip * cfg.camera_period
+    else:
+        onset, blind, slip = math.inf, [False] * n_cam, 0.0
     empty_share = laser.empty_share if laser is not None else 0.0
     spurious_share = laser.spurious_share if laser is not None else 0.0
 
@@ -549,7 +752,7 @@ def _simulate_run(
     seg_steer = [s[1] for s in cfg.track]
     loop = seg_ends[-1]
     s0 = rng.uniform(0.0, loop)  # where on the track the run starts [m]
-    kp, ki = cfg.kp, cfg.ki
+    kp, ki, kff = cfg.kp, cfg.ki, cfg.feedforward
     thr_lo, thr_hi = cfg.throttle_range
     i_max = cfg.integral_limit
     ramp_rate, gain, brake_gain, lag = cfg.ramp_rate, cfg.motor_gain, cfg.brake_gain, cfg.motor_lag
@@ -557,6 +760,8 @@ def _simulate_run(
     drag, rolling, breakaway = cfg.drag, cfg.rolling, cfg.breakaway
     twitch_rate, (tw_lo, tw_hi) = cfg.twitch_rate, cfg.twitch_speed
     enc_a, enc_b = cfg.encoder_noise, cfg.encoder_noise_rel
+    enc_tau, enc_floor = cfg.encoder_tau, cfg.encoder_floor
+    rb_lo, rb_hi = cfg.stop_rebound
     servo_rate, servo_lag = cfg.servo_rate, cfg.servo_lag
     lead_lo, lead_hi = cfg.lead_speed
     dwell_lo, dwell_hi = cfg.dwell
@@ -576,9 +781,9 @@ def _simulate_run(
     acc = 0.0  # motor acceleration [m/s^2]
     integ = 0.0  # PI integrator [m]
     v_meas = 0.0
-    # Half the runs start with the drive (ramp from its start), half are cut
-    # from a drive already at its set speed.
-    ramp = cfg.ramp_start if rng.random() < 0.5 else v_set
+    # Some runs start with the drive (ramp from its start), the others are
+    # cut from a drive whose ramp already reached the set speed.
+    ramp = cfg.ramp_start if rng.random() < cfg.ramp_share else v_set
     v_cmd = v_des = thr = 0.0
     base = seg_steer[bisect.bisect_right(seg_ends, s0) % len(seg_steer)]
     delta_cmd = min(steer_limit, max(-steer_limit, base)) if armed else 0.0
@@ -587,8 +792,8 @@ def _simulate_run(
     d_held = 0.0
     gate = False
     next_cam = next_steer = 0.0
-    i_cam = i_steer = i_burst = 0
-    burst = bursts[0]
+    i_cam = i_steer = 0
+    slipped = False
 
     o_vdes, o_vx, o_d, o_delta, o_vcmd, o_thr, o_laser, o_vy, o_r = ([0.0] * n for _ in range(9))
 
@@ -619,10 +824,7 @@ def _simulate_run(
             blocked_since = -1.0
             dwell = rng.uniform(dwell_lo, dwell_hi)
         # --- laser state at this row
-        while t >= burst[1]:
-            i_burst += 1
-            burst = bursts[i_burst]
-        on = t >= burst[0]
+        on = t >= onset
         # --- depth camera frame (~100 Hz), held in the log between frames
         if t >= next_cam:
             cu = cam_u[i_cam]
@@ -636,7 +838,14 @@ def _simulate_run(
                 if not valid:
                     reading = 0.0  # out of the valid window: the camera reports 0
                 if on:
-                    if cu[1] < burst[2]:
+                    # The beam slips off the lens of a moving car and stays off
+                    # until the next blinded stretch begins.
+                    b = blind[i_cam]
+                    if b and not (i_cam and blind[i_cam - 1]):
+                        slipped = False
+                    if b and not slipped and cu[1] < slip * (v if v > 0 else -v):
+                        slipped = True
+                    if b and not slipped:
                         reading = math.nan if cu[2] < empty_share else 0.0
                     elif cu[2] < spurious_share:
                         reading = lo + ((reading if valid else hi) - lo) * cu[3] * cu[3]
@@ -667,14 +876,16 @@ def _simulate_run(
             if gate:
                 v_cmd = ramp
             else:
-                if v_cmd > 0.0 or v_meas == 0.0:
-                    integ = 0.0  # the controller resets when the command drops, and at rest
-                v_cmd = 0.0
+                if v_cmd > 0.0:
+                    integ = 0.0  # the controller resets when the command drops ...
+                v_cmd = (
+                    0.0  # ... then integrates the braking: a stop holds a small negative throttle
+                )
             v_des = v_cmd * (
                 1.0 - corner_gain * (delta_cmd if delta_cmd > 0 else -delta_cmd) ** corner_power
             )
             e = v_des - v_meas
-            thr = kp * e + ki * (integ + e * h)
+            thr = kp * e + kff * v_des + ki * (integ + e * h)
             if thr >= thr_hi:
                 thr = thr_hi
             elif thr <= thr_lo:
@@ -698,6 +909,8 @@ def _simulate_run(
             if v_new * v <= 0.0:
                 v_new = 0.0  # braked to a stop: the drive lets go, friction holds
                 acc = 0.0
+                # the encoder's estimate rebounds past 0, then decays (real log)
+                v_meas = -(rb_lo + (rb_hi - rb_lo) * uk[2])
             v = v_new
         x += v * h
         # --- servo and lateral dynamics (true states)
@@ -712,7 +925,12 @@ def _simulate_run(
             r = v * math.tan(delta_w) / wheelbase
             vy = lr * r
         # --- wheel encoder
-        v_meas = v + (enc_a + enc_b * (v if v > 0 else -v)) * enc[k] if v != 0.0 else 0.0
+        # The logged speed is a low-pass estimate of the encoder's: at rest it
+        # decays towards 0 and sits on a floor, never exactly 0 (real log).
+        raw = v + (enc_a + enc_b * (v if v > 0 else -v)) * enc[k] if v != 0.0 else 0.0
+        v_meas += (raw - v_meas) * (h / enc_tau if h < enc_tau else 1.0)
+        if -enc_floor < v_meas < enc_floor:
+            v_meas = enc_floor if v_meas >= 0.0 else -enc_floor
         o_vdes[k] = v_des
         o_vx[k] = v_meas
         o_d[k] = d_held
@@ -729,6 +947,90 @@ def _simulate_run(
     out = {key: np.asarray(val, dtype=float) for key, val in out.items()}
     out["armed"] = np.full(n, 1.0 if armed else 0.0)
     return out
+
+
+def _ar1(rng: np.random.Generator, n: int, sd: float, phi: float) -> np.ndarray:
+    """A stationary AR(1) series of standard deviation ``sd`` (vectorised with lfilter)."""
+    from scipy.signal import lfilter
+
+    e = rng.standard_normal(n) * sd * math.sqrt(1.0 - phi * phi)
+    zi = [phi * rng.standard_normal() * sd]
+    return lfilter([1.0], [1.0, -phi], e, zi=zi)[0]
+
+
+def _held(times: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """``values`` sampled at ``times``, held until the next sample, read at ``t``."""
+    i = np.searchsorted(times, t, side="right") - 1
+    return values[np.clip(i, 0, values.size - 1)]
+
+
+def _simulate_parked(
+    rng: np.random.Generator, t: np.ndarray, pc: ParkedConfig, cfg: SimConfig, attacked: bool
+) -> dict[str, np.ndarray]:
+    """One run of a parked, disarmed car at log times ``t`` (from 0) [s].
+
+    Steering: the idle servo's jitter, held between updates; distance: depth
+    camera frames on a background, in alternating blinded (0 or empty) and
+    clear stretches while ``attacked``.
+    """
+    n = t.size
+    duration = float(t[-1]) + pc.camera_period
+    # --- steering: AR(1) updates, some repeated, rare spikes, a start-up transient
+    n_up = int(duration / pc.steer_period) + 2
+    up_t = (np.arange(n_up) + rng.random()) * pc.steer_period
+    slow = pc.steer_sd * math.sqrt(pc.steer_slow)
+    fast = pc.steer_sd * math.sqrt(1.0 - pc.steer_slow)
+    vals = pc.steer_level + _ar1(rng, n_up, slow, pc.steer_memory)
+    vals += fast * rng.standard_normal(n_up)
+    spike = rng.random(n_up) < pc.steer_spike_prob
+    vals[spike] += rng.choice([-1.0, 1.0], spike.sum()) * pc.steer_spike
+    repeat = rng.random(n_up) < pc.steer_skip
+    repeat[0] = False
+    vals = vals[np.maximum.accumulate(np.where(repeat, 0, np.arange(n_up)))]
+    vals = np.clip(vals, -cfg.steer_limit, cfg.steer_limit)
+    vals[(up_t >= pc.startup[0]) & (up_t <= pc.startup[1])] = -cfg.steer_limit
+    delta = _held(up_t, vals, t)
+    # --- attack: alternating blinded / clear stretches; strength wanders slowly
+    n_fr = int(duration / pc.camera_period) + 2
+    fr_t = (np.arange(n_fr) + rng.random()) * pc.camera_period
+    blinded = np.zeros(n_fr, dtype=bool)
+    if attacked:
+        stretches = _alternating(
+            rng, duration, (pc.blinded_median, pc.clear_median),
+            (pc.stretch_sigma, pc.stretch_sigma), pc.camera_period, bool(rng.random() < 0.5),
+            pc.swing, pc.swing_time,
+        )  # fmt: skip
+        for a, b in stretches:
+            blinded[(fr_t >= a) & (fr_t < b)] = True
+    # --- frames: blinded frames alternate runs of 0 and empty; clear frames read the scene
+    bg = pc.background + _ar1(rng, n_fr, pc.background_sd, math.exp(-pc.camera_period / 2.0))
+    reading = bg + pc.depth_sd * rng.standard_normal(n_fr)
+    if attacked:
+        short = rng.random(n_fr) < pc.spurious_share
+        reading[short] = cfg.depth_min + (bg[short] - cfg.depth_min) * rng.random(short.sum())
+    reading = np.clip(reading, cfg.depth_min, cfg.depth_max)
+    reading[rng.random(n_fr) < pc.depth_empty] = math.nan
+    p_leave = (1.0 / pc.zero_run, 1.0 / pc.empty_run)  # chance to switch 0 <-> empty per frame
+    u = rng.random(n_fr).tolist()
+    empty, prev = False, False
+    out = reading.tolist()
+    for j, b in enumerate(blinded.tolist()):
+        if b:
+            empty = (not empty if u[j] < p_leave[int(empty)] else empty) if prev else False
+            out[j] = math.nan if empty else 0.0
+        prev = b
+    frames = np.asarray(out)
+    hold = rng.random(n_fr) < pc.camera_hold
+    hold[0] = False
+    frames = frames[np.maximum.accumulate(np.where(hold, 0, np.arange(n_fr)))]
+    d = _held(fr_t, frames, t)
+    d[t < fr_t[0]] = frames[0]
+    zeros = np.zeros(n)
+    return {
+        "v_des": zeros, "v_x": zeros, "d_obs": d, "delta": delta, "v_cmd": zeros,
+        "throttle": zeros, "laser": _held(fr_t, blinded.astype(float), t),
+        "v_y_true": zeros, "r_true": zeros, "armed": zeros.copy(),
+    }  # fmt: skip
 
 
 # --------------------------------------------------------------------------- subsets
@@ -818,6 +1120,8 @@ def simulate_subset(
         raise AVPDataError(f"config must be a SimConfig, got {type(config).__name__}", "simulate")
     rng = np.random.default_rng([int(seed), KINDS.index(kind)])
     cfg = config
+    if kind == "attack2":
+        return _frame(kind, seed, rows, *_parked_log(rng, rows, cfg))
     w = np.asarray(cfg.dt_weights, float)
     dt_index = rng.choice(len(cfg.dt_choices), size=rows, p=w / w.sum())
     dt = np.asarray(cfg.dt_choices, float)[dt_index]
@@ -833,11 +1137,15 @@ def simulate_subset(
             n = rows - k
         if kind == "normal":
             scenario, laser = _scenario_draw(rng, cfg.normal_mix), None
-        elif kind == "attack1":
-            scenario, laser = _scenario_draw(rng, cfg.attack1_mix), cfg.laser_moving
         else:
-            scenario, laser = "parked", cfg.laser_parked
-        parts.append(_simulate_run(rng, dt[k : k + n], dt_index[k : k + n], scenario, laser, cfg))
+            scenario, laser = _scenario_draw(rng, cfg.attack1_mix), cfg.laser_moving
+        if scenario == "parked":
+            tau = np.concatenate([[0.0], np.cumsum(dt[k + 1 : k + n])])
+            parts.append(_simulate_parked(rng, tau, cfg.parked, cfg, attacked=False))
+        else:
+            parts.append(
+                _simulate_run(rng, dt[k : k + n], dt_index[k : k + n], scenario, laser, cfg)
+            )
         starts.append(k)
         k += n
 
@@ -849,6 +1157,23 @@ def simulate_subset(
     t = np.round(t, 4)  # the real log's resolution (0.1 ms)
 
     col = {c: np.concatenate([p[c] for p in parts]) for c in parts[0]}
+    return _frame(kind, seed, rows, t, col)
+
+
+def _parked_log(
+    rng: np.random.Generator, rows: int, cfg: SimConfig
+) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """One continuous log of an attacked parked car (the real file has no gaps)."""
+    pc = cfg.parked
+    w = np.asarray(pc.dt_weights, float)
+    dt = np.asarray(pc.dt_choices, float)[rng.choice(len(pc.dt_choices), size=rows, p=w / w.sum())]
+    dt[0] = 0.0
+    t = np.round(np.cumsum(dt), 4)
+    return t, _simulate_parked(rng, t, pc, cfg, attacked=True)
+
+
+def _frame(kind: str, seed: int, rows: int, t: np.ndarray, col: dict) -> pd.DataFrame:
+    """The subset's frame in file order from the simulated columns."""
     v_x = col["v_x"]
     delta = col["delta"]
     v_y, psi, r = derived_columns(v_x, delta)

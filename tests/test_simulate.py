@@ -55,10 +55,37 @@ def test_parked_attack_is_disarmed_and_still(small):
         assert (frame[col] == 0).all(), col
 
 
-def test_normal_data_mixes_armed_driving_and_parked(small):
-    armed = small["normal"]["armed"]
-    # ArmDisarm alone must not give the label away
-    assert 0 < armed.mean() < 1
+def test_normal_mix_is_a_switchable_assumption(small):
+    # default (the paper's list): every normal run drives, so ArmDisarm 0 only
+    # occurs in the parked attack subset; that finding rests on the mix
+    assert simulate.SimConfig().normal_mix == simulate.NORMAL_MIXES["paper"]
+    assert (small["normal"]["armed"] == 1).all()
+    cfg = simulate.SimConfig(normal_mix=simulate.NORMAL_MIXES["with-parked"])
+    normal = simulate.simulate_subset("normal", 20000, seed=7, config=cfg)
+    assert 0 < normal["armed"].mean() < 1
+    parked = normal[normal["armed"] == 0]
+    # a parked normal car: still, steering jitters (not exactly 0), camera not attacked
+    assert (parked[["v_x", "throttle", "v_cmd"]] == 0).all().all()
+    assert (parked["delta"] != 0).mean() > 0.99
+    assert (parked["laser"] == 0).all()
+    assert (parked["d_obs"] > 0).mean() > 0.95
+
+
+def test_cli_normal_mix(tmp_path):
+    from avpviz import cli
+
+    rows = ["--normal-rows", "20000", "--attack1-rows", "100", "--attack2-rows", "100"]
+    assert cli.main(["simulate", "--out", str(tmp_path), "--normal-mix", "with-parked", *rows]) == 0
+    normal = read_log(tmp_path / simulate.FILE_NAMES["normal"])
+    assert 0 < normal["armed"].mean() < 1
+
+
+def test_no_exact_zero_speed_or_throttle_while_armed(small):
+    # the real moving file never logs an exact 0 speed or throttle (filtered encoder)
+    for kind in ("normal", "attack1"):
+        frame = small[kind]
+        assert (frame["v_x"] == 0).mean() < 0.001, kind
+        assert (frame["throttle"] == 0).mean() < 0.001, kind
 
 
 # --------------------------------------------------------------------------- physics
@@ -140,19 +167,22 @@ def test_true_lateral_states_follow_the_kinematic_limit_when_slow(small):
     frame = small["normal"]
     cfg = simulate.SimConfig()
     # Well below the dynamic model's range the simulator uses the kinematic
-    # model with the road-wheel angle; at rest the true states are zero.
-    still = frame["v_x"] == 0
-    assert (frame.loc[still, "r_true"] == 0).all()
-    assert (frame.loc[still, "v_y_true"] == 0).all()
-    # v_y = lr r holds exactly in the kinematic model
-    slow = (frame["v_x"].abs() > 0.01) & (frame["v_x"].abs() < cfg.kinematic_below * 0.5)
-    assert slow.any()
-    np.testing.assert_allclose(
+    # model with the road-wheel angle: v_y = lr r exactly. The logged speed
+    # lags the true one (a filtered estimate), so "slow" is judged with margin.
+    slow = (frame["v_x"].abs() > 0.01) & (frame["v_x"].abs() < cfg.kinematic_below * 0.3)
+    assert slow.sum() > 50
+    kin = np.isclose(
         frame.loc[slow, "v_y_true"],
         cfg.params.lr * frame.loc[slow, "r_true"],
         rtol=1e-9,
         atol=1e-12,
     )
+    assert kin.mean() > 0.95
+    # at rest the true states are zero (the logged speed only decays)
+    rest = frame["v_x"].abs() < 1e-9
+    assert rest.any()
+    assert (frame.loc[rest, "r_true"] == 0).all()
+    assert (frame.loc[rest, "v_y_true"] == 0).all()
 
 
 def test_true_yaw_rate_is_near_the_steady_state_when_cruising(big_normal):
@@ -185,8 +215,17 @@ def test_attack_blinds_the_camera():
     assert no_reading[on].mean() > no_reading[~on].mean() + 0.3
 
 
+def test_parked_attack_is_one_continuous_log(small):
+    # like the real AVP-Abnormal-Dataset-2.csv: no gaps, steps of 1.6 or 1.7 ms only
+    frame = small["attack2"]
+    assert read_log_runs(frame).max() == 0
+    steps = np.round(np.diff(frame["t"].to_numpy()), 4)
+    assert set(np.unique(steps)) <= {0.0016, 0.0017}
+
+
 def test_runs_are_separated_by_gaps(small):
-    for kind, frame in small.items():
+    for kind in ("normal", "attack1"):
+        frame = small[kind]
         runs = read_log_runs(frame)
         assert runs.max() >= 1, kind
         gaps = np.diff(frame["t"].to_numpy())[np.diff(runs) != 0]
@@ -238,7 +277,7 @@ def test_written_files_read_back_like_real_ones(tmp_path):
         assert header.split(",")[len(schema.REAL_HEADER) :] == ["laser", "v_y_true", "r_true"]
         frame = read_log(path)
         assert len(frame) == rows[kind]
-        assert frame["run"].max() >= 1
+        assert frame["run"].max() >= (0 if kind == "attack2" else 1)
         sim = simulate.simulate_subset(kind, rows[kind], seed=7)
         np.testing.assert_allclose(frame["v_x"], sim["v_x"], rtol=1e-5, atol=1e-9)
         np.testing.assert_array_equal(frame["laser"], sim["laser"])
@@ -304,8 +343,11 @@ def test_data_card_names_the_seed_and_version():
         (lambda: simulate.SimConfig(motor_gain=0.0), "motor_gain must be positive"),
         (lambda: simulate.SimConfig(throttle_range=(0.1, 0.8)), "throttle_range must be"),
         (lambda: simulate.SimConfig(dt_choices=(0.001,)), "same, non-zero length"),
-        (lambda: simulate.LaserConfig(intensity=(0.5, 1.5)), r"intensity must lie in \[0, 1\]"),
-        (lambda: simulate.LaserConfig(on_duration=(0.0, 1.0)), "durations must be positive"),
+        (lambda: simulate.LaserConfig(spurious_share=1.5), r"spurious_share must lie in \[0, 1\]"),
+        (lambda: simulate.LaserConfig(clear_median=0.0), "clear_median must be positive"),
+        (lambda: simulate.ParkedConfig(steer_skip=1.0), r"steer_skip must lie in \[0, 1\)"),
+        (lambda: simulate.ParkedConfig(background=0.0), "background must be positive"),
+        (lambda: simulate.ParkedConfig(dt_choices=(0.001,)), "must have the same length"),
     ],
 )
 def test_bad_arguments_raise(call, message):
@@ -335,7 +377,13 @@ FEATURES = ["armed", "v_des", "v_x", "v_y", "v", "d_obs", "delta", "psi", "r", "
 
 @pytest.mark.slow
 def test_default_data_is_not_trivially_separable():
-    """RF and naive Bayes on the paper's columns: realistic, not perfect (DATA.md)."""
+    """RF and naive Bayes on the paper's columns, row-shuffled folds (DATA.md).
+
+    Under the default normal mix (the paper's list: every normal run drives)
+    ``ArmDisarm`` 0 marks the parked attack subset, so row-shuffled CV is
+    nearly perfect for a forest; it must still miss some rows, and naive
+    Bayes must stay well below it.
+    """
     from sklearn.ensemble import RandomForestClassifier
     from sklearn.model_selection import StratifiedKFold, cross_val_score
     from sklearn.naive_bayes import GaussianNB
@@ -351,5 +399,5 @@ def test_default_data_is_not_trivially_separable():
     rf = RandomForestClassifier(n_estimators=100, random_state=0, n_jobs=2)
     folds = list(cv.split(X, y))[:3]
     rf_scores = cross_val_score(rf, X, y, cv=folds, scoring="f1")
-    assert 0.75 <= rf_scores.mean() <= 0.97
-    assert 0.5 <= nb < rf_scores.mean()
+    assert 0.9 <= rf_scores.mean() < 0.999
+    assert 0.5 <= nb < rf_scores.mean() - 0.1

@@ -1,0 +1,73 @@
+"""Benchmark: simulating the bundled dataset (88,976 rows) and the realism suite.
+
+Times, each the best and median of ``--repeat`` runs in one process:
+
+- ``simulate_dataset``: the three subsets in memory (target: at most 2 s);
+- ``write_dataset``: simulate, format, gzip and write;
+- ``avpviz simulate --out DIR``: the whole command in a fresh interpreter
+  (imports included);
+- ``realism.measure`` on the moving-attack subset, and the two-sample test
+  (``realism.two_sample_auc``) of that subset against itself.
+
+Usage::
+
+    python benchmarks/bench_simulate.py [--repeat 5] [--out results.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+from avpviz import realism, simulate
+
+
+def _times(func, repeat: int) -> dict:
+    out = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        func()
+        out.append(time.perf_counter() - start)
+    return {"best_s": round(min(out), 3), "median_s": round(float(np.median(out)), 3)}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--repeat", type=int, default=5)
+    p.add_argument("--out", default=None, help="write the figures as JSON")
+    a = p.parse_args(argv)
+    tmp = tempfile.mkdtemp()
+    attack = simulate.simulate_subset("attack1", simulate.DEFAULT_ROWS["attack1"])
+    res = {
+        "machine": f"{platform.machine()} {platform.processor() or ''}".strip(),
+        "python": platform.python_version(),
+        "rows": sum(simulate.DEFAULT_ROWS.values()),
+        "simulate_dataset": _times(simulate.simulate_dataset, a.repeat),
+        "write_dataset": _times(lambda: simulate.write_dataset(tmp), a.repeat),
+        "cli_simulate": _times(
+            lambda: subprocess.run(
+                [sys.executable, "-m", "avpviz.cli", "simulate", "--out", tmp],
+                check=True,
+                capture_output=True,
+            ),
+            a.repeat,
+        ),
+        "realism_measure": _times(lambda: realism.measure(attack), a.repeat),
+        "two_sample_auc": _times(lambda: realism.two_sample_auc(attack, attack), 1),
+    }
+    print(json.dumps(res, indent=2))
+    if a.out:
+        with open(a.out, "w") as fh:
+            json.dump(res, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
