@@ -1,22 +1,24 @@
 """Closed-loop simulator of the QCar testbed, writing logs in the AVP format.
 
 The real AVP-Dataset cannot be shipped (no licence), so the bundled default
-dataset comes from this simulator. It reproduces what the one real attack file
-on hand shows (see ``data/DATA.md`` for the measured comparison):
+dataset comes from this simulator. Its attack subsets are calibrated to the
+two real attack files (see ``data/DATA.md`` for the measured comparison);
+its normal subset's scenario mix is an assumption (:data:`NORMAL_MIXES`).
 
 - **Log clock.** Rows at about 600 Hz with the real step mix (1.0, 1.6, 1.7,
-  2.0 ms); many runs per file separated by gaps of 9-21 s.
+  2.0 ms); many runs per file separated by gaps of 9-21 s; the parked attack
+  is one continuous log with 1.6 / 1.7 ms steps, like its real file.
 - **Perception-gated speed command** (read off the real log, where
   ``SystemCmdSpeed`` is 0 exactly when ``ObstacleDistance`` is 0): a ramp
   ``v_ramp = min(v_set, v_0 + a_ramp t)`` that is passed on only while the
   depth camera holds a valid reading, ``v_cmd = v_ramp [d_obs > 0]``; the
-  desired speed slows in curves, ``v_des = v_cmd (1 - 1.414 |delta_cmd|^1.5)``. A reading
-  of 0 (obstacle nearer than the camera's minimum range, nothing in range, or a
-  blinded camera) therefore brakes the car to a stop.
-- **Longitudinal.** PI throttle ``u = kp e + ki int e``, ``e = v_des - v``,
-  clipped; a motor with first-order lag, ``da/dt = (K u - a) / tau``;
-  ``dv/dt = a - c v - a_roll sign(v)`` with a breakaway (static friction)
-  dead band at rest and occasional stiction twitches of a parked, armed car.
+  desired speed slows in curves, ``v_des = v_cmd (1 - 1.414 |delta_cmd|^1.5)``.
+  A reading of 0 (obstacle nearer than the camera's minimum range, nothing in
+  range, or a blinded camera) therefore brakes the car to a stop.
+- **Longitudinal.** Throttle ``u = kp e + kff v_des + ki int e``,
+  ``e = v_des - v``, clipped, the integrator reset when the command drops; a
+  motor with first-order lag, ``da/dt = (K u - a) / tau``;
+  ``dv/dt = a - c v - a_roll sign(v)`` with a breakaway dead band at rest.
 - **Lateral.** Steering command from a line follower (track curvature plus
   jitter), updated every ~8.4 ms and clipped at +/-0.5 rad; a servo with rate
   limit and lag gives the road-wheel angle; the true states ``v_y_true``,
@@ -24,19 +26,22 @@ on hand shows (see ``data/DATA.md`` for the measured comparison):
   (:func:`avpviz.vehicle.state_space`, :data:`avpviz.vehicle.QCAR_PHYSICAL`),
   discretised exactly (zero-order hold), with the kinematic model below
   ``SimConfig.kinematic_below``.
-- **Sensors.** Wheel-encoder speed with noise; a depth camera at ~100 Hz that
-  reads the scene depth with noise inside its valid window (0.95-2.45 m) and 0
-  outside it; signals held between updates in the 600 Hz log.
+- **Sensors.** The logged speed is the encoder's through a first-order
+  filter (never exactly 0, as in the real file); a depth camera at ~100 Hz
+  reads the scene depth with noise inside its valid window (0.95-2.45 m) and
+  0 outside it; signals held between updates in the 600 Hz log.
 - **Released-data conventions.** ``LateralSpeed = |v_x tan(delta)|``,
   ``YawAngle = atan(v_x tan(delta))``, ``YawRate = 602.41 diff(YawAngle)``
   across the whole file, first row 0, as in the real files.
-- **Attack.** Laser blinding of the depth camera in on/off bursts: while on,
-  each frame is blinded (0, or an empty reading) with the burst's intensity,
-  else a spurious short reading or the true one. Subset ``attack1`` attacks a
-  driving car (cruise, obstacle braking, following); ``attack2`` a parked,
-  disarmed car (``ArmDisarm`` 0), like the paper's subset 3.
+- **Attack.** Laser blinding of the depth camera: log-normal blinded and
+  clear stretches (frames read 0 or empty, or short while clear), whose
+  strength wanders; on a driving car (``attack1``: cruise, obstacle braking,
+  following) the beam slips off the lens as the car moves. ``attack2`` is a
+  parked, disarmed car (``ArmDisarm`` 0, :class:`ParkedConfig`), like the
+  paper's subset 3.
 
-Everything is numpy; one seed gives the same rows (and the same file bytes).
+The closed loop is a Python loop over rows; the parked car is vectorised.
+One seed gives the same rows (and the same file bytes).
 """
 
 from __future__ import annotations
@@ -339,8 +344,9 @@ class ParkedConfig:
 class SimConfig:
     """Every parameter of the simulator, in SI units.
 
-    Defaults are calibrated to the real attack file (subset 2) where it shows
-    the quantity (marked *measured*) and are assumptions otherwise.
+    Defaults are calibrated to the real moving-attack file (subset 2) where it
+    shows the quantity (marked *measured*) and are assumptions otherwise; the
+    parked car (subset 3) is :class:`ParkedConfig`.
 
     Parameters
     ----------
@@ -362,14 +368,16 @@ class SimConfig:
     motor_gain : float
         Acceleration per unit throttle ``K`` [m/s^2] (*measured*: 7.5-9.3).
     brake_gain : float
-        The same when the throttle opposes the motion [m/s^2] (*measured*: ~15).
+        The same when the throttle opposes the motion [m/s^2] (*measured*:
+        a blinded real car at 0.6-1.5 m/s, throttle about -0.3 v, slows at
+        about 13 m/s^2).
     motor_lag : float
         Motor time constant ``tau`` [s].
     drag : float
-        Linear drag ``c`` [1/s] (*measured* fit: 0.23).
+        Linear drag ``c`` [1/s].
     rolling : float
-        Rolling resistance ``a_roll`` [m/s^2] (*measured* fit: 0.64, which
-        also holds some braking; 0.4 here).
+        Rolling resistance ``a_roll`` [m/s^2] (*measured*: with ``drag`` 0.6,
+        cruising at 1.75 m/s takes throttle 0.2, as on the real log).
     breakaway : float
         Motor acceleration needed to move a car at rest [m/s^2] (dead band).
     kp, ki : float
