@@ -68,9 +68,14 @@ __all__ = [
     "KINDS",
     "NORMAL_MIXES",
     "SIM_VERSION",
-    "ParkedConfig",
+    "CameraConfig",
+    "ClockConfig",
+    "DriveConfig",
     "LaserConfig",
+    "ParkedConfig",
+    "SceneConfig",
     "SimConfig",
+    "SteeringConfig",
     "derived_columns",
     "simulate_dataset",
     "simulate_subset",
@@ -340,13 +345,24 @@ class ParkedConfig:
                 )
 
 
-@dataclass(frozen=True)
-class SimConfig:
-    """Every parameter of the simulator, in SI units.
+def _positive(obj, names: tuple[str, ...]) -> None:
+    for name in names:
+        if not getattr(obj, name) > 0:
+            raise AVPDataError(f"SimConfig.{name} must be positive, got {getattr(obj, name)!r}")
 
-    Defaults are calibrated to the real moving-attack file (subset 2) where it
-    shows the quantity (marked *measured*) and are assumptions otherwise; the
-    parked car (subset 3) is :class:`ParkedConfig`.
+
+def _unit(obj, names: tuple[str, ...], closed: bool = False) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not (0 <= value <= 1 if closed else 0 <= value < 1):
+            raise AVPDataError(
+                f"SimConfig.{name} must lie in [0, 1{']' if closed else ')'}, got {value!r}"
+            )
+
+
+@dataclass(frozen=True)
+class ClockConfig:
+    """The log clock and the runs of a file.
 
     Parameters
     ----------
@@ -360,9 +376,35 @@ class SimConfig:
         Range of the pauses between runs [s] (*measured*: 9-21 s).
     start_time : (float, float)
         Range of the first timestamp of a file [s].
-    params : VehicleParams
-        Vehicle (default :data:`avpviz.vehicle.QCAR_PHYSICAL`, 65 N/rad axle
-        cornering stiffness).
+    """
+
+    dt_choices: tuple[float, ...] = (0.0010, 0.0016, 0.0017, 0.0020)
+    dt_weights: tuple[float, ...] = (0.107, 0.226, 0.453, 0.214)
+    run_seconds: tuple[float, float] = (1.5, 7.0)
+    gap: tuple[float, float] = (9.0, 21.0)
+    start_time: tuple[float, float] = (5.0, 40.0)
+
+    def __post_init__(self) -> None:
+        if len(self.dt_choices) != len(self.dt_weights) or not self.dt_choices:
+            raise AVPDataError(
+                "SimConfig.dt_choices and dt_weights must have the same, non-zero length"
+            )
+        if min(self.dt_choices) <= 0 or min(self.dt_weights) < 0 or sum(self.dt_weights) <= 0:
+            raise AVPDataError(
+                "SimConfig.dt_choices must be positive [s] and dt_weights non-negative"
+            )
+        for name in ("run_seconds", "gap", "start_time"):
+            _pair(getattr(self, name), name)
+        if self.run_seconds[0] <= 0:
+            raise AVPDataError("SimConfig.run_seconds must be positive [s]")
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """Longitudinal control, motor and speed sensor of a driving car.
+
+    Parameters
+    ----------
     kinematic_below : float
         Speed below which the kinematic model replaces the dynamic one [m/s].
     motor_gain : float
@@ -417,74 +459,8 @@ class SimConfig:
     stop_rebound : (float, float)
         Range of the logged speed's rebound below 0 when the car stops [m/s]
         (*measured*: 1st percentile -0.03 m/s).
-    steer_period : float
-        Steering command update period [s] (*measured*: 8.4 ms).
-    track : tuple of (float, float)
-        The testbed's closed track as segments (length [m], steering that
-        follows it [rad]); runs start at a random place on it. The default's
-        steering distribution matches the real log's (median 0.17 rad,
-        5th-95th percentile -0.13 to 0.26 rad).
-    steer_tau : float
-        Time constant of the steering's approach to the curvature [s].
-    steer_noise, steer_memory : float
-        Line-follower jitter, an AR(1) process ``a[j] = phi a[j-1] + e[j]``:
-        innovation standard deviation [rad] and ``phi`` [-] (real steps:
-        median 0.007 rad; the level wanders by a few 0.01 rad).
-    steer_jump_prob, steer_jump : float
-        Probability [-] and size (standard deviation) [rad] of single-update
-        corrections (real steps: 99th percentile 0.12 rad).
-    steer_limit : float
-        Steering clip [rad] (*measured*: 0.5).
-    servo_rate, servo_lag : float
-        Servo rate limit [rad/s] and time constant [s].
-    camera_period : float
-        Depth camera frame period [s] (*measured*: 10 ms).
-    camera_drop : float
-        Probability that a frame is skipped and the last value held [-].
-    depth_min, depth_max : float
-        Valid depth window [m] (*measured*: 0.96-2.44 m); outside, 0.
-    depth_noise : float
-        Depth noise, ``sigma = k d^2`` [1/m].
-    depth_empty : float
-        Probability of an empty (NaN) frame without attack [-].
-    view : (float, float)
-        Range of the depth of a newly seen object [m].
-    view_empty : float
-        Probability that a new view has nothing in range [-].
-    view_rate_cruise, view_rate_obstacle : float
-        Rate at which the view changes with travel [1/m] when cruising (the
-        track turns, the car rarely gets near anything) and in obstacle runs
-        (an obstacle stays in view until the car stops before it).
-    dwell : (float, float)
-        Range of the wait before a blocked or empty view changes (obstacle
-        removed, someone walks by) [s].
-    lead_speed : (float, float)
-        Range of the lead object's speed in following runs [m/s].
-    parked_change_rate : float
-        Rate of view changes around a parked car [1/s].
-    parked_views : tuple of float
-        Depths of the scene at the lab's parking spots [m] (inf: nothing in
-        range); a parked run starts at one and returns to them.
-    normal_mix : tuple of (str, float)
-        Scenario weights of the normal runs: an **assumption** (the real
-        normal file cannot be had offline); see :data:`NORMAL_MIXES`. The
-        default is the paper's own list of normal scenarios.
-    attack1_mix : tuple of (str, float)
-        Scenario weights of the moving-attack runs (``attack2`` is one
-        parked log).
-    laser_moving : LaserConfig
-        Attack on a driving car (``attack1``).
-    parked : ParkedConfig
-        The parked, disarmed car: ``attack2`` (attacked) and the normal mix's
-        ``parked`` runs (not attacked).
     """
 
-    dt_choices: tuple[float, ...] = (0.0010, 0.0016, 0.0017, 0.0020)
-    dt_weights: tuple[float, ...] = (0.107, 0.226, 0.453, 0.214)
-    run_seconds: tuple[float, float] = (1.5, 7.0)
-    gap: tuple[float, float] = (9.0, 21.0)
-    start_time: tuple[float, float] = (5.0, 40.0)
-    params: vehicle.VehicleParams = vehicle.QCAR_PHYSICAL
     kinematic_below: float = 0.3
     motor_gain: float = 8.5
     brake_gain: float = 40.0
@@ -510,6 +486,49 @@ class SimConfig:
     encoder_tau: float = 0.056
     encoder_floor: float = 1.86e-13
     stop_rebound: tuple[float, float] = (0.0, 0.06)
+
+    def __post_init__(self) -> None:
+        for name in ("twitch_speed", "stop_rebound"):
+            _pair(getattr(self, name), name)
+        _positive(self, ("kinematic_below", "motor_gain", "motor_lag", "breakaway",
+                         "integral_limit", "ramp_rate", "encoder_tau"))  # fmt: skip
+        _unit(self, ("ramp_share",), closed=True)
+        if not self.throttle_range[0] < 0 < self.throttle_range[1]:
+            raise AVPDataError(
+                f"SimConfig.throttle_range must be (negative, positive), got {self.throttle_range!r}"
+            )
+        if not self.cruise_speeds or min(self.cruise_speeds) <= 0:
+            raise AVPDataError("SimConfig.cruise_speeds must be positive [m/s]")
+
+
+@dataclass(frozen=True)
+class SteeringConfig:
+    """The line follower and the steering servo.
+
+    Parameters
+    ----------
+    steer_period : float
+        Steering command update period [s] (*measured*: 8.4 ms).
+    track : tuple of (float, float)
+        The testbed's closed track as segments (length [m], steering that
+        follows it [rad]); runs start at a random place on it. The default's
+        steering distribution matches the real log's (median 0.17 rad,
+        5th-95th percentile -0.13 to 0.26 rad).
+    steer_tau : float
+        Time constant of the steering's approach to the curvature [s].
+    steer_noise, steer_memory : float
+        Line-follower jitter, an AR(1) process ``a[j] = phi a[j-1] + e[j]``:
+        innovation standard deviation [rad] and ``phi`` [-] (real steps:
+        median 0.007 rad; the level wanders by a few 0.01 rad).
+    steer_jump_prob, steer_jump : float
+        Probability [-] and size (standard deviation) [rad] of single-update
+        corrections (real steps: 99th percentile 0.12 rad).
+    steer_limit : float
+        Steering clip [rad] (*measured*: 0.5).
+    servo_rate, servo_lag : float
+        Servo rate limit [rad/s] and time constant [s].
+    """
+
     steer_period: float = 0.0084
     track: tuple[tuple[float, float], ...] = (
         (2.0, 0.02), (1.5, 0.26), (1.0, 0.18), (1.5, -0.2), (2.0, 0.22), (1.0, 0.28), (1.5, 0.10),
@@ -522,82 +541,140 @@ class SimConfig:
     steer_limit: float = 0.5
     servo_rate: float = 6.0
     servo_lag: float = 0.02
+
+    def __post_init__(self) -> None:
+        if not self.track or any(len(s) != 2 or not s[0] > 0 for s in self.track):
+            raise AVPDataError(
+                f"SimConfig.track must be (length [m] > 0, steering [rad]) segments, got {self.track!r}"
+            )
+        _positive(self, ("steer_period", "steer_tau", "steer_limit", "servo_rate", "servo_lag"))
+        _unit(self, ("steer_jump_prob", "steer_memory"))
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """The depth camera.
+
+    Parameters
+    ----------
+    camera_period : float
+        Depth camera frame period [s] (*measured*: 10 ms).
+    camera_drop : float
+        Probability that a frame is skipped and the last value held [-].
+    depth_min, depth_max : float
+        Valid depth window [m] (*measured*: 0.96-2.44 m); outside, 0.
+    depth_noise : float
+        Depth noise, ``sigma = k d^2`` [1/m].
+    depth_empty : float
+        Probability of an empty (NaN) frame without attack [-].
+    """
+
     camera_period: float = 0.010
     camera_drop: float = 0.05
     depth_min: float = 0.95
     depth_max: float = 2.45
     depth_noise: float = 0.005
     depth_empty: float = 0.0005
+
+    def __post_init__(self) -> None:
+        _positive(self, ("camera_period", "depth_min"))
+        if not self.depth_min < self.depth_max:
+            raise AVPDataError("SimConfig.depth_min must be below depth_max [m]")
+        _unit(self, ("camera_drop", "depth_empty"))
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """What the depth camera of a driving car sees.
+
+    Parameters
+    ----------
+    view : (float, float)
+        Range of the depth of a newly seen object [m].
+    view_empty : float
+        Probability that a new view has nothing in range [-].
+    view_rate_cruise, view_rate_obstacle : float
+        Rate at which the view changes with travel [1/m] when cruising (the
+        track turns, the car rarely gets near anything) and in obstacle runs
+        (an obstacle stays in view until the car stops before it).
+    dwell : (float, float)
+        Range of the wait before a blocked or empty view changes (obstacle
+        removed, someone walks by) [s].
+    lead_speed : (float, float)
+        Range of the lead object's speed in following runs [m/s].
+    """
+
     view: tuple[float, float] = (1.0, 2.2)
     view_empty: float = 0.15
     view_rate_cruise: float = 3.0
     view_rate_obstacle: float = 0.15
     dwell: tuple[float, float] = (0.5, 4.0)
     lead_speed: tuple[float, float] = (0.0, 1.2)
-    parked_change_rate: float = 1.0
-    parked_views: tuple[float, ...] = (
-        1.05,
-        1.3,
-        1.6,
-        1.9,
-        2.2,
-        math.inf,
-        math.inf,
-        math.inf,
-        math.inf,
-        math.inf,
-    )
+
+    def __post_init__(self) -> None:
+        for name in ("view", "dwell", "lead_speed"):
+            _pair(getattr(self, name), name)
+        _unit(self, ("view_empty",))
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Every parameter of the simulator, in SI units, in small typed parts.
+
+    Defaults are calibrated to the real moving-attack file (subset 2) where it
+    shows the quantity (marked *measured*) and are assumptions otherwise; the
+    parked car (subset 3) is :class:`ParkedConfig`. Replace a part to change
+    it, e.g. ``SimConfig(clock=ClockConfig(gap=(5.0, 10.0)))``.
+
+    Parameters
+    ----------
+    clock : ClockConfig
+    drive : DriveConfig
+    steering : SteeringConfig
+    camera : CameraConfig
+    scene : SceneConfig
+    laser : LaserConfig
+        Attack on a driving car (``attack1``).
+    parked : ParkedConfig
+        The parked, disarmed car: ``attack2`` (attacked) and the normal mix's
+        ``parked`` runs (not attacked).
+    params : VehicleParams
+        Vehicle (default :data:`avpviz.vehicle.QCAR_PHYSICAL`, 65 N/rad axle
+        cornering stiffness).
+    normal_mix : tuple of (str, float)
+        Scenario weights of the normal runs: an **assumption** (the real
+        normal file cannot be had offline); see :data:`NORMAL_MIXES`. The
+        default is the paper's own list of normal scenarios.
+    attack1_mix : tuple of (str, float)
+        Scenario weights of the moving-attack runs (``attack2`` is one
+        parked log).
+    """
+
+    clock: ClockConfig = field(default_factory=ClockConfig)
+    drive: DriveConfig = field(default_factory=DriveConfig)
+    steering: SteeringConfig = field(default_factory=SteeringConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    scene: SceneConfig = field(default_factory=SceneConfig)
+    laser: LaserConfig = field(default_factory=LaserConfig)
+    parked: ParkedConfig = field(default_factory=ParkedConfig)
+    params: vehicle.VehicleParams = vehicle.QCAR_PHYSICAL
     normal_mix: tuple[tuple[str, float], ...] = NORMAL_MIXES["paper"]
     attack1_mix: tuple[tuple[str, float], ...] = (
         ("cruise", 0.35),
         ("obstacle", 0.35),
         ("follow", 0.3),
     )
-    laser_moving: LaserConfig = field(default_factory=LaserConfig)
-    parked: ParkedConfig = field(default_factory=ParkedConfig)
 
     def __post_init__(self) -> None:
-        if len(self.dt_choices) != len(self.dt_weights) or not self.dt_choices:
-            raise AVPDataError(
-                "SimConfig.dt_choices and dt_weights must have the same, non-zero length"
-            )
-        if min(self.dt_choices) <= 0 or min(self.dt_weights) < 0 or sum(self.dt_weights) <= 0:
-            raise AVPDataError(
-                "SimConfig.dt_choices must be positive [s] and dt_weights non-negative"
-            )
-        for name in (
-            "run_seconds",
-            "gap",
-            "start_time",
-            "twitch_speed",
-            "stop_rebound",
-            "view",
-            "dwell",
-            "lead_speed",
-        ):
-            _pair(getattr(self, name), name)
-        if not self.track or any(len(s) != 2 or not s[0] > 0 for s in self.track):
-            raise AVPDataError(
-                f"SimConfig.track must be (length [m] > 0, steering [rad]) segments, got {self.track!r}"
-            )
-        if self.run_seconds[0] <= 0:
-            raise AVPDataError("SimConfig.run_seconds must be positive [s]")
-        positive = (
-            "kinematic_below", "motor_gain", "motor_lag", "breakaway", "integral_limit",
-            "ramp_rate", "steer_period", "steer_tau", "steer_limit",
-            "servo_rate", "servo_lag", "camera_period", "depth_min",
+        parts = (
+            ("clock", ClockConfig), ("drive", DriveConfig), ("steering", SteeringConfig),
+            ("camera", CameraConfig), ("scene", SceneConfig), ("laser", LaserConfig),
+            ("parked", ParkedConfig),
         )  # fmt: skip
-        for name in positive:
-            if not getattr(self, name) > 0:
+        for name, cls in parts:
+            if not isinstance(getattr(self, name), cls):
                 raise AVPDataError(
-                    f"SimConfig.{name} must be positive, got {getattr(self, name)!r}"
-                )
-        if not self.depth_min < self.depth_max:
-            raise AVPDataError("SimConfig.depth_min must be below depth_max [m]")
-        for name in ("camera_drop", "depth_empty", "view_empty", "steer_jump_prob", "steer_memory"):
-            if not 0 <= getattr(self, name) < 1:
-                raise AVPDataError(
-                    f"SimConfig.{name} must lie in [0, 1), got {getattr(self, name)!r}"
+                    f"SimConfig.{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}"
                 )
         for name in ("normal_mix", "attack1_mix"):
             mix = getattr(self, name)
@@ -609,12 +686,6 @@ class SimConfig:
                 raise AVPDataError(
                     f"SimConfig.{name} must pair scenarios from {_SCENARIOS} with weights >= 0, got {mix!r}"
                 )
-        if not self.throttle_range[0] < 0 < self.throttle_range[1]:
-            raise AVPDataError(
-                f"SimConfig.throttle_range must be (negative, positive), got {self.throttle_range!r}"
-            )
-        if not self.cruise_speeds or min(self.cruise_speeds) <= 0:
-            raise AVPDataError("SimConfig.cruise_speeds must be positive [m/s]")
 
 
 # --------------------------------------------------------------------------- lateral model
@@ -696,49 +767,53 @@ def _simulate_run(
     tau = np.concatenate([[0.0], np.cumsum(dt[1:])])  # time since run start [s]
     params = cfg.params
     wheelbase, lr = params.wheelbase, params.lr
-    table, v_lo, v_step = _lateral_lists(params, tuple(cfg.dt_choices), cfg.kinematic_below)
+    table, v_lo, v_step = _lateral_lists(
+        params, tuple(cfg.clock.dt_choices), cfg.drive.kinematic_below
+    )
     n_grid = len(table[0])
 
-    armed = scenario != "parked"
-    v_set = float(rng.choice(cfg.cruise_speeds))
+    v_set = float(rng.choice(cfg.drive.cruise_speeds))
     # How often the view changes with travel [1/m]: the track turns, or not.
-    view_per_m = {"cruise": cfg.view_rate_cruise, "obstacle": cfg.view_rate_obstacle}.get(
-        scenario, 0.0
-    )
+    view_per_m = {
+        "cruise": cfg.scene.view_rate_cruise,
+        "obstacle": cfg.scene.view_rate_obstacle,
+    }.get(scenario, 0.0)
     lead = scenario == "follow"
-    parked_rate = cfg.parked_change_rate if scenario == "parked" else 0.0
-    spots = cfg.parked_views
 
     # Pre-drawn randomness, one block per stream.
     u = rng.random((n, 4)).tolist()
     enc = rng.standard_normal(n).tolist()
-    n_steer = int(tau[-1] / cfg.steer_period) + 3
+    n_steer = int(tau[-1] / cfg.steering.steer_period) + 3
     # Line-follower jitter: AR(1) wander plus rare single-update corrections.
-    eps = rng.standard_normal(n_steer) * cfg.steer_noise
+    eps = rng.standard_normal(n_steer) * cfg.steering.steer_noise
     wander = np.empty(n_steer)
-    level = rng.standard_normal() * cfg.steer_noise / math.sqrt(1.0 - cfg.steer_memory**2)
+    level = (
+        rng.standard_normal()
+        * cfg.steering.steer_noise
+        / math.sqrt(1.0 - cfg.steering.steer_memory**2)
+    )
     for j, e in enumerate(eps.tolist()):
-        level = cfg.steer_memory * level + e
+        level = cfg.steering.steer_memory * level + e
         wander[j] = level
     spikes = np.where(
-        rng.random(n_steer) < cfg.steer_jump_prob,
-        rng.standard_normal(n_steer) * cfg.steer_jump,
+        rng.random(n_steer) < cfg.steering.steer_jump_prob,
+        rng.standard_normal(n_steer) * cfg.steering.steer_jump,
         0.0,
     )
     steer_add = (wander + spikes).tolist()
-    n_cam = int(tau[-1] / cfg.camera_period) + 3
+    n_cam = int(tau[-1] / cfg.camera.camera_period) + 3
     cam_u = rng.random((n_cam, 4)).tolist()
     cam_noise = rng.standard_normal(n_cam).tolist()
     if laser is not None:
-        onset, blind = _blinded_frames(rng, n_cam, cfg.camera_period, laser)
-        slip = laser.slip * cfg.camera_period
+        onset, blind = _blinded_frames(rng, n_cam, cfg.camera.camera_period, laser)
+        slip = laser.slip * cfg.camera.camera_period
     else:
         onset, blind, slip = math.inf, [False] * n_cam, 0.0
     empty_share = laser.empty_share if laser is not None else 0.0
     spurious_share = laser.spurious_share if laser is not None else 0.0
 
-    view_lo, view_hi = cfg.view
-    view_empty = cfg.view_empty
+    view_lo, view_hi = cfg.scene.view
+    view_empty = cfg.scene.view_empty
 
     def new_view() -> float:
         # Depth of the next thing in view [m]; inf when nothing is in range.
@@ -747,32 +822,37 @@ def _simulate_run(
         return rng.uniform(view_lo, view_hi)
 
     # Parameters as locals (attribute look-ups dominate a Python loop).
-    lo, hi = cfg.depth_min, cfg.depth_max
+    lo, hi = cfg.camera.depth_min, cfg.camera.depth_max
     depth_noise, camera_drop, depth_empty, cam_period = (
-        cfg.depth_noise, cfg.camera_drop, cfg.depth_empty, cfg.camera_period,
+        cfg.camera.depth_noise, cfg.camera.camera_drop, cfg.camera.depth_empty, cfg.camera.camera_period,
     )  # fmt: skip
     steer_period, steer_gain, steer_limit = (
-        cfg.steer_period,
-        min(1.0, cfg.steer_period / cfg.steer_tau),
-        cfg.steer_limit,
+        cfg.steering.steer_period,
+        min(1.0, cfg.steering.steer_period / cfg.steering.steer_tau),
+        cfg.steering.steer_limit,
     )
-    seg_ends = np.cumsum([s[0] for s in cfg.track]).tolist()
-    seg_steer = [s[1] for s in cfg.track]
+    seg_ends = np.cumsum([s[0] for s in cfg.steering.track]).tolist()
+    seg_steer = [s[1] for s in cfg.steering.track]
     loop = seg_ends[-1]
     s0 = rng.uniform(0.0, loop)  # where on the track the run starts [m]
-    kp, ki, kff = cfg.kp, cfg.ki, cfg.feedforward
-    thr_lo, thr_hi = cfg.throttle_range
-    i_max = cfg.integral_limit
-    ramp_rate, gain, brake_gain, lag = cfg.ramp_rate, cfg.motor_gain, cfg.brake_gain, cfg.motor_lag
-    corner_gain, corner_power = cfg.corner_gain, cfg.corner_power
-    drag, rolling, breakaway = cfg.drag, cfg.rolling, cfg.breakaway
-    twitch_rate, (tw_lo, tw_hi) = cfg.twitch_rate, cfg.twitch_speed
-    enc_a, enc_b = cfg.encoder_noise, cfg.encoder_noise_rel
-    enc_tau, enc_floor = cfg.encoder_tau, cfg.encoder_floor
-    rb_lo, rb_hi = cfg.stop_rebound
-    servo_rate, servo_lag = cfg.servo_rate, cfg.servo_lag
-    lead_lo, lead_hi = cfg.lead_speed
-    dwell_lo, dwell_hi = cfg.dwell
+    kp, ki, kff = cfg.drive.kp, cfg.drive.ki, cfg.drive.feedforward
+    thr_lo, thr_hi = cfg.drive.throttle_range
+    i_max = cfg.drive.integral_limit
+    ramp_rate, gain, brake_gain, lag = (
+        cfg.drive.ramp_rate,
+        cfg.drive.motor_gain,
+        cfg.drive.brake_gain,
+        cfg.drive.motor_lag,
+    )
+    corner_gain, corner_power = cfg.drive.corner_gain, cfg.drive.corner_power
+    drag, rolling, breakaway = cfg.drive.drag, cfg.drive.rolling, cfg.drive.breakaway
+    twitch_rate, (tw_lo, tw_hi) = cfg.drive.twitch_rate, cfg.drive.twitch_speed
+    enc_a, enc_b = cfg.drive.encoder_noise, cfg.drive.encoder_noise_rel
+    enc_tau, enc_floor = cfg.drive.encoder_tau, cfg.drive.encoder_floor
+    rb_lo, rb_hi = cfg.drive.stop_rebound
+    servo_rate, servo_lag = cfg.steering.servo_rate, cfg.steering.servo_lag
+    lead_lo, lead_hi = cfg.scene.lead_speed
+    dwell_lo, dwell_hi = cfg.scene.dwell
     dts = dt.tolist()
     taus = tau.tolist()
     idx = dt_index.tolist()
@@ -780,8 +860,6 @@ def _simulate_run(
     # States.
     x = 0.0  # travelled distance [m]
     obj = rng.uniform(view_lo, view_hi) if lead else new_view()  # object position [m]
-    if scenario == "parked":
-        obj = float(rng.choice(spots))
     lead_v = rng.uniform(lead_lo, lead_hi) if lead else 0.0
     blocked_since = -1.0  # time the view became blocked or empty [s]; -1: it is not
     dwell = rng.uniform(dwell_lo, dwell_hi)
@@ -791,10 +869,10 @@ def _simulate_run(
     v_meas = 0.0
     # Some runs start with the drive (ramp from its start), the others are
     # cut from a drive whose ramp already reached the set speed.
-    ramp = cfg.ramp_start if rng.random() < cfg.ramp_share else v_set
+    ramp = cfg.drive.ramp_start if rng.random() < cfg.drive.ramp_share else v_set
     v_cmd = v_des = thr = 0.0
     base = seg_steer[bisect.bisect_right(seg_ends, s0) % len(seg_steer)]
-    delta_cmd = min(steer_limit, max(-steer_limit, base)) if armed else 0.0
+    delta_cmd = min(steer_limit, max(-steer_limit, base))
     delta_w = delta_cmd  # road-wheel angle [rad]
     vy = r = 0.0
     d_held = 0.0
@@ -816,10 +894,6 @@ def _simulate_run(
             if obj - x > hi - 0.15:
                 lead_v = 0.0  # the lead waits rather than leave the view
             obj += lead_v * h
-        elif uk[0] < parked_rate * h:
-            # The scene around a parked car: one of the lab's few parking spots
-            # (shared by normal and attack runs), or someone walking by.
-            obj = x + (float(rng.choice(spots)) if uk[1] < 0.7 else new_view())
         if view_per_m and uk[3] < view_per_m * (v if v > 0 else -v) * h:
             obj = x + new_view()  # the track turns: something else comes into view
         d_true = obj - x
@@ -872,45 +946,40 @@ def _simulate_run(
             delta_cmd = (
                 steer_limit if raw > steer_limit else (-steer_limit if raw < -steer_limit else raw)
             )
-            if not armed:
-                delta_cmd = 0.0  # disarmed: the line follower is off, the servo centred (assumed)
             i_steer += 1
             next_steer += steer_period
         # --- speed command and PI throttle
-        if armed:
-            ramp += ramp_rate * h
-            if ramp > v_set:
-                ramp = v_set
-            if gate:
-                v_cmd = ramp
-            else:
-                if v_cmd > 0.0:
-                    integ = 0.0  # the controller resets when the command drops ...
-                v_cmd = (
-                    0.0  # ... then integrates the braking: a stop holds a small negative throttle
-                )
-            v_des = v_cmd * (
-                1.0 - corner_gain * (delta_cmd if delta_cmd > 0 else -delta_cmd) ** corner_power
-            )
-            e = v_des - v_meas
-            thr = kp * e + kff * v_des + ki * (integ + e * h)
-            if thr >= thr_hi:
-                thr = thr_hi
-            elif thr <= thr_lo:
-                thr = thr_lo
-            else:
-                integ += e * h  # anti-windup: integrate only when not saturated
-                if ki * integ > i_max:
-                    integ = i_max / ki
-                elif ki * integ < -i_max:
-                    integ = -i_max / ki
+        ramp += ramp_rate * h
+        if ramp > v_set:
+            ramp = v_set
+        if gate:
+            v_cmd = ramp
+        else:
+            if v_cmd > 0.0:
+                integ = 0.0  # the controller resets when the command drops ...
+            v_cmd = 0.0  # ... then integrates the braking: a stop holds a small negative throttle
+        v_des = v_cmd * (
+            1.0 - corner_gain * (delta_cmd if delta_cmd > 0 else -delta_cmd) ** corner_power
+        )
+        e = v_des - v_meas
+        thr = kp * e + kff * v_des + ki * (integ + e * h)
+        if thr >= thr_hi:
+            thr = thr_hi
+        elif thr <= thr_lo:
+            thr = thr_lo
+        else:
+            integ += e * h  # anti-windup: integrate only when not saturated
+            if ki * integ > i_max:
+                integ = i_max / ki
+            elif ki * integ < -i_max:
+                integ = -i_max / ki
         # --- motor, friction, stiction
         # The speed controller brakes harder than it drives (measured: ~15 vs ~8.5 m/s^2).
         acc += ((brake_gain if thr * v < 0.0 else gain) * thr - acc) * (h / lag if h < lag else 1.0)
         if v == 0.0:
             if acc > breakaway or acc < -breakaway:
                 v = (acc - math.copysign(rolling, acc)) * h
-            elif armed and uk[1] < twitch_rate * h:
+            elif uk[1] < twitch_rate * h:
                 v = tw_lo + (tw_hi - tw_lo) * uk[2]
         else:
             v_new = v + (acc - drag * v - math.copysign(rolling, v)) * h
@@ -953,7 +1022,7 @@ def _simulate_run(
         "throttle": o_thr, "laser": o_laser, "v_y_true": o_vy, "r_true": o_r,
     }  # fmt: skip
     out = {key: np.asarray(val, dtype=float) for key, val in out.items()}
-    out["armed"] = np.full(n, 1.0 if armed else 0.0)
+    out["armed"] = np.ones(n)  # a driving run is armed; parked runs: _simulate_parked
     return out
 
 
@@ -995,8 +1064,8 @@ def _simulate_parked(
     repeat = rng.random(n_up) < pc.steer_skip
     repeat[0] = False
     vals = vals[np.maximum.accumulate(np.where(repeat, 0, np.arange(n_up)))]
-    vals = np.clip(vals, -cfg.steer_limit, cfg.steer_limit)
-    vals[(up_t >= pc.startup[0]) & (up_t <= pc.startup[1])] = -cfg.steer_limit
+    vals = np.clip(vals, -cfg.steering.steer_limit, cfg.steering.steer_limit)
+    vals[(up_t >= pc.startup[0]) & (up_t <= pc.startup[1])] = -cfg.steering.steer_limit
     delta = _held(up_t, vals, t)
     # --- attack: alternating blinded / clear stretches; strength wanders slowly
     n_fr = int(duration / pc.camera_period) + 2
@@ -1015,8 +1084,10 @@ def _simulate_parked(
     reading = bg + pc.depth_sd * rng.standard_normal(n_fr)
     if attacked:
         short = rng.random(n_fr) < pc.spurious_share
-        reading[short] = cfg.depth_min + (bg[short] - cfg.depth_min) * rng.random(short.sum())
-    reading = np.clip(reading, cfg.depth_min, cfg.depth_max)
+        reading[short] = cfg.camera.depth_min + (bg[short] - cfg.camera.depth_min) * rng.random(
+            short.sum()
+        )
+    reading = np.clip(reading, cfg.camera.depth_min, cfg.camera.depth_max)
     reading[rng.random(n_fr) < pc.depth_empty] = math.nan
     p_leave = (1.0 / pc.zero_run, 1.0 / pc.empty_run)  # chance to switch 0 <-> empty per frame
     u = rng.random(n_fr).tolist()
@@ -1130,23 +1201,23 @@ def simulate_subset(
     cfg = config
     if kind == "attack2":
         return _frame(kind, seed, rows, *_parked_log(rng, rows, cfg))
-    w = np.asarray(cfg.dt_weights, float)
-    dt_index = rng.choice(len(cfg.dt_choices), size=rows, p=w / w.sum())
-    dt = np.asarray(cfg.dt_choices, float)[dt_index]
-    mean_dt = float(np.dot(w / w.sum(), cfg.dt_choices))
+    w = np.asarray(cfg.clock.dt_weights, float)
+    dt_index = rng.choice(len(cfg.clock.dt_choices), size=rows, p=w / w.sum())
+    dt = np.asarray(cfg.clock.dt_choices, float)[dt_index]
+    mean_dt = float(np.dot(w / w.sum(), cfg.clock.dt_choices))
 
     parts: list[dict[str, np.ndarray]] = []
     starts: list[int] = []
     k = 0
     while k < rows:
-        n = int(rng.uniform(*cfg.run_seconds) / mean_dt)
+        n = int(rng.uniform(*cfg.clock.run_seconds) / mean_dt)
         n = max(2, min(n, rows - k))
         if rows - k - n < 2:  # never leave a 1-row run at the end
             n = rows - k
         if kind == "normal":
             scenario, laser = _scenario_draw(rng, cfg.normal_mix), None
         else:
-            scenario, laser = _scenario_draw(rng, cfg.attack1_mix), cfg.laser_moving
+            scenario, laser = _scenario_draw(rng, cfg.attack1_mix), cfg.laser
         if scenario == "parked":
             tau = np.concatenate([[0.0], np.cumsum(dt[k + 1 : k + n])])
             parts.append(_simulate_parked(rng, tau, cfg.parked, cfg, attacked=False))
@@ -1160,8 +1231,8 @@ def simulate_subset(
     steps = dt.copy()
     steps[0] = 0.0
     for s in starts[1:]:
-        steps[s] = rng.uniform(*cfg.gap)
-    t = rng.uniform(*cfg.start_time) + np.cumsum(steps)
+        steps[s] = rng.uniform(*cfg.clock.gap)
+    t = rng.uniform(*cfg.clock.start_time) + np.cumsum(steps)
     t = np.round(t, 4)  # the real log's resolution (0.1 ms)
 
     col = {c: np.concatenate([p[c] for p in parts]) for c in parts[0]}

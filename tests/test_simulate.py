@@ -97,7 +97,7 @@ def test_speed_and_steering_bounds(small, kind):
     assert frame["v_x"].between(-0.5, 2.1).all()
     assert frame["delta"].abs().max() <= 0.5
     cfg = simulate.SimConfig()
-    assert frame["throttle"].between(*cfg.throttle_range).all()
+    assert frame["throttle"].between(*cfg.drive.throttle_range).all()
 
 
 @pytest.fixture(scope="module")
@@ -141,7 +141,7 @@ def test_valid_distances_lie_in_the_camera_window(small):
         d = frame["d_obs"].to_numpy()
         valid = d[d > 0]
         assert valid.size
-        assert valid.min() >= cfg.depth_min and valid.max() <= cfg.depth_max
+        assert valid.min() >= cfg.camera.depth_min and valid.max() <= cfg.camera.depth_max
 
 
 def test_signals_hold_between_sensor_updates(small):
@@ -169,7 +169,7 @@ def test_true_lateral_states_follow_the_kinematic_limit_when_slow(small):
     # Well below the dynamic model's range the simulator uses the kinematic
     # model with the road-wheel angle: v_y = lr r exactly. The logged speed
     # lags the true one (a filtered estimate), so "slow" is judged with margin.
-    slow = (frame["v_x"].abs() > 0.01) & (frame["v_x"].abs() < cfg.kinematic_below * 0.3)
+    slow = (frame["v_x"].abs() > 0.01) & (frame["v_x"].abs() < cfg.drive.kinematic_below * 0.3)
     assert slow.sum() > 50
     kin = np.isclose(
         frame.loc[slow, "v_y_true"],
@@ -201,10 +201,10 @@ def test_dynamic_states_use_the_exact_discretisation():
     # One step of the simulator's lookup table equals vehicle.discretize.
     cfg = simulate.SimConfig()
     table, v_lo, step = simulate._lateral_lists(
-        cfg.params, tuple(cfg.dt_choices), cfg.kinematic_below
+        cfg.params, tuple(cfg.clock.dt_choices), cfg.drive.kinematic_below
     )
     A, B = vehicle.state_space(cfg.params, v_lo + 50 * step, convention="textbook")
-    Ad, Bd = vehicle.discretize(A, B, cfg.dt_choices[2])
+    Ad, Bd = vehicle.discretize(A, B, cfg.clock.dt_choices[2])
     np.testing.assert_allclose(table[2][50], [*Ad.ravel(), *Bd], rtol=1e-12)
 
 
@@ -229,7 +229,7 @@ def test_runs_are_separated_by_gaps(small):
         runs = read_log_runs(frame)
         assert runs.max() >= 1, kind
         gaps = np.diff(frame["t"].to_numpy())[np.diff(runs) != 0]
-        assert gaps.min() >= simulate.SimConfig().gap[0]
+        assert gaps.min() >= simulate.SimConfig().clock.gap[0]
 
 
 # --------------------------------------------------------------------------- determinism
@@ -333,16 +333,19 @@ def test_data_card_names_the_seed_and_version():
         (lambda: simulate.simulate_subset("normal", 100, seed=-1), "non-negative integer"),
         (lambda: simulate.simulate_subset("normal", 100, config="x"), "must be a SimConfig"),
         (lambda: simulate.simulate_dataset(rows={"attack9": 5}), "unknown subset kind"),
-        (lambda: simulate.SimConfig(gap=(5.0, 1.0)), r"gap must be a range"),
-        (lambda: simulate.SimConfig(depth_min=3.0), "depth_min must be below depth_max"),
-        (lambda: simulate.SimConfig(camera_drop=1.5), r"camera_drop must lie in \[0, 1\)"),
+        (lambda: simulate.ClockConfig(gap=(5.0, 1.0)), r"gap must be a range"),
+        (lambda: simulate.CameraConfig(depth_min=3.0), "depth_min must be below depth_max"),
+        (lambda: simulate.CameraConfig(camera_drop=1.5), r"camera_drop must lie in \[0, 1\)"),
         (
             lambda: simulate.SimConfig(normal_mix=(("flying", 1.0),)),
             "normal_mix must pair scenarios",
         ),
-        (lambda: simulate.SimConfig(motor_gain=0.0), "motor_gain must be positive"),
-        (lambda: simulate.SimConfig(throttle_range=(0.1, 0.8)), "throttle_range must be"),
-        (lambda: simulate.SimConfig(dt_choices=(0.001,)), "same, non-zero length"),
+        (lambda: simulate.DriveConfig(motor_gain=0.0), "motor_gain must be positive"),
+        (lambda: simulate.DriveConfig(throttle_range=(0.1, 0.8)), "throttle_range must be"),
+        (lambda: simulate.ClockConfig(dt_choices=(0.001,)), "same, non-zero length"),
+        (lambda: simulate.SimConfig(drive=simulate.CameraConfig()), "drive must be a DriveConfig"),
+        (lambda: simulate.SteeringConfig(steer_period=0.0), "steer_period must be positive"),
+        (lambda: simulate.SceneConfig(dwell=(4.0, 0.5)), "dwell must be a range"),
         (lambda: simulate.LaserConfig(spurious_share=1.5), r"spurious_share must lie in \[0, 1\]"),
         (lambda: simulate.LaserConfig(clear_median=0.0), "clear_median must be positive"),
         (lambda: simulate.ParkedConfig(steer_skip=1.0), r"steer_skip must lie in \[0, 1\)"),
@@ -367,7 +370,7 @@ def test_unwritable_folder_raises(tmp_path):
 def test_config_is_frozen():
     cfg = simulate.SimConfig()
     with pytest.raises(dataclasses.FrozenInstanceError):
-        cfg.kp = 1.0  # type: ignore[misc]
+        cfg.drive.kp = 1.0  # type: ignore[misc]
 
 
 # --------------------------------------------------------------------------- separability
