@@ -749,6 +749,52 @@ def _blinded_frames(
     return onset, blind.tolist()
 
 
+@dataclass(frozen=True)
+class _Streams:
+    """Randomness of one driving run, drawn before the loop (one block per stream)."""
+
+    u: list  # per row: scene, twitch, twitch size / rebound, view change [-]
+    enc: list  # per row: encoder noise [-]
+    steer_add: list  # per steering update: line-follower jitter [rad]
+    cam_u: list  # per camera frame: drop, empty, spurious, short reading [-]
+    cam_noise: list  # per camera frame: depth noise [-]
+    onset: float  # attack onset [s] (inf: no attack)
+    blind: list  # per camera frame: blinded [bool]
+    slip: float  # chance per frame and m/s that the beam slips off the lens [s/m]
+
+
+def _steer_jitter(rng: np.random.Generator, n: int, st: SteeringConfig) -> list:
+    """Line-follower jitter per update: AR(1) wander plus rare single-update corrections [rad]."""
+    eps = rng.standard_normal(n) * st.steer_noise
+    wander = np.empty(n)
+    level = rng.standard_normal() * st.steer_noise / math.sqrt(1.0 - st.steer_memory**2)
+    for j, e in enumerate(eps.tolist()):
+        level = st.steer_memory * level + e
+        wander[j] = level
+    spikes = np.where(
+        rng.random(n) < st.steer_jump_prob, rng.standard_normal(n) * st.steer_jump, 0.0
+    )
+    return (wander + spikes).tolist()
+
+
+def _run_streams(
+    rng: np.random.Generator, n: int, duration: float, laser: LaserConfig | None, cfg: SimConfig
+) -> _Streams:
+    """Draw every per-row, per-update and per-frame random number of a run of ``duration`` [s]."""
+    u = rng.random((n, 4)).tolist()
+    enc = rng.standard_normal(n).tolist()
+    steer_add = _steer_jitter(rng, int(duration / cfg.steering.steer_period) + 3, cfg.steering)
+    n_cam = int(duration / cfg.camera.camera_period) + 3
+    cam_u = rng.random((n_cam, 4)).tolist()
+    cam_noise = rng.standard_normal(n_cam).tolist()
+    if laser is not None:
+        onset, blind = _blinded_frames(rng, n_cam, cfg.camera.camera_period, laser)
+        slip = laser.slip * cfg.camera.camera_period
+    else:
+        onset, blind, slip = math.inf, [False] * n_cam, 0.0
+    return _Streams(u, enc, steer_add, cam_u, cam_noise, onset, blind, slip)
+
+
 def _simulate_run(
     rng: np.random.Generator,
     dt: np.ndarray,
@@ -780,35 +826,11 @@ def _simulate_run(
     }.get(scenario, 0.0)
     lead = scenario == "follow"
 
-    # Pre-drawn randomness, one block per stream.
-    u = rng.random((n, 4)).tolist()
-    enc = rng.standard_normal(n).tolist()
-    n_steer = int(tau[-1] / cfg.steering.steer_period) + 3
-    # Line-follower jitter: AR(1) wander plus rare single-update corrections.
-    eps = rng.standard_normal(n_steer) * cfg.steering.steer_noise
-    wander = np.empty(n_steer)
-    level = (
-        rng.standard_normal()
-        * cfg.steering.steer_noise
-        / math.sqrt(1.0 - cfg.steering.steer_memory**2)
-    )
-    for j, e in enumerate(eps.tolist()):
-        level = cfg.steering.steer_memory * level + e
-        wander[j] = level
-    spikes = np.where(
-        rng.random(n_steer) < cfg.steering.steer_jump_prob,
-        rng.standard_normal(n_steer) * cfg.steering.steer_jump,
-        0.0,
-    )
-    steer_add = (wander + spikes).tolist()
-    n_cam = int(tau[-1] / cfg.camera.camera_period) + 3
-    cam_u = rng.random((n_cam, 4)).tolist()
-    cam_noise = rng.standard_normal(n_cam).tolist()
-    if laser is not None:
-        onset, blind = _blinded_frames(rng, n_cam, cfg.camera.camera_period, laser)
-        slip = laser.slip * cfg.camera.camera_period
-    else:
-        onset, blind, slip = math.inf, [False] * n_cam, 0.0
+    streams = _run_streams(rng, n, float(tau[-1]), laser, cfg)
+    u, enc, steer_add = streams.u, streams.enc, streams.steer_add
+    cam_u, cam_noise, onset, blind, slip = (
+        streams.cam_u, streams.cam_noise, streams.onset, streams.blind, streams.slip,
+    )  # fmt: skip
     empty_share = laser.empty_share if laser is not None else 0.0
     spurious_share = laser.spurious_share if laser is not None else 0.0
 
