@@ -1049,12 +1049,18 @@ def _simulate_run(
 
 
 def _ar1(rng: np.random.Generator, n: int, sd: float, phi: float) -> np.ndarray:
-    """A stationary AR(1) series of standard deviation ``sd`` (vectorised with lfilter)."""
-    from scipy.signal import lfilter
+    """A stationary AR(1) series of standard deviation ``sd``.
 
-    e = rng.standard_normal(n) * sd * math.sqrt(1.0 - phi * phi)
-    zi = [phi * rng.standard_normal() * sd]
-    return lfilter([1.0], [1.0, -phi], e, zi=zi)[0]
+    A plain loop (a few thousand steps): importing scipy.signal for lfilter
+    would cost more than the whole simulation.
+    """
+    e = (rng.standard_normal(n) * sd * math.sqrt(1.0 - phi * phi)).tolist()
+    y = rng.standard_normal() * sd  # the state before the first step
+    out = []
+    for x in e:
+        y = x + phi * y
+        out.append(y)
+    return np.asarray(out)
 
 
 def _held(times: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
