@@ -7,12 +7,13 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import REAL_DIR, to_real_csv
+from conftest import REAL_DIR, REPO, to_real_csv
 
 from avpviz import cli, realism, simulate
 from avpviz.dataset import read_log
 from avpviz.errors import AVPDataError
 
+REPO_DATA = REPO / "data"
 REAL = {"attack1": REAL_DIR / "AVP-Abnormal-Dataset-1.csv", "attack2": REAL_DIR / "AVP-Abnormal-Dataset-2.csv"}  # fmt: skip
 
 
@@ -297,3 +298,15 @@ def test_compare_cli_bad_input(files, tmp_path, capsys):
     assert cli.main(["compare", str(missing), str(good)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nope.csv" in err[0]
+
+
+# --------------------------------------------------------------------------- bundled data
+
+
+def test_bundled_parked_attack_passes_against_its_real_file():
+    # The parked scenario meets the target (DATA.md); the moving one
+    # does not yet (two-sample AUC 0.64-0.86 over seeds), so it has no such test.
+    real = _real("attack2")
+    sim = read_log(REPO_DATA / simulate.FILE_NAMES["attack2"])
+    rows = realism.compare(sim, real)
+    assert realism.passed(rows), [r["metric"] for r in rows if not r["ok"]]
