@@ -389,6 +389,11 @@ METRICS: tuple[Metric, ...] = (
             ("95th percentile", 0.95, 0.1, "the track"),
         )
     ),
+    Metric("steering interquartile range", "rad",
+           lambda g: _q(g.col("delta"), 0.75) - _q(g.col("delta"), 0.25), 2.0,
+           "the spread of steering on its own scale (real: 0.13 rad moving, 2.8 mrad "
+           "parked), where a 0.1 rad tolerance on quantiles says nothing", kind="factor",
+           testbed=False),
     Metric("steering update size (median)", "rad", _steer_step, 2.0,
            "line-follower jitter (real: 7 mrad moving, 2 mrad parked); " + _RUNS,
            kind="factor", testbed=False),
