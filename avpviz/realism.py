@@ -334,7 +334,7 @@ METRICS: tuple[Metric, ...] = (
         Metric(f"speed {name}", "m/s", lambda g, q=q: _q(g.v, q), tol, why, testbed=tb)
         for name, q, tol, why, tb in (
             ("1st percentile", 0.01, 0.1, "rolling back after hard stops (real: -0.03)", True),
-            ("90th percentile", 0.9, 0.3, "cruise share; the halves differ by ~0.1", True),
+            ("90th percentile", 0.9, 0.3, "cruise share; the halves differ by 0.01", True),
             ("max", 1.0, 0.25, "the set speed (real 1.75 m/s) plus overshoot", True),
         )
     ),
@@ -342,9 +342,9 @@ METRICS: tuple[Metric, ...] = (
         Metric(f"throttle {name}", "-", lambda g, q=q: _q(g.col("throttle"), q), tol, why)
         for name, q, tol, why in (
             ("min", 0.0, 0.25, "hardest braking; an extreme, so loose"),
-            ("5th percentile", 0.05, 0.1, "braking; the halves differ by ~0.04"),
+            ("5th percentile", 0.05, 0.1, "braking; the halves differ by 0.04"),
             ("median", 0.5, 0.05, "the throttle held by a stopped car (real: -0.014)"),
-            ("95th percentile", 0.95, 0.15, "accelerating; the halves differ by ~0.01"),
+            ("95th percentile", 0.95, 0.15, "accelerating; the halves differ by 0.005"),
             ("max", 1.0, 0.15, "the throttle clip (real 0.77)"),
         )
     ),
@@ -354,9 +354,9 @@ METRICS: tuple[Metric, ...] = (
                "how smooth the signal is; noise in place of a signal drops it to ~0" + why,
                testbed=tb)
         for c, lag_name, lag, tol, why, tb in (
-            ("v_x", "0.1 s", _LAG_01S, 0.15, "; halves differ by 0.01", True),
+            ("v_x", "0.1 s", _LAG_01S, 0.15, "; halves differ by 0.04", True),
             ("v_x", "1 s", _LAG_1S, 0.25, "; " + _RUNS, False),
-            ("throttle", "0.1 s", _LAG_01S, 0.15, "; halves differ by 0.1", True),
+            ("throttle", "0.1 s", _LAG_01S, 0.15, "; halves differ by 0.13", True),
             ("throttle", "1 s", _LAG_1S, 0.3, "; halves differ by 0.25: " + _RUNS, False),
             ("delta", "0.1 s", _LAG_01S, 0.2, "; " + _RUNS, False),
             ("delta", "1 s", _LAG_1S, 0.2, "; " + _RUNS, False),
