@@ -81,8 +81,9 @@ def _cmd_simulate(args) -> int:
             if value < 2:
                 raise AVPDataError(f"--{kind}-rows must be at least 2, not {value}", "simulate")
             rows[kind] = value
+    config = simulate.SimConfig(normal_mix=simulate.NORMAL_MIXES[args.normal_mix])
     paths = simulate.write_dataset(
-        args.out, seed=args.seed, rows=rows, compress=not args.no_compress
+        args.out, seed=args.seed, rows=rows, compress=not args.no_compress, config=config
     )
     for kind, path in paths.items():
         print(f"{kind:8} {rows[kind]:>7,} rows  {path}")
@@ -92,12 +93,14 @@ def _cmd_simulate(args) -> int:
 def _cmd_compare(args) -> int:
     from avpviz import realism
 
-    rows = realism.compare_files(args.sim, args.real)
+    rows = realism.compare_files(args.sim, args.real, two_sample=not args.no_two_sample)
+    ok = realism.passed(rows)
     if args.json:
-        _print_json(rows)
+        auc = rows[-1]["sim"] if rows[-1]["kind"] == "max" else None
+        _print_json({"passed": ok, "auc": auc, "metrics": rows})
     else:
         print(realism.format_comparison(rows))
-    return 0 if all(r["ok"] for r in rows) else 1
+    return 0 if ok else 1
 
 
 def _cmd_fetch(args) -> int:
@@ -152,12 +155,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--attack1-rows", type=int, default=None)
     p.add_argument("--attack2-rows", type=int, default=None)
     p.add_argument("--no-compress", action="store_true", help="write plain .csv, not .csv.gz")
+    p.add_argument(
+        "--normal-mix",
+        choices=("paper", "with-parked"),
+        default="paper",
+        help="scenario mix of the normal subset, an assumption: the paper's list (driving, "
+        "obstacle braking, following; default) or that plus a parked, disarmed car",
+    )
     p.set_defaults(func=_cmd_simulate)
 
-    p = sub.add_parser("compare", help="compare a simulated log with a real one")
+    p = sub.add_parser(
+        "compare", help="compare a simulated log with a real one (exit 0 alike, 1 not, 2 bad input)"
+    )
     p.add_argument("sim", type=Path, metavar="SIM")
     p.add_argument("real", type=Path, metavar="REAL")
     p.add_argument("--json", action="store_true", help="print JSON")
+    p.add_argument(
+        "--no-two-sample", action="store_true", help="skip the classifier two-sample test"
+    )
     p.set_defaults(func=_cmd_compare)
 
     p = sub.add_parser("fetch", help="download the real AVP-Dataset files")
