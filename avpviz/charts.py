@@ -76,6 +76,9 @@ PALETTE: dict[str, str] = {
 }
 
 #: Vega expression selecting the curve point whose threshold interval holds the param T.
+#: Legends below the plot: inside the chart's own width, so never under a neighbour.
+_BOTTOM_LEGEND = alt.Legend(orient="bottom", symbolOpacity=0.6)
+
 OPERATING_POINT_FILTER: str = "datum.t_lo <= threshold && threshold < datum.t_hi"
 
 SCORE_TITLE = "Attack probability [-]"
@@ -220,9 +223,14 @@ def _threshold_rule(
         return rule
     text = base.transform_calculate(label="'T = ' + format(threshold, '.3f')")
     if orient == "vertical":
-        text = text.mark_text(align="left", baseline="top", dx=4, dy=2, fontSize=11).encode(
-            x="th:Q", y=alt.value(0), text="label:N"
-        )
+        # Right of the rule, or left of it near the right edge, so it never leaves the plot.
+        text = text.mark_text(
+            align=alt.expr("threshold > 0.75 ? 'right' : 'left'"),
+            dx=alt.expr("threshold > 0.75 ? -4 : 4"),
+            baseline="top",
+            dy=2,
+            fontSize=11,
+        ).encode(x="th:Q", y=alt.value(0), text="label:N")
     else:
         text = text.mark_text(align="left", baseline="bottom", dx=2, dy=-2, fontSize=11).encode(
             y="th:Q", x=alt.value(0), text="label:N"
@@ -415,9 +423,11 @@ def score_histogram(
     data = pd.concat(frames, ignore_index=True)
     y_title = "Density [-]" if density else "Count [samples]"
     y_scale = alt.Scale(type="symlog") if log_y else alt.Undefined
+    # Light fills with a solid outline each: where the classes overlap both outlines
+    # stay visible (opaque bars blended into an unnamed brown).
     bars = (
         _chart(data, "score_histogram")
-        .mark_bar(opacity=0.55, binSpacing=0)
+        .mark_bar(fillOpacity=0.18, strokeOpacity=1, strokeWidth=1.5, binSpacing=0)
         .encode(
             x=alt.X("lo:Q", title=score_title, scale=alt.Scale(domain=[edges[0], edges[-1]])),
             x2="hi:Q",
@@ -429,6 +439,14 @@ def score_histogram(
                 scale=alt.Scale(
                     domain=["normal", "attack"], range=[PALETTE["normal"], PALETTE["attack"]]
                 ),
+                legend=_BOTTOM_LEGEND,
+            ),
+            stroke=alt.Color(
+                "class:N",
+                scale=alt.Scale(
+                    domain=["normal", "attack"], range=[PALETTE["normal"], PALETTE["attack"]]
+                ),
+                legend=None,
             ),
             tooltip=[
                 alt.Tooltip("class:N", title="Class"),
@@ -641,6 +659,132 @@ def pr_chart(
     return _titled(chart, title)
 
 
+_CURVE_KINDS = {
+    # kind: (x key, y key, x title, y title, x name, y name)
+    "roc": ("fpr", "tpr", "False-positive rate [-]", "True-positive rate [-]", "FPR", "TPR"),
+    "pr": ("recall", "precision", "Recall [-]", "Precision [-]", "recall", "precision"),
+}
+
+
+def operating_curves(
+    kind: str,
+    curves: Mapping[str, Mapping[str, Any]],
+    operating_points: Sequence[tuple[float, float]],
+    threshold: float = 0.5,
+    title: str | None = None,
+    width: int = HEIGHT + 60,
+    height: int = HEIGHT + 60,
+) -> alt.LayerChart:
+    """ROC or PR curves of one or more models, each with its operating point at T.
+
+    The marker of model ``i`` sits at the params ``op{i}_x`` and ``op{i}_y``, which
+    the caller sets from the exact confusion counts at T (the same numbers as the
+    text readout), so the marker agrees with the readout at every T, including
+    T = 0, T = 1 and between downsampled curve points. A negative ``op{i}_y``
+    means undefined (precision when nothing is flagged): the marker is hidden
+    and the label says so.
+
+    Parameters
+    ----------
+    kind : {"roc", "pr"}
+    curves : dict
+        Model name -> points (``avpviz.threshold.roc_points`` or ``pr_points``).
+    operating_points : sequence of (float, float)
+        Initial (x, y) of each model's operating point [-], in the order of ``curves``.
+    threshold : float
+        Initial value of the ``threshold`` param [-].
+    title : str, optional
+    width, height : int
+        Plot size [px].
+
+    Returns
+    -------
+    alt.LayerChart
+    """
+    if kind not in _CURVE_KINDS:
+        raise AVPDataError(f"kind must be one of {sorted(_CURVE_KINDS)}; got {kind!r}")
+    if not curves:
+        raise AVPDataError("operating_curves needs at least one curve")
+    if len(operating_points) != len(curves):
+        raise AVPDataError(
+            f"operating_points has {len(operating_points)} entries for {len(curves)} curves"
+        )
+    x, y, x_title, y_title, x_name, y_name = _CURVE_KINDS[kind]
+    threshold = _number(threshold, "threshold")
+    names = list(curves)
+    frames = []
+    for name, points in curves.items():
+        pts = _points(points, (x, y), f"curves[{name!r}]")
+        frames.append(
+            pd.DataFrame({"model": name, "i": np.arange(len(pts[x])), x: pts[x], y: pts[y]})
+        )
+    data = pd.concat(frames, ignore_index=True)
+    colours = [PALETTE["normal"], PALETTE["attack"], *_OTHER_COLOURS][: len(names)]
+    colour = alt.Color(
+        "model:N",
+        title="Model",
+        scale=alt.Scale(domain=names, range=colours),
+        sort=names,
+        legend=alt.Legend(orient="bottom", symbolType="stroke", symbolStrokeWidth=3),
+    )
+    unit = alt.Scale(domain=[0, 1])
+    enc_x = alt.X(f"{x}:Q", title=x_title, scale=unit)
+    enc_y = alt.Y(f"{y}:Q", title=y_title, scale=unit)
+    layers: list[Any] = []
+    if kind == "roc":
+        layers.append(
+            alt.Chart(pd.DataFrame({x: [0.0, 1.0], y: [0.0, 1.0]}))
+            .mark_line(color=PALETTE["grey"], strokeDash=[4, 4])
+            .encode(x=enc_x, y=enc_y)
+        )
+    layers.append(
+        _chart(data, "curve points")
+        .mark_line(strokeWidth=2)
+        .encode(x=enc_x, y=enc_y, color=colour, order="i:Q", detail="model:N")
+    )
+    params = [_param("threshold", threshold)]
+    one = pd.DataFrame({"a": [0]})
+    labels = []
+    for i, (name, (ox, oy)) in enumerate(zip(names, operating_points, strict=True)):
+        px, py = f"op{i}_x", f"op{i}_y"
+        params += [_param(px, _number(ox, px)), _param(py, _number(oy, py))]
+        point = (
+            alt.Chart(one)
+            .transform_calculate(**{x: px, y: py, "model": repr(str(name))})
+            .transform_filter(f"datum.{y} >= 0")
+            .mark_point(filled=True, size=120, stroke=PALETTE["black"], strokeWidth=1, opacity=1)
+            .encode(x=enc_x, y=enc_y, color=colour)
+        )
+        layers.append(point)
+        labels.append(
+            f"{py} >= 0 ? '{x_name} ' + format({px}, '.3f') + ', {y_name} ' + "
+            f"format({py}, '.3f') : '{x_name} ' + format({px}, '.3f') + ', {y_name} undefined "
+            f"(nothing flagged)'"
+        )
+    # One line per model in the corner the curves leave empty (ROC: bottom right).
+    corner_y = (lambda j: height - 4 - 14 * (len(names) - 1 - j)) if kind == "roc" else None
+    for j, (name, label) in enumerate(zip(names, labels, strict=True)):
+        short = str(name) if len(names) > 1 else ""
+        text = (
+            alt.Chart(one)
+            .transform_calculate(
+                label=("'" + short.replace("'", "") + ": ' + " if short else "")
+                + ("'T = ' + format(threshold, '.3f') + ': ' + " if j == 0 else "")
+                + f"({label})"
+            )
+            .mark_text(align="right" if kind == "roc" else "left", baseline="bottom", fontSize=11)
+            .encode(
+                x=alt.value(width - 4 if kind == "roc" else 4),
+                y=alt.value(corner_y(j) if corner_y else height - 4 - 14 * (len(names) - 1 - j)),
+                text="label:N",
+            )
+        )
+        layers.append(text)
+    layers[-1] = layers[-1].add_params(*params)
+    chart = alt.layer(*layers).properties(**_size(width, height))
+    return _titled(chart, title)
+
+
 _DET_TICKS = (0.001, 0.01, 0.05, 0.2, 0.5, 0.8, 0.95, 0.99, 0.999)
 
 
@@ -785,7 +929,9 @@ def rates_vs_threshold(
         title="Rate",
         scale=alt.Scale(domain=names, range=colours),
         sort=names,
-        legend=alt.Legend(symbolType="stroke", symbolStrokeWidth=3, symbolOpacity=1),
+        legend=alt.Legend(
+            symbolType="stroke", symbolStrokeWidth=3, symbolOpacity=1, orient="bottom"
+        ),
     )
     x = alt.X("T:Q", title=x_title)
     base = _chart(data, "rates_vs_threshold")
@@ -1016,7 +1162,7 @@ def replay_chart(
         "what:N",
         title="",
         scale=alt.Scale(domain=legend_domain, range=legend_range),
-        legend=alt.Legend(symbolType="square", symbolOpacity=1),
+        legend=alt.Legend(symbolType="square", symbolOpacity=1, orient="bottom"),
     )
     layers: list[Any] = []
     if laser_intervals is not None and len(laser_intervals):

@@ -111,9 +111,18 @@ def test_training_more_models_keeps_the_earlier_ones(small_state, tmp_path, monk
     train.button.click()
     (label,) = small_state.results
     assert label == "paper/stratified"
-    assert small_state.results[label].models == ["nb", "lr"]
-    assert small_state.results[label].cached["nb"]  # came back from the cache
+    assert small_state.results[label].models == ["nb", "lr"]  # kept for the other panels
+    assert train.last.models == ["lr"]  # this run holds the chosen model only
     assert "done" in train.progress_text.value and train.progress.value == train.progress.max
+    assert "trained now" in train.run_summary.value
+    assert small_state.current == (label, "lr")  # every panel now shows it
+    # the same settings again: precomputed (the cache), said so, no time claimed
+    train.button.click()
+    assert train.last.cached["lr"]
+    assert "precomputed with these settings" in train.run_summary.value
+    assert "precomputed" in train.metrics.value
+    train.recompute.click()  # really trains
+    assert not train.last.cached["lr"] and "trained now" in train.run_summary.value
 
 
 def test_replay_follows_threshold_and_reports_episodes(small_state):

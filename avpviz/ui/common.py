@@ -146,7 +146,9 @@ def chart_widget(chart, css: str | None = None):
     SVG rendering keeps text crisp and lets tests and benchmarks observe updates.
     """
     cls = shared_bundle_chart_class()  # offline: classroom networks may block CDNs
-    widget = cls(chart, embed_options={"renderer": "svg", "actions": False})
+    # The embed menu's export actions make every chart savable as SVG or PNG.
+    actions = {"export": True, "source": False, "compiled": False, "editor": False}
+    widget = cls(chart, embed_options={"renderer": "svg", "actions": actions})
     widget.add_class("avp-chart")
     if css:
         widget.add_class(css)
@@ -154,26 +156,34 @@ def chart_widget(chart, css: str | None = None):
 
 
 def one_line(exc: BaseException) -> str:
-    """A user-facing one-line message for an exception."""
+    """A user-facing one-line message for an exception.
+
+    A user mistake (:class:`AVPDataError`) is its own plain sentence; anything
+    else is an internal error: a short message (the details go to the log).
+    """
     text = " ".join(str(exc).split())
     if isinstance(exc, AVPDataError):
         return text
-    return f"internal error ({type(exc).__name__}): {text}" if text else type(exc).__name__
+    return (
+        f"Something went wrong inside the app ({type(exc).__name__}); it was logged. "
+        "Try again, or reload the page."
+    )
 
 
 class Panel(W.VBox):
     """A titled panel with an error line (class ``avp-error``).
 
     Callbacks wrapped with :meth:`guard` never let an exception reach the
-    page: the message goes to the error line, the traceback to the log.
+    page: the message goes to an error line (the panel's, or one placed next
+    to the control), the traceback of an internal error to the log. The line
+    is cleared as soon as the same callback succeeds.
     """
 
     title = "Panel"
 
     def __init__(self, state, **kwargs):
         self.state = state
-        self.error = W.HTML("", layout=W.Layout(display="none"))
-        self.error.add_class("avp-error")
+        self.error = error_line()
         self.status = W.HTML("")
         self.status.add_class("avp-status")
         self._quiet = False
@@ -189,16 +199,19 @@ class Panel(W.VBox):
         finally:
             self._quiet = False
 
-    def show_error(self, message: str) -> None:
-        self.error.value = f'<div class="avp-error-text" role="alert">{html.escape(message)}</div>'
-        self.error.layout.display = None
+    def show_error(self, message: str, line: W.HTML | None = None) -> None:
+        show_error(line or self.error, message)
 
-    def clear_error(self) -> None:
-        self.error.value = ""
-        self.error.layout.display = "none"
+    def clear_error(self, line: W.HTML | None = None) -> None:
+        clear_error(line or self.error)
 
-    def guard(self, fn: Callable) -> Callable:
-        """Wrap a widget callback: errors become the panel's one-line message."""
+    def guard(self, fn: Callable, line: W.HTML | None = None) -> Callable:
+        """Wrap a widget callback: errors become a one-line message on ``line``.
+
+        ``line`` defaults to the panel's error line; on success it is cleared.
+        """
+        target = line if line is not None else self.error
+        token = object()
 
         @functools.wraps(fn)
         def wrapper(*args, **kwargs):
@@ -207,11 +220,145 @@ class Panel(W.VBox):
             except Exception as exc:  # the UI never shows a traceback
                 if not isinstance(exc, AVPDataError):
                     log.exception("panel callback failed")
-                self.show_error(one_line(exc))
+                show_error(target, one_line(exc))
+                target._avp_owner = token
                 return None
+            # Clear only what this callback said: a message shown by hand stays.
+            if getattr(target, "_avp_owner", None) is token:
+                clear_error(target)
             return result
 
         return wrapper
+
+
+def error_line() -> W.HTML:
+    """A hidden error line (class ``avp-error``), shown by :func:`show_error`."""
+    line = W.HTML("", layout=W.Layout(display="none"))
+    line.add_class("avp-error")
+    return line
+
+
+def show_error(line: W.HTML, message: str) -> None:
+    line._avp_owner = None
+    line.value = f'<div class="avp-error-text" role="alert">{html.escape(message)}</div>'
+    line.layout.display = None
+
+
+def clear_error(line: W.HTML) -> None:
+    line.value = ""
+    line.layout.display = "none"
+
+
+# --------------------------------------------------------------------------- models
+
+
+def result_label(feature_set: str, cv: str, include_armed: bool = True) -> str:
+    """The key a training result is filed under (as the shipped results are)."""
+    return f"{feature_set}/{cv}" + ("" if include_armed else "/no-armed")
+
+
+def pretty_label(label: str) -> str:
+    """``paper/blocked`` -> ``paper features, blocked CV`` for menus."""
+    parts = label.split("/")
+    if len(parts) < 2:
+        return label
+    text = f"{parts[0]} features, {parts[1]} CV"
+    return text + (", no ArmDisarm" if "no-armed" in parts[2:] else "")
+
+
+def model_name(key: str) -> str:
+    """Display name of a model key (the key itself when unknown)."""
+    from avpviz import models
+
+    return models.MODELS[key].name if key in models.MODELS else key
+
+
+def model_options(results: dict) -> list[tuple[str, tuple[str, str]]]:
+    """Dropdown options: one per (result, model)."""
+    options = []
+    for label, result in results.items():
+        for key in result.models:
+            if key in result.scores:
+                options.append((f"{model_name(key)} · {pretty_label(label)}", (label, key)))
+    return options
+
+
+def best_model(results: dict) -> tuple[str, str] | None:
+    """The (label, key) with the highest mean F1 (the paper tunes T on its best model)."""
+
+    def f1(v):
+        label, key = v
+        m = results[label].summary.get(key, {}).get("f1", {}).get("mean", float("nan"))
+        return -1.0 if m != m else m
+
+    values = [v for _, v in model_options(results)]
+    return max(values, key=f1) if values else None
+
+
+def describe_model(results: dict, choice) -> str:
+    """One line saying which model, feature set and CV scheme a panel shows, and whence."""
+    if not choice or choice[0] not in results:
+        return "<i>No model yet: train one in panel 3.</i>"
+    label, key = choice
+    result = results[label]
+    origin = (
+        "precomputed (shipped or cached results)"
+        if result.cached.get(key)
+        else "trained in this session"
+    )
+    armed = "" if result.include_armed else ", without ArmDisarm"
+    return (
+        f"Showing <b>{html.escape(model_name(key))}</b> · {html.escape(result.feature_set)} "
+        f"features · {html.escape(result.scheme)} CV{armed} <small>({origin}; "
+        "choosing another model in any panel changes them all)</small>"
+    )
+
+
+class ModelChooser(W.VBox):
+    """A model dropdown bound to one trait of the app state (``current`` or ``compare``).
+
+    Every panel that shows a model holds one; choosing in any of them sets the
+    state, and every chooser follows. Shows the choice in a line with CSS class
+    ``avp-current-model``.
+    """
+
+    def __init__(self, state, css: str, trait: str = "current", allow_none: bool = False):
+        self._state = state
+        self._trait = trait
+        self._allow_none = allow_none
+        self.dropdown = W.Dropdown(description="Model", layout=W.Layout(width="min(560px, 100%)"))
+        self.dropdown.add_class(css)
+        self.line = W.HTML()
+        if trait == "current":
+            self.line.add_class("avp-current-model")
+        super().__init__([self.dropdown, self.line])
+        self._syncing = False
+        self.dropdown.observe(self._on_pick, names="value")
+        state.observe(lambda _c: self.refresh(), names=["results", trait])
+        self.refresh()
+
+    @property
+    def value(self):
+        return getattr(self._state, self._trait)
+
+    def refresh(self) -> None:
+        options = model_options(self._state.results)
+        if self._allow_none:
+            options = [("(none)", None), *options]
+        want = getattr(self._state, self._trait)
+        values = [v for _, v in options]
+        self._syncing = True
+        try:
+            self.dropdown.options = options
+            self.dropdown.value = want if want in values else (values[0] if values else None)
+        finally:
+            self._syncing = False
+        if self._trait == "current":
+            self.line.value = describe_model(self._state.results, self.dropdown.value)
+
+    def _on_pick(self, change) -> None:
+        if not self._syncing:
+            setattr(self._state, self._trait, change["new"])
 
 
 def html_table(
@@ -241,6 +388,14 @@ STYLE = W.HTML(
 .avp-warn {color: #6b4e00; background: #fff8e0; border-left: 4px solid #E69F00; padding: 4px 8px;}
 .avp-badge-ok {background: #009E73; color: white; padding: 1px 8px; border-radius: 8px;}
 .avp-badge-bad {background: #D55E00; color: white; padding: 1px 8px; border-radius: 8px;}
-.avp-readout {font-family: monospace; font-size: 14px;}
+.avp-readout {font-family: monospace; font-size: 13px; white-space: pre-wrap; word-break: normal; overflow-wrap: normal;}
+.avp-table td {white-space: nowrap;}
+.avp-confusion {border-collapse: collapse; font-size: 13px; margin: 4px 0;}
+.avp-confusion td, .avp-confusion th {border: 1px solid #ccc; padding: 4px 10px; text-align: center; white-space: nowrap;}
+.avp-chart-grid {display: grid; grid-template-columns: repeat(auto-fit, minmax(480px, 1fr)); gap: 8px; max-width: 100%;}
+.avp-chart-grid > * {min-width: 0; overflow-x: auto;}
+.avp-current-model {font-size: 13px;}
+.avp-downloads a, a.avp-download {color: #0b5cad; text-decoration: underline; cursor: pointer;}
+.avp-help {font-size: 12px; color: #333;}
 </style>"""
 )

@@ -7,6 +7,7 @@ import html
 import ipywidgets as W
 
 from avpviz import dataset as ds
+from avpviz.errors import AVPDataError
 from avpviz.ui.common import STYLE, Panel, html_table
 from avpviz.ui.upload import UPLOAD_LIMIT, Uploader
 
@@ -86,6 +87,10 @@ class DataPanel(Panel):
             min=0, max=1, layout=W.Layout(width="300px", display="none")
         )
         self.warning = W.HTML()
+        self.notice = W.HTML()
+        self.notice.add_class("avp-upload-notice")
+        self.results_note = W.HTML()
+        self.results_note.add_class("avp-results-note")
         self.audit = W.HTML()
         self.audit.add_class("avp-audit")
 
@@ -106,7 +111,9 @@ class DataPanel(Panel):
                 f"avpviz's names; at most {UPLOAD_LIMIT / 2**20:.0f} MiB per file.</small>"
             ),
             self.error,
+            self.notice,
             self.in_use,
+            self.results_note,
             self.warning,
             self.audit,
         ]
@@ -116,6 +123,7 @@ class DataPanel(Panel):
 
     def use_bundled(self) -> None:
         self.clear_error()
+        self.notice.value = ""
         self.state.set_dataset(ds.bundled_dataset(), "bundled simulated QCar data")
         self.state.load_shipped_results()
 
@@ -134,12 +142,18 @@ class DataPanel(Panel):
             else " + ".join(filter(None, [label_now, "uploaded"]))
         )
         self.clear_error()
+        replaced = name in self.state.dataset.names
         self.state.set_dataset(self.state.dataset.add(subset), what)
+        self.notice.value = (
+            f'<div class="avp-warn">{html.escape(name)} was loaded before: this upload '
+            "replaced it.</div>"
+            if replaced
+            else ""
+        )
 
     def _on_file(self, name: str, data: bytes | None, refused: str | None) -> None:
         if refused:
-            self.show_error(refused)
-            return
+            raise AVPDataError(refused)
         self.load_bytes(name, data, self.upload_label.value)
 
     def fetch(self) -> None:
@@ -169,6 +183,8 @@ class DataPanel(Panel):
     # ------------------------------------------------------------------ view
 
     def refresh(self) -> None:
+        note = self.state.results_note
+        self.results_note.value = f"<small>{html.escape(note)}</small>" if note else ""
         dataset = self.state.dataset
         if not len(dataset):
             self.in_use.value = "<b>No data loaded.</b> Use the bundled data or upload files."

@@ -1,19 +1,27 @@
-"""Export panel: tables and scores as CSV, charts as PNG/SVG, as browser downloads."""
+"""Export panel: tables, scores, charts and a report of the current state, as downloads.
+
+The files stay in the kernel until a link is clicked: each link is a small
+widget that asks the kernel for its bytes then, so a large scores file never
+sits in the page (as a base64 ``data:`` URL it did, 17 MB of it).
+"""
 
 from __future__ import annotations
 
-import base64
+import datetime as _dt
+import gzip
 import html
 import io
 
+import anywidget
 import ipywidgets as W
 import numpy as np
 import pandas as pd
+import traitlets as T
 
 from avpviz import charts
-from avpviz import threshold as th
-from avpviz.ui.common import STYLE, Panel
-from avpviz.ui.threshold import ThresholdView, model_options
+from avpviz.errors import AVPDataError
+from avpviz.ui.common import STYLE, ModelChooser, Panel, html_table, model_name, pretty_label
+from avpviz.ui.threshold import ThresholdView, confusion_html, fpfn_text
 
 
 def metrics_frame(result) -> pd.DataFrame:
@@ -28,16 +36,18 @@ def metrics_frame(result) -> pd.DataFrame:
             row[f"{metric}_std"] = s["std"]
         row["fit_seconds"] = result.fit_seconds.get(key)
         row["predict_seconds"] = result.predict_seconds.get(key)
+        row["precomputed"] = bool(result.cached.get(key))
         rows.append(row)
     return pd.DataFrame(rows)
 
 
-def _link(name: str, data: bytes, mime: str) -> str:
-    b64 = base64.b64encode(data).decode("ascii")
-    return (
-        f'<a download="{html.escape(name)}" href="data:{mime};base64,{b64}" '
-        f'class="avp-download">{html.escape(name)}</a> ({len(data) / 1024:,.0f} KiB)'
-    )
+def size_text(n: int) -> str:
+    """``532 bytes``, ``12.3 KiB``, ``1.4 MiB``."""
+    if n < 1024:
+        return f"{n:,} bytes"
+    if n < 2**20:
+        return f"{n / 1024:.1f} KiB"
+    return f"{n / 2**20:.1f} MiB"
 
 
 def _csv(frame: pd.DataFrame) -> bytes:
@@ -46,54 +56,242 @@ def _csv(frame: pd.DataFrame) -> bytes:
     return buf.getvalue().encode()
 
 
-class ExportPanel(Panel):
-    """Prepare downloads for the selected result and model.
+def scores_csv_gz(result, keys) -> bytes:
+    """Out-of-fold scores of ``keys`` with label, subset, run, t, fold (and laser), gzip CSV."""
+    frame = result.scores_frame()
+    drop = [f"score_{k}" for k in result.models if k not in keys]
+    frame = frame.drop(columns=[c for c in drop if c in frame])
+    # mtime=0: the same data gives the same bytes
+    return gzip.compress(_csv(frame), compresslevel=6, mtime=0)
 
-    CSS classes: ``avp-export-model``, ``avp-export`` (button),
-    ``avp-downloads`` (the links), ``avp-error``.
+
+class Download(anywidget.AnyWidget):
+    """A link (class ``avp-download``) whose bytes are sent by the kernel when clicked."""
+
+    _esm = """
+    function render({ model, el }) {
+      const a = document.createElement("a");
+      a.className = "avp-download";
+      a.href = "#";
+      a.textContent = model.get("filename");
+      const size = document.createElement("span");
+      size.textContent = " (" + model.get("size") + ")";
+      el.append(a, size);
+      a.addEventListener("click", (e) => {
+        e.preventDefault();
+        model.send({ kind: "get" });
+      });
+      model.on("msg:custom", (msg, buffers) => {
+        if (msg.kind !== "data" || !buffers.length) return;
+        const url = URL.createObjectURL(new Blob([buffers[0]], { type: model.get("mime") }));
+        const link = document.createElement("a");
+        link.href = url;
+        link.download = model.get("filename");
+        document.body.appendChild(link);
+        link.click();
+        link.remove();
+        setTimeout(() => URL.revokeObjectURL(url), 10000);
+      });
+    }
+    export default { render };
+    """
+    filename = T.Unicode("").tag(sync=True)
+    mime = T.Unicode("application/octet-stream").tag(sync=True)
+    size = T.Unicode("").tag(sync=True)
+
+    def __init__(self, filename: str, data: bytes, mime: str, **kwargs):
+        super().__init__(filename=filename, mime=mime, size=size_text(len(data)), **kwargs)
+        self.data = data
+        self.on_msg(self._send)
+
+    def _send(self, _widget, content, _buffers) -> None:
+        if content.get("kind") == "get":
+            self.send({"kind": "data"}, buffers=[self.data])
+
+
+def report_html(state, view, result, key, charts_svg: dict[str, str]) -> str:
+    """A self-contained HTML report of the current state: settings, tables, charts."""
+    T_ = state.threshold
+    lo, hi = state.margin
+    r = view.sweep.at(T_)
+    margins = view.margin_rows(lo, hi)
+    margin_rows = [
+        [
+            m["margin"],
+            f"{m['normal_misclassified']:,} / {m['n_normal']:,}",
+            f"{m['attack_misclassified']:,} / {m['n_attack']:,}",
+            f"{m['fp_rate']:.4f}",
+            f"{m['fn_rate']:.5f}",
+        ]
+        for m in margins
+    ]
+    from avpviz.ui.train import metrics_table
+
+    settings = [
+        ["data", state.dataset_label or "(unnamed)"],
+        ["subsets", ", ".join(state.dataset.names)],
+        ["model", f"{model_name(key)} ({key})"],
+        ["features, CV", pretty_label(f"{result.feature_set}/{result.scheme}")],
+        ["include ArmDisarm", "yes" if result.include_armed else "no"],
+        ["results", "precomputed" if result.cached.get(key) else "trained in this session"],
+        ["threshold T", f"{T_:.3f}"],
+        ["margin", f"[{lo:g}, {hi:g}]"],
+        ["written", _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")],
+    ]
+    figures = "".join(
+        f"<figure><figcaption>{html.escape(name)}</figcaption>{svg}</figure>"
+        for name, svg in charts_svg.items()
+    )
+    return f"""<!doctype html><html><head><meta charset="utf-8">
+<title>avpviz report: {html.escape(model_name(key))}</title>
+<style>body {{font-family: sans-serif; max-width: 1100px; margin: auto;}}
+table {{border-collapse: collapse;}} td, th {{border-bottom: 1px solid #ddd; padding: 2px 8px;}}
+figure {{display: inline-block; margin: 8px;}}</style></head><body>
+<h1>Anomaly Behavior Analysis: operating point report</h1>
+<p>Made with avpviz from the data named below (out-of-fold scores of cross-validation).</p>
+<h2>Settings</h2>{html_table(settings, ["setting", "value"])}
+<h2>Operating point</h2><pre>{html.escape(fpfn_text(r))}</pre>{confusion_html(r)}
+<h2>Metrics (Table III layout, mean ± std over folds at T = 0.5)</h2>{metrics_table(result)}
+<h2>Detection margins (Table IV layout; first row: the chosen margin)</h2>
+{html_table(margin_rows, ["margin", "normal misclassified", "attack misclassified", "FP rate", "FN rate"])}
+<h2>Charts</h2>{figures}
+</body></html>"""
+
+
+class ExportPanel(Panel):
+    """Prepare downloads for the current model (and the compared one).
+
+    CSS classes: ``avp-export-model``, ``avp-current-model``, ``avp-export``
+    (button), ``avp-all-scores``, ``avp-downloads`` (the links),
+    ``avp-download`` (each link), ``avp-report`` (the report control),
+    ``avp-error``.
     """
 
     title = "6 · Export"
 
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
-        self.model = W.Dropdown(description="Model", layout=W.Layout(width="560px"))
-        self.model.add_class("avp-export-model")
+        self.chooser = ModelChooser(state, "avp-export-model")
+        self.model = self.chooser.dropdown
         self.button = W.Button(description="Prepare downloads", icon="file-export")
         self.button.add_class("avp-export")
-        self.links = W.HTML()
-        self.links.add_class("avp-downloads")
-        self.button.on_click(self.guard(lambda _b: self.prepare()))
-        state.observe(self.guard(lambda _c: self._on_results()), names="results")
-        self.children = [STYLE, W.HBox([self.model, self.button]), self.error, self.links]
-        self._on_results()
-
-    def _on_results(self) -> None:
-        options = model_options(self.state.results)
-        self.model.options = options
-        self.links.value = ""
-
-    def prepare(self) -> None:
-        if not self.model.value:
-            raise ValueError("train a model first")
-        self.clear_error()
-        label, key = self.model.value
-        result = self.state.results[label]
-        view = ThresholdView(result, key)
-        T = self.state.threshold
-        margins = pd.DataFrame(th.margin_table(view.y, view.scores))
-        stem = f"avpviz-{key}-{result.feature_set}-{result.scheme}"
-        hist = charts.score_histogram(view.hist, threshold=T, log_y=True)
-        roc = charts.roc_chart(view.roc, threshold=T)
-        links = [
-            _link(f"{stem}-metrics.csv", _csv(metrics_frame(result)), "text/csv"),
-            _link(f"{stem}-margins.csv", _csv(margins), "text/csv"),
-            _link(f"{stem}-scores.csv", _csv(result.scores_frame()), "text/csv"),
-            _link(f"{stem}-histogram.png", charts.to_png(hist), "image/png"),
-            _link(f"{stem}-histogram.svg", charts.to_svg(hist).encode(), "image/svg+xml"),
-            _link(f"{stem}-roc.png", charts.to_png(roc), "image/png"),
-        ]
-        self.links.value = (
-            "<br>".join(links)
-            + f"<br><small>Threshold T = {T:.3f}; {np.isfinite(view.scores).sum():,} scored samples.</small>"
+        self.report_button = W.Button(description="HTML report", icon="file-alt")
+        self.report_button.add_class("avp-report")
+        self.all_scores = W.Checkbox(
+            value=False, description="scores of every model in the result", indent=False
         )
+        self.all_scores.add_class("avp-all-scores")
+        self.links = W.VBox()
+        self.links.add_class("avp-downloads")
+        self.summary = W.HTML()
+        self.button.on_click(self.guard(lambda _b: self.prepare()))
+        self.report_button.on_click(self.guard(lambda _b: self.report()))
+        state.observe(self.guard(lambda _c: self._clear()), names=["results", "current", "compare"])
+        self.children = [
+            STYLE,
+            self.chooser,
+            W.HBox(
+                [self.button, self.report_button, self.all_scores],
+                layout=W.Layout(flex_flow="row wrap"),
+            ),
+            self.error,
+            self.links,
+            self.summary,
+            W.HTML(
+                "<small>Every chart on this page also has its own menu (⋯, top right) to save "
+                "it as SVG or PNG.</small>"
+            ),
+        ]
+
+    def _clear(self) -> None:
+        self.links.children = []
+        self.summary.value = ""
+
+    def _selected(self):
+        current = self.state.current
+        if not current or current[0] not in self.state.results:
+            raise AVPDataError("no model to export yet: train one in panel 3")
+        label, key = current
+        return label, key, self.state.results[label]
+
+    def _charts(self, view) -> dict[str, object]:
+        T_ = self.state.threshold
+        r = view.sweep.at(T_)
+        prec = r.precision if r.precision == r.precision else -1.0
+        name = model_name(view.key)
+        grid = view.bands["threshold"]
+        pooled = view.sweep.at_many(grid)
+        return {
+            "histogram": charts.score_histogram(
+                view.hist, threshold=T_, margin=self.state.margin, log_y=True
+            ),
+            "rates": charts.rates_vs_threshold(
+                grid,
+                {k: pooled[k] for k in ("fpr", "fnr")},
+                {k: (view.bands[k][0], view.bands[k][2]) for k in ("fpr", "fnr")},
+                threshold=T_,
+                line_label="All folds pooled",
+            ),
+            "roc": charts.operating_curves("roc", {name: view.roc}, [(r.fpr, r.tpr)], threshold=T_),
+            "pr": charts.operating_curves("pr", {name: view.pr}, [(r.recall, prec)], threshold=T_),
+        }
+
+    def prepare(self) -> list[Download]:
+        """Build the download links of the current model (and the compared one)."""
+        label, key, result = self._selected()
+        keys = [key]
+        other = self.state.compare
+        if other and other[0] == label and other[1] != key:
+            keys.append(other[1])
+        if self.all_scores.value:
+            keys = [k for k in result.models if k in result.scores]
+        view = ThresholdView(result, key)
+        lo, hi = self.state.margin
+        T_ = self.state.threshold
+        setting = f"{result.feature_set}-{result.scheme}" + (
+            "" if result.include_armed else "-no-armed"
+        )
+        who = "-".join(keys) if len(keys) <= 3 else f"{len(keys)}-models"
+        margins = pd.DataFrame(view.margin_rows(lo, hi))
+        files = [
+            (
+                f"avpviz-metrics-{setting}-{len(result.models)}-models.csv",
+                _csv(metrics_frame(result)),
+                "text/csv",
+            ),
+            (
+                f"avpviz-margins-{key}-{setting}-your-margin-{lo:g}-{hi:g}.csv",
+                _csv(margins),
+                "text/csv",
+            ),
+            (
+                f"avpviz-scores-{who}-{setting}.csv.gz",
+                scores_csv_gz(result, keys),
+                "application/gzip",
+            ),
+        ]
+        for name, chart in self._charts(view).items():
+            stem = f"avpviz-{name}-{key}-{setting}-T{T_:.3f}"
+            files.append((f"{stem}.svg", charts.to_svg(chart).encode(), "image/svg+xml"))
+            files.append((f"{stem}.png", charts.to_png(chart), "image/png"))
+        links = [Download(n, d, m) for n, d, m in files]
+        self.links.children = links
+        self.summary.value = (
+            f"<small>{html.escape(model_name(key))}, {html.escape(pretty_label(label))}; "
+            f"T = {T_:.3f}; {np.isfinite(view.scores).sum():,} scored samples. Scores: "
+            f"{html.escape(', '.join(keys))}.</small>"
+        )
+        return links
+
+    def report(self) -> Download:
+        """The HTML report of the current state, as a download link."""
+        label, key, result = self._selected()
+        view = ThresholdView(result, key)
+        svgs = {name: charts.to_svg(c) for name, c in self._charts(view).items()}
+        page = report_html(self.state, view, result, key, svgs).encode()
+        link = Download(
+            f"avpviz-report-{key}-{result.feature_set}-{result.scheme}.html", page, "text/html"
+        )
+        link.add_class("avp-report-link")
+        self.links.children = [link, *[w for w in self.links.children if w is not link]]
+        return link

@@ -10,11 +10,19 @@ import numpy as np
 
 from avpviz import charts
 from avpviz import threshold as th
-from avpviz.ui.common import STYLE, Panel, chart_widget, html_table
-from avpviz.ui.threshold import choose_model
+from avpviz.errors import AVPDataError
+from avpviz.ui.common import STYLE, ModelChooser, Panel, chart_widget, error_line, html_table
 
 #: Pause [s] after the last threshold change before the replay chart follows it.
 DEBOUNCE_S = 0.3
+
+
+def _laser(result, mask):
+    """The laser truth of the selected rows, or None where it is unknown (-1: real files)."""
+    if result.laser is None:
+        return None
+    laser = result.laser[mask]
+    return None if np.any(laser < 0) else laser
 
 
 def run_options(result) -> list[tuple[str, int]]:
@@ -39,8 +47,9 @@ class ReplayPanel(Panel):
 
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
-        self.model = W.Dropdown(description="Model", layout=W.Layout(width="560px"))
-        self.model.add_class("avp-replay-model")
+        self.chooser = ModelChooser(state, "avp-replay-model")
+        self.model = self.chooser.dropdown
+        self.kofn_error = error_line()
         self.run = W.Dropdown(description="Run", layout=W.Layout(width="560px"))
         self.run.add_class("avp-run")
         self.play = W.Play(value=0, min=0, max=100, step=1, interval=100, description="Play")
@@ -67,33 +76,32 @@ class ReplayPanel(Panel):
 
         self.model.observe(self.guard(lambda _c: self._on_model()), names="value")
         self.run.observe(self.guard(lambda _c: self._quiet or self.show_run()), names="value")
-        self.cursor.observe(self._on_cursor, names="value")
-        self.redraw.on_click(self.guard(lambda _b: self.show_run()))
+        self.cursor.observe(self.guard(self._on_cursor), names="value")
+        self.redraw.on_click(self.guard(lambda _b: self.show_run(), self.kofn_error))
         for w in (self.k, self.n):
-            w.observe(self.guard(lambda _c: self.show_run()), names="value")
-        state.observe(self.guard(lambda _c: self._on_results()), names="results")
-        state.observe(self._on_threshold, names="threshold")
+            w.observe(self.guard(lambda _c: self.show_run(), self.kofn_error), names="value")
+        state.observe(self.guard(self._on_threshold), names="threshold")
 
         self.children = [
             STYLE,
-            self.model,
+            self.chooser,
             self.run,
             W.HBox([self.play, self.cursor]),
             kofn,
+            self.kofn_error,
             self.error,
             self.chart_box,
             self.events,
         ]
-        self._on_results()
-
-    def _on_results(self) -> None:
-        if not choose_model(self.model, self.state.results):
-            self.run.options = []
-            self.chart_box.children = []
-            self.events.value = "Train a model first (panel 3)."
+        self._on_model()
 
     def _on_model(self) -> None:
-        if not self.model.value:
+        if not self.model.value or self.model.value[0] not in self.state.results:
+            with self._quietly():
+                self.run.options = []
+            self.chart_box.children = []
+            self._chart = None
+            self.events.value = "Train a model first (panel 3)."
             return
         label, _key = self.model.value
         result = self.state.results[label]
@@ -119,11 +127,13 @@ class ReplayPanel(Panel):
         mask = (result.run == self.run.value) & np.isfinite(result.scores[key])
         t = result.t[mask]
         score = result.scores[key][mask]
-        laser = result.laser[mask] if result.laser is not None else None
+        laser = _laser(result, mask)
         T = self.state.threshold
         k, n = int(self.k.value), int(self.n.value)
         if k > n:
-            raise ValueError(f"k ({k}) cannot exceed n ({n})")
+            raise AVPDataError(
+                f"k must not exceed n: an alarm needs k of the last n samples (k = {k}, n = {n})"
+            )
         intervals = None
         if laser is not None:
             intervals = [(t[a], t[b]) for a, b in th.episodes(laser, t)]
@@ -145,7 +155,7 @@ class ReplayPanel(Panel):
     def show_events(self, result, key) -> None:
         mask = np.isfinite(result.scores[key])
         sel = mask & (result.run == self.run.value)
-        laser = result.laser[sel] if result.laser is not None else None
+        laser = _laser(result, sel)
         ev = th.event_metrics(
             result.t[sel],
             result.y[sel],
@@ -173,16 +183,42 @@ class ReplayPanel(Panel):
             for i, e in enumerate(ev["per_episode"])
         ]
         if ev["normal_duration_min"] > 0:
+            seconds = 60 * ev["normal_duration_min"]
             false_alarms = (
-                f"False alarms: {ev['false_alarm_onsets']} alarm onsets in "
-                f"{ev['normal_duration_min']:.2f} min of normal driving in this run "
-                f"({ev['false_alarms_per_min']:.2f} per minute)."
+                f"False alarms in this run: {ev['false_alarm_onsets']} alarm onsets in "
+                f"{seconds:.1f} s of normal driving ({ev['false_alarms_per_min']:.2f} per minute"
+                + ("; from under a minute of driving, so a rough figure" if seconds < 60 else "")
+                + "). "
             )
         else:
-            false_alarms = "No normal driving in this run (attack file), so no false-alarm rate."
+            false_alarms = "No normal driving in this run (attack file), so no false-alarm rate. "
+        false_alarms += self._pooled_false_alarms(result, key)
         header = ["episode", "laser on [s]", "laser off [s]", "detected", "delay [s]"]
         table = html_table(rows, header) if rows else "No laser episode in this run. "
         self.events.value = table + html.escape(false_alarms)
+
+    def _pooled_false_alarms(self, result, key) -> str:
+        """False alarms per minute over all normal runs together (one pooled figure)."""
+        mask = np.isfinite(result.scores[key]) & (result.y == 0)
+        if not mask.any():
+            return ""
+        ev = th.event_metrics(
+            result.t[mask],
+            result.y[mask],
+            result.scores[key][mask],
+            self.state.threshold,
+            run=result.run[mask],
+            k=int(self.k.value),
+            n=int(self.n.value),
+        )
+        minutes = ev["normal_duration_min"]
+        if minutes <= 0:
+            return ""
+        n_runs = len(np.unique(result.run[mask]))
+        return (
+            f"All {n_runs} normal runs pooled: {ev['false_alarm_onsets']} alarm onsets in "
+            f"{minutes:.1f} min ({ev['false_alarms_per_min']:.2f} per minute)."
+        )
 
     def _on_cursor(self, change) -> None:
         if self._chart is not None and len(self._t):
@@ -206,7 +242,10 @@ class ReplayPanel(Panel):
     def _apply_threshold(self) -> None:
         self._debounce = None
         if self._chart is not None:
-            try:
-                self._chart.params.threshold = self._pending_threshold
-            except Exception as exc:
-                self.show_error(str(exc))
+            self.guard(self._follow_threshold)()
+
+    def _follow_threshold(self) -> None:
+        self._chart.params.threshold = self._pending_threshold
+        if self.model.value and self.model.value[0] in self.state.results:
+            label, key = self.model.value
+            self.show_events(self.state.results[label], key)

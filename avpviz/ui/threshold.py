@@ -8,21 +8,19 @@ import math
 import ipywidgets as W
 import numpy as np
 
-from avpviz import charts, models
+from avpviz import charts
 from avpviz import threshold as th
-from avpviz.ui.common import STYLE, Panel, chart_widget, html_table
-from avpviz.ui.train import pretty_label
-
-
-def model_options(results: dict) -> list[tuple[str, tuple[str, str]]]:
-    """Dropdown options: one per (result, model)."""
-    options = []
-    for label, result in results.items():
-        for key in result.models:
-            if key in result.scores:
-                name = models.MODELS[key].name if key in models.MODELS else key
-                options.append((f"{name} · {pretty_label(label)}", (label, key)))
-    return options
+from avpviz.errors import AVPDataError
+from avpviz.ui.common import (
+    STYLE,
+    ModelChooser,
+    Panel,
+    chart_widget,
+    error_line,
+    html_table,
+    model_name,
+    model_options,
+)
 
 
 def choose_model(dropdown, results: dict, default=None) -> bool:
@@ -44,18 +42,56 @@ def _fmt_t(t: float) -> str:
     return "below all scores" if t == -math.inf else f"{t:.3f}"
 
 
-def fpfn_text(r: th.Rates) -> str:
-    """The plain-text readout (class ``avp-fpfn``) for one operating point."""
+def _num(x: float, digits: int = 4) -> str:
+    return "n/a" if x != x else f"{x:.{digits}f}"
 
-    def pct(x):
-        return "n/a" if x != x else f"{x:.4f}"
+
+def fpfn_text(r: th.Rates) -> str:
+    """The plain-text readout (class ``avp-fpfn``) for one operating point, three lines."""
+    return (
+        f"T = {r.threshold:.3f}   FP = {r.fp:,}   FN = {r.fn:,}   TP = {r.tp:,}   TN = {r.tn:,}\n"
+        f"FP rate = {_num(r.fpr)}   FN rate = {_num(r.fnr)}   queue rate = {_num(r.queue_rate)}\n"
+        f"precision = {_num(r.precision)}   recall = {_num(r.recall)}   F1 = {_num(r.f1)}   "
+        f"accuracy = {_num(r.accuracy)}"
+    )
+
+
+def fpfn_note(r: th.Rates) -> str:
+    """A plain sentence for the edge cases of an operating point (empty when none)."""
+    if r.tp + r.fp == 0:
+        return (
+            "At this T no sample scores above the threshold: the detector flags nothing, so "
+            "every attack is missed (recall 0) and precision is undefined."
+        )
+    if r.tn + r.fn == 0:
+        return "At this T every sample is flagged: no attack is missed, but every normal one is a false alarm."
+    return ""
+
+
+def confusion_html(r: th.Rates) -> str:
+    """A 2 x 2 confusion matrix (class ``avp-confusion``), cells shaded by count."""
+    top = max(r.tp, r.fp, r.tn, r.fn, 1)
+
+    def cell(n: int, rgb: str, what: str) -> str:
+        alpha = 0.08 + 0.6 * n / top
+        return (
+            f'<td style="background: rgba({rgb}, {alpha:.2f})" title="{what}">'
+            f"<b>{n:,}</b><br><small>{what}</small></td>"
+        )
 
     return (
-        f"T = {r.threshold:.3f}  |  FP = {r.fp:,}  FN = {r.fn:,}  TP = {r.tp:,}  TN = {r.tn:,}  |  "
-        f"FP rate = {pct(r.fpr)}  FN rate = {pct(r.fnr)}  |  precision = {pct(r.precision)}  "
-        f"recall = {pct(r.recall)}  F1 = {pct(r.f1)}  accuracy = {pct(r.accuracy)}  "
-        f"queue rate = {pct(r.queue_rate)}"
+        '<table class="avp-confusion"><tr><th></th><th>flagged (score &gt; T)</th>'
+        "<th>not flagged</th></tr>"
+        f"<tr><th>attack</th>{cell(r.tp, '213, 94, 0', 'TP')}{cell(r.fn, '213, 94, 0', 'FN')}</tr>"
+        f"<tr><th>normal</th>{cell(r.fp, '0, 114, 178', 'FP')}{cell(r.tn, '0, 114, 178', 'TN')}</tr>"
+        "</table>"
     )
+
+
+def operating_xy(r: th.Rates) -> dict[str, tuple[float, float]]:
+    """ROC and PR coordinates of an operating point; -1 marks undefined precision."""
+    prec = r.precision if r.precision == r.precision else -1.0
+    return {"roc": (float(r.fpr), float(r.tpr)), "pr": (float(r.recall), float(prec))}
 
 
 class ThresholdView:
@@ -66,6 +102,7 @@ class ThresholdView:
 
     def __init__(self, result, key: str, bins: int = 50):
         mask = np.isfinite(result.scores[key])
+        self.key = key
         self.y = result.y[mask]
         self.scores = result.scores[key][mask]
         self.folds = result.fold[mask]
@@ -82,11 +119,23 @@ class ThresholdView:
         return th.margin_table(self.y, self.scores, margins=margins)
 
 
+HELP = (
+    "<div class='avp-help'><b>Reading the numbers.</b> FP: normal samples flagged (false "
+    "alarms); FN: attack samples missed. <b>Queue rate</b>: the share of all samples flagged, "
+    "i.e. how much an operator would have to look at. All numbers here pool every out-of-fold "
+    "sample into one count (<b>pooled</b>); Table III in panel 3 gives the <b>mean over the "
+    "folds</b> of each fold's score at T = 0.5, so its F1 can differ from the pooled F1 at the "
+    "same T. A sample is flagged when its score is above T: at T = 1 nothing is flagged; "
+    "<i>below all scores</i> means every sample is flagged.</div>"
+)
+
+
 class ThresholdPanel(Panel):
     """Tune the detection threshold T on out-of-fold attack probabilities.
 
-    CSS classes: ``avp-model-select``, ``avp-threshold`` (slider),
-    ``avp-fpfn`` (plain-text readout), ``avp-margin`` (range slider),
+    CSS classes: ``avp-model-select``, ``avp-current-model``, ``avp-compare``,
+    ``avp-threshold`` (slider), ``avp-fpfn`` (plain-text readout),
+    ``avp-confusion`` (2 x 2 matrix), ``avp-margin`` (range slider),
     ``avp-margin-table``, ``avp-cost``, ``avp-min-cost``, ``avp-target-far``,
     ``avp-for-far``, ``avp-max-f1``, ``avp-error``.
     """
@@ -96,8 +145,11 @@ class ThresholdPanel(Panel):
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
         self.view: ThresholdView | None = None
-        self.select = W.Dropdown(description="Model", layout=W.Layout(width="560px"))
-        self.select.add_class("avp-model-select")
+        self.view2: ThresholdView | None = None
+        self.chooser = ModelChooser(state, "avp-model-select")
+        self.select = self.chooser.dropdown
+        self.compare = ModelChooser(state, "avp-compare", trait="compare", allow_none=True)
+        self.compare.dropdown.description = "Compare"
         self.slider = W.FloatSlider(
             value=state.threshold,
             min=0.0,
@@ -106,20 +158,24 @@ class ThresholdPanel(Panel):
             readout_format=".3f",
             description="Threshold T",
             continuous_update=True,
-            layout=W.Layout(width="560px"),
+            layout=W.Layout(width="min(560px, 100%)"),
             style={"description_width": "90px"},
         )
         self.slider.add_class("avp-threshold")
         self.fpfn = W.HTML()
         self.fpfn.add_class("avp-fpfn")
+        self.confusion = W.HTML()
+        self.confusion.add_class("avp-confusion-box")
+        self.note = W.HTML()
+        self.note.add_class("avp-fpfn-note")
         self.margin = W.FloatRangeSlider(
-            value=(0.4, 0.5),
+            value=tuple(state.margin),
             min=0.0,
             max=1.0,
             step=0.01,
             description="Margin",
             continuous_update=True,
-            layout=W.Layout(width="560px"),
+            layout=W.Layout(width="min(560px, 100%)"),
             style={"description_width": "90px"},
         )
         self.margin.add_class("avp-margin")
@@ -129,7 +185,7 @@ class ThresholdPanel(Panel):
             value=1.0,
             min=0.0,
             max=1e6,
-            description="Cost FP : FN",
+            description="Cost of a FP",
             style={"description_width": "90px"},
         )
         self.cost.add_class("avp-cost")
@@ -149,31 +205,45 @@ class ThresholdPanel(Panel):
         self.max_f1 = W.Button(description="Maximum F1")
         self.max_f1.add_class("avp-max-f1")
         self.choice = W.HTML()
-        self.charts = W.GridBox(layout=W.Layout(grid_template_columns="repeat(2, 460px)"))
+        self.choice.add_class("avp-choice")
+        self.choice_error = error_line()
+        self.charts = W.Box()
+        self.charts.add_class("avp-chart-grid")
         self._charts = []
 
-        self.select.observe(self.guard(lambda _c: self.show_model()), names="value")
-        self.slider.observe(self._on_threshold, names="value")
-        self.margin.observe(self.guard(lambda _c: self.show_margin()), names="value")
-        self.min_cost.on_click(self.guard(lambda _b: self.choose("cost")))
-        self.for_far.on_click(self.guard(lambda _b: self.choose("far")))
-        self.max_f1.on_click(self.guard(lambda _b: self.choose("f1")))
-        state.observe(self.guard(lambda _c: self._on_results()), names="results")
+        self.chooser.dropdown.observe(self.guard(lambda _c: self.show_model()), names="value")
+        self.compare.dropdown.observe(self.guard(lambda _c: self.show_model()), names="value")
+        self.slider.observe(self.guard(lambda c: self.update(c["new"])), names="value")
+        state.observe(self.guard(self._on_state_threshold), names="threshold")
+        self.margin.observe(self.guard(lambda c: setattr(state, "margin", c["new"])), names="value")
+        state.observe(self.guard(lambda _c: self.show_margin()), names="margin")
+        self.min_cost.on_click(self.guard(lambda _b: self.choose("cost"), self.choice_error))
+        self.for_far.on_click(self.guard(lambda _b: self.choose("far"), self.choice_error))
+        self.max_f1.on_click(self.guard(lambda _b: self.choose("f1"), self.choice_error))
 
         self.children = [
             STYLE,
-            self.select,
+            self.chooser,
+            self.compare,
             self.slider,
-            self.fpfn,
             self.error,
+            W.HBox([self.fpfn, self.confusion], layout=W.Layout(flex_flow="row wrap")),
+            self.note,
+            W.HTML(HELP),
             self.charts,
             W.HTML(
                 "<small>FP and FN rate lines: all out-of-fold samples pooled, the numbers "
                 "above. Shaded: the 10-90 % range of the folds taken one at a time; a wide "
                 "band means the folds disagree, as they do under blocked CV.</small>"
             ),
-            W.HBox([self.cost, self.min_cost]),
-            W.HBox([self.far, self.for_far, self.max_f1]),
+            W.HBox([self.cost, self.min_cost], layout=W.Layout(flex_flow="row wrap")),
+            W.HTML(
+                "<small>Cost of a FP: what one false alarm costs, counting one missed attack "
+                "(FN) as 1. A value of 10 means a false alarm is ten times worse than a miss, "
+                "which pushes T up.</small>"
+            ),
+            W.HBox([self.far, self.for_far, self.max_f1], layout=W.Layout(flex_flow="row wrap")),
+            self.choice_error,
             self.choice,
             W.HTML(
                 "<b>The paper's detection margins (Table IV).</b> <small>Inside the band "
@@ -183,32 +253,26 @@ class ThresholdPanel(Panel):
             self.margin,
             self.margin_table,
         ]
-        self._on_results()
+        self.show_model()
 
     # ------------------------------------------------------------------ model
 
-    def _on_results(self) -> None:
-        if not choose_model(self.select, self.state.results, default=self._best):
-            self.view = None
-            self.fpfn.value = "Train a model first (panel 3)."
-            self.charts.children = []
-
-    def _best(self, values):
-        """The model with the highest mean F1 (the paper tunes T on its best model)."""
-
-        def f1(v):
-            label, key = v
-            s = self.state.results[label].summary.get(key, {}).get("f1", {})
-            m = s.get("mean", float("nan"))
-            return -1.0 if m != m else m
-
-        return max(values, key=f1)
-
     def show_model(self) -> None:
-        if not self.select.value:
+        """Build the view and charts of the current (and compared) model."""
+        current, other = self.state.current, self.state.compare
+        results = self.state.results
+        if not current or current[0] not in results:
+            self.view = self.view2 = None
+            self.fpfn.value = "Train a model first (panel 3)."
+            self.confusion.value = self.note.value = ""
+            self.charts.children = []
+            self._charts = []
             return
-        label, key = self.select.value
-        self.view = ThresholdView(self.state.results[label], key)
+        label, key = current
+        self.view = ThresholdView(results[label], key)
+        self.view2 = None
+        if other and other != current and other[0] in results:
+            self.view2 = ThresholdView(results[other[0]], other[1])
         T = self.slider.value
         v = self.view
         # Lines: all out-of-fold samples pooled, as in the readout; bands: 10-90 % across
@@ -218,13 +282,28 @@ class ThresholdPanel(Panel):
         pooled = v.sweep.at_many(grid)
         bands = {name: (v.bands[name][0], v.bands[name][2]) for name in ("fpr", "fnr")}
         lines = {name: pooled[name] for name in ("fpr", "fnr")}
+        views = [w for w in (self.view, self.view2) if w is not None]
+        names = [model_name(w.key) for w in views]
+        if len(set(names)) < len(names):
+            names = [f"{n} ({i + 1})" for i, n in enumerate(names)]
+        ops = [operating_xy(w.sweep.at(T)) for w in views]
         built = [
             charts.score_histogram(v.hist, threshold=T, margin=self.margin.value, log_y=True),
             charts.rates_vs_threshold(
                 grid, lines, bands, threshold=T, line_label="All folds pooled"
             ),
-            charts.roc_chart(v.roc, threshold=T),
-            charts.pr_chart(v.pr, threshold=T),
+            charts.operating_curves(
+                "roc",
+                {n: w.roc for n, w in zip(names, views, strict=True)},
+                [o["roc"] for o in ops],
+                threshold=T,
+            ),
+            charts.operating_curves(
+                "pr",
+                {n: w.pr for n, w in zip(names, views, strict=True)},
+                [o["pr"] for o in ops],
+                threshold=T,
+            ),
         ]
         css = ("avp-hist-chart", "avp-rates-chart", "avp-roc-chart", "avp-pr-chart")
         self._charts = [chart_widget(c, name) for c, name in zip(built, css, strict=True)]
@@ -234,29 +313,44 @@ class ThresholdPanel(Panel):
 
     # ------------------------------------------------------------------ hot path
 
-    def _on_threshold(self, change) -> None:
-        try:
-            self.update(change["new"])
-        except Exception as exc:  # keep the slider alive whatever happens
-            self.show_error(str(exc))
+    def _on_state_threshold(self, change) -> None:
+        if self.slider.value != change["new"]:
+            self.slider.value = change["new"]  # a link or another panel set T
 
     def update(self, T: float) -> None:
-        """Move the operating point: one O(log n) lookup, text and chart params."""
+        """Move the operating point: one O(log n) lookup per model, text, matrix, params."""
         self.state.threshold = T
         if self.view is None:
             return
-        self.fpfn.value = (
-            f'<pre class="avp-readout">{html.escape(fpfn_text(self.view.sweep.at(T)))}</pre>'
+        r = self.view.sweep.at(T)
+        self.fpfn.value = f'<pre class="avp-readout">{html.escape(fpfn_text(r))}</pre>'
+        self.confusion.value = confusion_html(r)
+        self.note.value = (
+            f'<div class="avp-warn">{html.escape(fpfn_note(r))}</div>' if fpfn_note(r) else ""
         )
-        for chart in self._charts:
-            chart.params.threshold = T
+        if not self._charts:
+            return
+        ops = [operating_xy(r)]
+        if self.view2 is not None:
+            ops.append(operating_xy(self.view2.sweep.at(T)))
+        hist, rates, roc, pr = self._charts
+        hist.params.threshold = T
+        rates.params.threshold = T
+        for chart, kind in ((roc, "roc"), (pr, "pr")):
+            with chart.hold_sync():
+                chart.params.threshold = T
+                for i, op in enumerate(ops):
+                    setattr(chart.params, f"op{i}_x", op[kind][0])
+                    setattr(chart.params, f"op{i}_y", op[kind][1])
 
     # ------------------------------------------------------------------ margins and choices
 
     def show_margin(self) -> None:
+        lo, hi = self.state.margin
+        if tuple(self.margin.value) != (lo, hi):
+            self.margin.value = (lo, hi)
         if self.view is None:
             return
-        lo, hi = self.margin.value
         for chart in self._charts[:1]:
             chart.params.margin_lo = lo
             chart.params.margin_hi = hi
@@ -283,23 +377,36 @@ class ThresholdPanel(Panel):
                 ],
                 bold={(0, j) for j in range(5)},
             )
-            + "<small>All out-of-fold samples pooled (the paper used one fold).</small>"
+            + "<small>All out-of-fold samples pooled (the paper used one fold). Bold: your "
+            "margin.</small>"
         )
 
     def choose(self, how: str) -> None:
         if self.view is None:
-            raise ValueError("train a model first")
+            raise AVPDataError("train a model first (panel 3)")
         s = self.view.sweep
         if how == "cost":
             r = th.threshold_min_cost(s, self.cost.value)
-            what = f"minimum cost at FP:FN = {self.cost.value:g}"
+            what = (
+                f"minimum total cost with a false alarm costing {self.cost.value:g} and a "
+                "missed attack 1"
+            )
         elif how == "far":
             r = th.threshold_for_fpr(s, self.far.value)
             what = f"lowest T with FP rate ≤ {self.far.value:g}"
         else:
             r = th.threshold_max_f1(s)
             what = "maximum F1"
-        self.clear_error()
         T = min(max(r.threshold, 0.0), 1.0) if math.isfinite(r.threshold) else 0.0
-        self.choice.value = f"<small>{html.escape(what)}: T = {_fmt_t(r.threshold)}</small>"
+        extra = ""
+        if r.tp + r.fp == 0:
+            extra = (
+                " At this T nothing is flagged: no false alarms, but every attack is missed "
+                "(recall 0). No lower T meets the goal better."
+            )
+        elif r.threshold == -math.inf:
+            extra = " 'Below all scores': every sample is flagged, so the slider goes to 0."
+        self.choice.value = (
+            f"<small>{html.escape(what)}: T = {_fmt_t(r.threshold)}.{html.escape(extra)}</small>"
+        )
         self.slider.value = T

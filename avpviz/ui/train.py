@@ -2,13 +2,24 @@
 
 from __future__ import annotations
 
+import dataclasses
 import html
 import time
 
 import ipywidgets as W
+import numpy as np
 
 from avpviz import evaluate, features, models
-from avpviz.ui.common import STYLE, Panel, chart_widget, html_table
+from avpviz.ui.common import (
+    STYLE,
+    Panel,
+    chart_widget,
+    error_line,
+    html_table,
+    model_name,
+    pretty_label,
+    result_label,
+)
 
 METRICS = ("precision", "recall", "f1", "accuracy", "roc_auc", "pr_auc")
 METRIC_NAMES = {
@@ -21,18 +32,46 @@ METRIC_NAMES = {
 }
 
 
-def result_label(feature_set: str, cv: str, include_armed: bool = True) -> str:
-    """The key a training result is filed under (as the shipped results are)."""
-    return f"{feature_set}/{cv}" + ("" if include_armed else "/no-armed")
+#: Menu text of each CV scheme of :data:`avpviz.evaluate.CV_SCHEMES` (others: the name).
+CV_TEXT = {
+    "stratified": "stratified 5-fold (paper)",
+    "blocked": "blocked by run (honest)",
+    "runs": "held-out runs (most honest)",
+}
 
 
-def pretty_label(label: str) -> str:
-    """``paper/blocked`` -> ``paper features, blocked CV`` for menus."""
-    parts = label.split("/")
-    if len(parts) < 2:
-        return label
-    text = f"{parts[0]} features, {parts[1]} CV"
-    return text + (", no ArmDisarm" if "no-armed" in parts[2:] else "")
+def cv_options() -> list[tuple[str, str]]:
+    """The CV menu: every scheme :mod:`avpviz.evaluate` offers."""
+    return [(CV_TEXT.get(k, k), k) for k in evaluate.CV_SCHEMES]
+
+
+def merge_results(old, new):
+    """``old`` with the models of ``new`` added or replaced (same data, folds and settings)."""
+    if old is None or not np.array_equal(old.fold, new.fold) or old.y.shape != new.y.shape:
+        return new
+    keys = list(dict.fromkeys([*old.models, *new.models]))
+
+    def both(name):
+        return {**getattr(old, name), **getattr(new, name)}
+
+    return dataclasses.replace(
+        old,
+        models=keys,
+        **{
+            name: both(name)
+            for name in (
+                "scores",
+                "per_fold",
+                "summary",
+                "fit_seconds",
+                "predict_seconds",
+                "notes",
+                "thresholds",
+                "cached",
+                "entries",
+            )
+        },
+    )
 
 
 def metrics_table(result) -> str:
@@ -52,7 +91,10 @@ def metrics_table(result) -> str:
             bold |= {(i, j + 1) for j, m in enumerate(means) if m == best}
         rows.append(row)
     times = ["Fit + predict [s]"] + [
-        f"{result.fit_seconds.get(k, 0) + result.predict_seconds.get(k, 0):.1f}" for k in keys
+        "precomputed"
+        if result.cached.get(k)
+        else f"{result.fit_seconds.get(k, 0) + result.predict_seconds.get(k, 0):.1f}"
+        for k in keys
     ]
     rows.append(times)
     notes = [
@@ -60,8 +102,12 @@ def metrics_table(result) -> str:
         for k in keys
         if result.notes.get(k)
     ]
-    return html_table(rows, header, bold=bold) + (
-        f"<ul class='avp-notes'>{''.join(notes)}</ul>" if notes else ""
+    return (
+        html_table(rows, header, bold=bold)
+        + "<small>Mean ± std over the folds, each fold scored at its own alarm threshold "
+        "(0.5 for classifiers); 'precomputed': taken from the shipped results or the cache, "
+        "so no time was spent in this run.</small>"
+        + (f"<ul class='avp-notes'>{''.join(notes)}</ul>" if notes else "")
     )
 
 
@@ -93,17 +139,17 @@ class TrainPanel(Panel):
         self.include_armed = W.Checkbox(
             value=True, description="include ArmDisarm (can give the subset away)", indent=False
         )
-        self.cv = W.Dropdown(
-            options=[
-                ("stratified 5-fold (paper)", "stratified"),
-                ("blocked by run (honest)", "blocked"),
-            ],
-            value="stratified",
-            description="CV",
-        )
+        self.cv = W.Dropdown(options=cv_options(), value="stratified", description="CV")
         self.cv.add_class("avp-cv")
         self.button = W.Button(description="Train", button_style="primary", icon="play")
         self.button.add_class("avp-train")
+        self.recompute = W.Button(description="Recompute", icon="redo")
+        self.recompute.tooltip = "train again even when precomputed results exist"
+        self.recompute.add_class("avp-recompute")
+        self.models_error = error_line()
+        self.run_summary = W.HTML()
+        self.run_summary.add_class("avp-run-summary")
+        self.last = None
         self.progress = W.IntProgress(
             value=0, min=0, max=1, description="", layout=W.Layout(width="360px")
         )
@@ -117,6 +163,9 @@ class TrainPanel(Panel):
         self.chart_box = W.VBox()
 
         self.button.on_click(self.guard(lambda _b: self.train()))
+        self.recompute.on_click(self.guard(lambda _b: self.train(recompute=True)))
+        self.models.observe(self.guard(lambda _c: self._check_models(), self.models_error), "value")
+        state.observe(self.guard(lambda _c: self._requested()), names="requested")
         self.features.observe(self.guard(lambda _c: self._describe()), names="value")
         self.result_select.observe(self.guard(lambda _c: self.show()), names="value")
         state.observe(self.guard(lambda _c: self._on_results()), names="results")
@@ -124,11 +173,23 @@ class TrainPanel(Panel):
         self.children = [
             STYLE,
             W.HBox(
-                [self.models, W.VBox([self.features, self.include_armed, self.cv, self.button])]
+                [
+                    W.VBox([self.models, self.models_error]),
+                    W.VBox(
+                        [
+                            self.features,
+                            self.include_armed,
+                            self.cv,
+                            W.HBox([self.button, self.recompute]),
+                        ]
+                    ),
+                ],
+                layout=W.Layout(flex_flow="row wrap"),
             ),
             self.feature_help,
             W.HBox([self.progress, self.progress_text]),
             self.error,
+            self.run_summary,
             self.result_select,
             self.metrics,
             self.chart_box,
@@ -149,21 +210,31 @@ class TrainPanel(Panel):
         state = "done" if fold >= n_folds else f"fold {min(fold + 1, n_folds)} of {n_folds}"
         self.progress_text.value = f"{html.escape(name)}: {state}"
 
-    def train(self) -> None:
-        self.clear_error()
+    def _check_models(self) -> None:
+        if not self.models.value:
+            raise models_error()
+
+    def _requested(self) -> None:
+        """A link asked for a model not trained here: preset the controls for it."""
+        if self.state.requested is None:
+            return
+        key, fs, cv = self.state.requested
+        self.models.value = (key,)
+        self.features.value = fs
+        if cv in [v for _, v in self.cv.options]:
+            self.cv.value = cv
+
+    def train(self, recompute: bool = False) -> None:
+        """Cross-validate the chosen models; ``recompute`` ignores shipped and cached results."""
         keys = list(self.models.value)
         if not keys:
-            self.show_error("choose at least one model")
-            return
+            raise models_error()
         self.state.dataset.check_trainable()
         label = result_label(self.features.value, self.cv.value, self.include_armed.value)
-        old = self.state.results.get(label)
-        if old is not None:  # models trained before come back from the cache at once
-            keys = list(dict.fromkeys([*old.models, *keys]))
         self._folds_done: dict[str, int] = {}
         self.progress.max = 5 * len(keys)
         self.progress.value = 0
-        self.button.disabled = True
+        self.button.disabled = self.recompute.disabled = True
         start = time.perf_counter()
         try:
             result = evaluate.cross_validate(
@@ -173,30 +244,72 @@ class TrainPanel(Panel):
                 cv=self.cv.value,
                 include_armed=self.include_armed.value,
                 progress=self._progress,
+                cache=not recompute,
+                use_shipped=not recompute,
             )
         finally:
-            self.button.disabled = False
+            self.button.disabled = self.recompute.disabled = False
+        seconds = time.perf_counter() - start
         self.progress.value = self.progress.max
-        self.progress_text.value = f"done in {time.perf_counter() - start:.1f} s"
-        self.state.add_result(label, result)
-        self.result_select.value = label
+        self.progress_text.value = f"done in {seconds:.1f} s"
+        self.last = result
+        names = ", ".join(model_name(k) for k in keys)
+        pre = [k for k in keys if result.cached.get(k)]
+        if len(pre) == len(keys):
+            how = (
+                "precomputed with these settings (shipped results or the cache): nothing was "
+                "trained. Press <i>Recompute</i> to train again"
+            )
+        elif pre:
+            how = (
+                f"trained {', '.join(model_name(k) for k in keys if k not in pre)}; "
+                f"{', '.join(model_name(k) for k in pre)} precomputed with these settings"
+            )
+        else:
+            how = "trained now"
+        self.run_summary.value = (
+            f"<b>This run</b>: {html.escape(names)} · {html.escape(pretty_label(label))} · "
+            f"{how} ({seconds:.1f} s). Threshold, Replay and Export now show "
+            f"{html.escape(model_name(keys[0]))}."
+        )
+        self.state.requested = None
+        self.state.add_result(label, merge_results(self.state.results.get(label), result))
+        self.state.current = (label, keys[0])
+        self.result_select.value = RUN
+        self.show()
 
     def _on_results(self) -> None:
         labels = list(self.state.results)
         current = self.result_select.value
-        self.result_select.options = [(pretty_label(k), k) for k in labels]
-        if labels:
-            self.result_select.value = current if current in labels else labels[0]
+        options = [(f"this run ({pretty_label(self._last_label())})", RUN)] if self.last else []
+        options += [(f"all models so far · {pretty_label(k)}", k) for k in labels]
+        self.result_select.options = options
+        values = [v for _, v in options]
+        if values:
+            self.result_select.value = current if current in values else values[0]
         self.show()
+
+    def _last_label(self) -> str:
+        last = self.last
+        return result_label(last.feature_set, last.scheme, last.include_armed)
 
     def show(self) -> None:
         label = self.result_select.value
-        if not label or label not in self.state.results:
+        result = self.last if label == RUN else self.state.results.get(label)
+        if result is None:
             self.metrics.value = "<i>Nothing trained yet: choose models and press Train.</i>"
             self.chart_box.children = []
             return
-        result = self.state.results[label]
         self.metrics.value = metrics_table(result)
         from avpviz import charts
 
         self.chart_box.children = [chart_widget(charts.metric_bars(result.summary, metric="f1"))]
+
+
+RUN = "__this_run__"
+
+
+def models_error():
+    from avpviz.errors import AVPDataError
+
+    return AVPDataError("choose at least one model (Ctrl-click or Shift-click for several)")

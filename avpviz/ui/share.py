@@ -1,0 +1,118 @@
+"""Shareable state: read it from the page's URL on load, write it back, copy a link.
+
+The kernel knows the query string (Voila's ``QUERY_STRING``) but not the page's
+address; the browser knows the address. So the link is put together in the
+browser: :class:`UrlSync` keeps the address bar's query equal to the state
+(``history.replaceState``, so a plain reload restores it) and its "Copy link"
+button (class ``avp-share``) shows the whole link in ``avp-share-url``.
+"""
+
+from __future__ import annotations
+
+import html
+
+import anywidget
+import ipywidgets as W
+import traitlets as T
+
+from avpviz.ui.common import STYLE, Panel
+from avpviz.ui.state import page_query
+
+
+class UrlSync(anywidget.AnyWidget):
+    """Mirror ``query`` into the address bar; a button that shows and copies the link."""
+
+    _esm = """
+    function render({ model, el }) {
+      const button = document.createElement("button");
+      button.className = "avp-share jupyter-button widget-button";
+      button.textContent = "Copy link";
+      const url = document.createElement("input");
+      url.className = "avp-share-url";
+      url.readOnly = true;
+      url.style.width = "min(640px, 90%)";
+      url.style.marginLeft = "8px";
+      url.placeholder = "the link to this state appears here";
+      const said = document.createElement("span");
+      said.style.marginLeft = "6px";
+      el.append(button, url, said);
+      const link = () => {
+        const u = new URL(window.location.href);
+        u.search = model.get("query");
+        u.hash = "";
+        return u.toString();
+      };
+      const mirror = () => {
+        const q = model.get("query");
+        if (q && model.get("mirror")) {
+          try { history.replaceState(history.state, "", "?" + q); } catch (e) { /* sandboxed */ }
+        }
+        if (url.value) url.value = link();
+      };
+      model.on("change:query", mirror);
+      mirror();
+      button.addEventListener("click", async () => {
+        url.value = link();
+        url.select();
+        try {
+          await navigator.clipboard.writeText(url.value);
+          said.textContent = "copied";
+        } catch (e) {
+          said.textContent = "selected: press Ctrl+C to copy";
+        }
+      });
+    }
+    export default { render };
+    """
+    query = T.Unicode("").tag(sync=True)
+    mirror = T.Bool(True).tag(sync=True)
+
+
+class ShareBar(Panel):
+    """Copy a link to the current state; says what a link asked for that could not be had.
+
+    CSS classes: ``avp-share`` (button), ``avp-share-url`` (the link),
+    ``avp-url-message`` (what a bad link value was replaced by).
+    """
+
+    title = "Link"
+
+    def __init__(self, state, **kwargs):
+        super().__init__(state, **kwargs)
+        self.sync = UrlSync(query=state.query())
+        self.messages: list[str] = []
+        self.message = W.HTML()
+        self.message.add_class("avp-url-message")
+        state.observe(
+            self.guard(lambda _c: self._update()),
+            names=["current", "threshold", "margin", "results"],
+        )
+        self.children = [
+            STYLE,
+            W.HTML(
+                "<small>The link holds the model, features, CV scheme, threshold T and margin "
+                "shown below; send it to open the same operating point.</small>"
+            ),
+            self.sync,
+            self.message,
+            self.error,
+        ]
+
+    def _update(self) -> None:
+        self.sync.query = self.state.query()
+
+    def read_url(self, query: str | None = None) -> None:
+        """Apply the page's query string (or ``query``); show what was wrong with it.
+
+        The messages stay in :attr:`messages`.
+        """
+        messages = self.state.apply_query(page_query() if query is None else query)
+        self.messages = messages
+        self.message.value = (
+            '<div class="avp-warn">From the link: '
+            + " ".join(html.escape(m) for m in messages)
+            + " Defaults are shown instead.</div>"
+            if messages
+            else ""
+        )
+        self._update()
