@@ -87,6 +87,38 @@ def _read_bytes(source: Any, name: str | None, max_bytes: int) -> tuple[bytes, s
     return data, name
 
 
+def _wide_encoding(data: bytes) -> str | None:
+    """'UTF-16' / 'UTF-32' when the bytes are text in one of them (by BOM or zero pattern)."""
+    boms = (
+        (b"\xff\xfe\x00\x00", "UTF-32"),
+        (b"\x00\x00\xfe\xff", "UTF-32"),
+        (b"\xff\xfe", "UTF-16"),
+        (b"\xfe\xff", "UTF-16"),
+    )
+    for bom, what in boms:
+        if data.startswith(bom):
+            return what
+    head = data[:4096]
+    head = head[: len(head) - len(head) % 4]
+    if len(head) < 8 or b"\x00" not in head:
+        return None
+    # ASCII text: UTF-32 has one text byte and three zeros per character, UTF-16 one zero.
+    for what, width, text in (
+        ("UTF-32", 4, 0),
+        ("UTF-32", 4, 3),
+        ("UTF-16", 2, 0),
+        ("UTF-16", 2, 1),
+    ):
+        lanes = [head[i::width] for i in range(width)]
+        if (
+            0 not in lanes[text]
+            and lanes[text].isascii()
+            and all(set(lanes[i]) == {0} for i in range(width) if i != text)
+        ):
+            return what
+    return None
+
+
 def _decode(data: bytes, name: str, max_bytes: int) -> str:
     """Text of a file: gunzip when compressed, refuse binary, decode UTF-8."""
     if data[:2] == b"\x1f\x8b":
@@ -104,6 +136,9 @@ def _decode(data: bytes, name: str, max_bytes: int) -> str:
     for magic, what in _MAGIC.items():
         if data.startswith(magic):
             raise AVPDataError(f"is {what}, not a CSV file", name)
+    encoding = _wide_encoding(data)
+    if encoding:
+        raise AVPDataError(f"is {encoding} text: save it as UTF-8", name)
     if b"\x00" in data[:65536]:
         raise AVPDataError("is a binary file, not a CSV text file", name)
     try:
@@ -320,8 +355,10 @@ def read_log(
     pandas.DataFrame
         Canonical columns (float; ``armed``, ``label`` as given, 0/1), extra
         columns kept under their own names, and ``run``. ``df.attrs`` holds
-        ``source`` (name), ``sha256``, ``bytes``, ``extra_columns`` and
-        ``header`` (the file's header as written).
+        ``source`` (name), ``sha256``, ``bytes``, ``extra_columns``,
+        ``ignored_columns`` (header -> why: a non-numeric column outside the
+        AVP schema is left out, never an error) and ``header`` (the file's
+        header as written).
 
     Raises
     ------
@@ -334,12 +371,20 @@ def read_log(
     header, data_lines, lines, quoted = _split_rows(text, name)
     mapping = _map_header(header, name)
     columns = _fast_numbers(text, header, mapping, lines, name)
+    ignored: dict[str, str] = {}
     if columns is None:  # something did not parse: find it, with its line, the slow way
         table = np.array(_fields(data_lines, quoted), dtype=str)
-        columns = {
-            mapping[h]: _to_numbers(table[:, j], mapping[h], h, lines, name)
-            for j, h in enumerate(header)
-        }
+        columns = {}
+        known = set(schema.UNITS)
+        for j, h in enumerate(header):
+            try:
+                columns[mapping[h]] = _to_numbers(table[:, j], mapping[h], h, lines, name)
+            except AVPDataError as exc:
+                # A column of the AVP schema must be numbers; any other column (a
+                # comment, a tag) is left out of the analysis, with a note in the audit.
+                if mapping[h] in known or "non-numeric" not in str(exc):
+                    raise
+                ignored[h] = str(exc).split(": ", 1)[-1]
     t = columns["t"]
     back = np.flatnonzero(np.diff(t) < 0)
     if back.size:
@@ -370,6 +415,7 @@ def read_log(
         sha256=digest,
         bytes=len(data),
         extra_columns=extras,
+        ignored_columns=ignored,
         header=header,
     )
     return frame
@@ -710,7 +756,8 @@ def audit(frame: pd.DataFrame, name: str | None = None) -> dict:
     -------
     dict
         JSON-serialisable report: ``name``, ``sha256``, ``rows``, ``columns``,
-        ``extra_columns``, ``duration_s`` (sum within runs), ``span_s``
+        ``extra_columns``, ``ignored_columns`` (non-numeric columns outside the
+        AVP schema, left out: header -> why), ``duration_s`` (sum within runs), ``span_s``
         (first to last timestamp), ``median_dt_s``, ``median_rate_hz``,
         ``runs`` (count), ``run_rows`` (per run), ``gaps_s``, ``empty`` and
         ``zero`` (counts per column), ``labels`` (counts), ``derived``
@@ -735,6 +782,7 @@ def audit(frame: pd.DataFrame, name: str | None = None) -> dict:
         "rows": len(frame),
         "columns": data_cols,
         "extra_columns": list(frame.attrs.get("extra_columns", [])),
+        "ignored_columns": dict(frame.attrs.get("ignored_columns", {})),
         "duration_s": float(dt[within].sum()),
         "span_s": float(t[-1] - t[0]) if t.size else 0.0,
         "median_dt_s": median_dt,
@@ -774,6 +822,8 @@ def format_audit(report: dict) -> str:
     lines.append(f"  labels          {labels or '(none in file)'}")
     if report["extra_columns"]:
         lines.append(f"  extra columns   {', '.join(report['extra_columns'])}")
+    for col, why in report.get("ignored_columns", {}).items():
+        lines.append(f"  ignored column  {col}, left out of the analysis: {why}")
     lines.append("  column          empty     zero")
     for c in report["columns"]:
         e, z = report["empty"][c], report["zero"][c]

@@ -291,7 +291,8 @@ class CVResult:
     y, run, subset, t : numpy.ndarray, shape (n,)
         Labels, run ids, subset names, timestamps [s].
     laser : numpy.ndarray or None
-        Per-row laser ground truth (simulated data), else None.
+        Per-row laser ground truth (simulated data; -1 on rows of subsets
+        without it), else None.
     fold : numpy.ndarray of int
         Test fold of each sample (-1: never tested).
     scores : dict of str -> numpy.ndarray
@@ -757,7 +758,8 @@ def cross_validate(
         if "subset" in frame
         else np.full(y.size, "data", dtype=object)
     )
-    laser = frame["laser"].to_numpy() if "laser" in frame and frame["laser"].notna().all() else None
+    # Laser truth where a subset has it (simulated), -1 where it is unknown (real files).
+    laser = frame["laser"].fillna(-1).to_numpy() if "laser" in frame else None
     return CVResult(
         scheme=cv,
         feature_set=feature_set,

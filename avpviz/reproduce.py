@@ -434,7 +434,7 @@ def format_margin_table(rows: list[dict], title: str = "") -> str:
 
 
 def _events(result: CVResult, key: str) -> dict | None:
-    if result.laser is None:
+    if result.laser is None or (result.laser < 0).any():  # -1: a subset without laser truth
         return None
     s = result.scores[key]
     ok = np.isfinite(s)

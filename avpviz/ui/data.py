@@ -208,6 +208,12 @@ class DataPanel(Panel):
         labels = {s.label for s in dataset}
         if labels != {0, 1}:
             warnings.append("Training needs at least one normal and one attack subset.")
+        for sub in dataset:
+            for col, why in sub.frame.attrs.get("ignored_columns", {}).items():
+                warnings.append(
+                    f"{html.escape(sub.name)}: column '{html.escape(col)}' is not numbers and "
+                    f"is left out of the analysis ({html.escape(why)})."
+                )
         self.warning.value = "".join(f'<div class="avp-warn">{w}</div>' for w in warnings)
         self.audit.value = (
             html_table(audit_rows(dataset), AUDIT_HEADER)
