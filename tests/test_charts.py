@@ -582,3 +582,38 @@ def test_vega_moves_the_operating_point_when_the_param_changes(sw, T):
     svg = vlc.vegalite_to_svg(spec)
     want = sw.at(T)
     assert f"T = {T:.3f}: FPR {want.fpr:.3f}, TPR {want.tpr:.3f}" in svg
+
+
+def test_operating_curves_markers_from_params_and_bad_input():
+    import numpy as np
+
+    from avpviz import charts
+    from avpviz.errors import AVPDataError
+
+    pts = {"recall": np.linspace(0, 1, 5), "precision": np.linspace(1, 0.5, 5)}
+    chart = charts.operating_curves("pr", {"A": pts, "B": pts}, [(0.5, 0.7), (0.0, -1.0)], 1.0)
+    spec = chart.to_dict()
+    params = {p["name"]: p["value"] for p in spec["params"]}
+    assert params == {"threshold": 1.0, "op0_x": 0.5, "op0_y": 0.7, "op1_x": 0.0, "op1_y": -1.0}
+    assert "undefined (nothing flagged)" in str(spec)  # the label of an undefined precision
+    with pytest.raises(AVPDataError, match="kind must be one of"):
+        charts.operating_curves("det", {"A": pts}, [(0, 0)])
+    with pytest.raises(AVPDataError, match="operating_points has 1 entries for 2 curves"):
+        charts.operating_curves("pr", {"A": pts, "B": pts}, [(0, 0)])
+    with pytest.raises(AVPDataError, match="needs at least one curve"):
+        charts.operating_curves("roc", {}, [])
+
+
+def test_legends_sit_below_the_plot_inside_the_chart_width():
+    import numpy as np
+
+    from avpviz import charts
+    from avpviz import threshold as th
+
+    rng = np.random.default_rng(0)
+    y = rng.integers(0, 2, 500)
+    hist = th.histograms(y, rng.random(500), bins=20, range=(0, 1))
+    spec = charts.score_histogram(hist, threshold=1.0).to_dict()
+    assert '"orient": "bottom"' in json.dumps(spec)
+    # T label flips to the left of the rule near the right edge
+    assert "threshold > 0.75 ? 'right' : 'left'" in json.dumps(spec)

@@ -153,3 +153,192 @@ def test_charts_share_one_copy_of_the_vega_bundle():
     assert len(a._esm) < 2_000 and len(b._esm) < 2_000
     assert common._loader.source == bundle
     assert isinstance(b, common.shared_bundle_chart_class())
+
+
+# --------------------------------------------------------------------------- issue 12
+
+
+@pytest.fixture
+def trained(small_state, tmp_path, monkeypatch):
+    """small_state with NB and LR trained under stratified CV (cache in tmp_path)."""
+    monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path / "cache"))
+    train = TrainPanel(small_state)
+    train.models.value = ("nb", "lr")
+    train.button.click()
+    assert train.error.value == ""
+    return small_state, train
+
+
+def test_one_current_model_followed_by_every_panel(trained):
+    from avpviz.ui import ExportPanel, ReplayPanel
+
+    state, _train = trained
+    panels = [ThresholdPanel(state), ReplayPanel(state), ExportPanel(state)]
+    assert state.current == ("paper/stratified", "nb")  # the first model trained
+    for p in panels:
+        assert p.chooser.dropdown.value == state.current
+        assert "Naive Bayes" in p.chooser.line.value and "stratified CV" in p.chooser.line.value
+    panels[1].chooser.dropdown.value = ("paper/stratified", "lr")  # choose in Replay
+    assert state.current == ("paper/stratified", "lr")
+    for p in panels:
+        assert p.chooser.dropdown.value == ("paper/stratified", "lr")
+        assert "Logistic Regression" in p.chooser.line.value
+    assert panels[0].view.key == "lr"
+
+
+def test_confusion_matrix_equals_readout_and_t1_flags_nothing(trained):
+    import re
+
+    state, _ = trained
+    panel = ThresholdPanel(state)
+    for T in (0.0, 0.37, 1.0):
+        panel.slider.value = T
+        r = panel.view.sweep.at(T)
+        cells = [
+            int(x.replace(",", "")) for x in re.findall(r"<b>([\d,]+)</b>", panel.confusion.value)
+        ]
+        assert cells == [r.tp, r.fn, r.fp, r.tn]
+        assert f"TP = {r.tp:,}" in panel.fpfn.value and f"FN = {r.fn:,}" in panel.fpfn.value
+        # the ROC and PR markers sit at the readout's numbers, not a downsampled neighbour
+        roc, pr = panel._charts[2], panel._charts[3]
+        assert roc.params.op0_x == pytest.approx(r.fpr) and roc.params.op0_y == pytest.approx(r.tpr)
+        assert pr.params.op0_x == pytest.approx(r.recall)
+    assert "flags nothing" in panel.note.value  # T = 1: said in words
+    assert panel._charts[3].params.op0_y == -1.0  # precision undefined: marker hidden
+
+
+def test_compare_model_draws_both_curves_with_operating_points(trained):
+    state, _ = trained
+    panel = ThresholdPanel(state)
+    panel.compare.dropdown.value = ("paper/stratified", "lr")
+    assert state.compare == ("paper/stratified", "lr")
+    roc = panel._charts[2]
+    models_drawn = {
+        row["model"] for rows in roc.spec["datasets"].values() for row in rows if "model" in row
+    }
+    assert models_drawn == {"Naive Bayes", "Logistic Regression"}
+    panel.slider.value = 0.3
+    r2 = panel.view2.sweep.at(0.3)
+    assert roc.params.op1_x == pytest.approx(r2.fpr) and roc.params.op1_y == pytest.approx(r2.tpr)
+
+
+def test_k_above_n_is_a_plain_sentence_next_to_k_cleared_when_fixed(trained):
+    from avpviz.ui import ReplayPanel
+
+    state, _ = trained
+    replay = ReplayPanel(state)
+    replay.n.value = 20
+    replay.k.value = 30
+    assert "k must not exceed n" in replay.kofn_error.value
+    assert "internal error" not in replay.kofn_error.value.lower()
+    assert replay.error.value == ""
+    replay.n.value = 40  # valid again
+    assert replay.kofn_error.value == "" and replay.kofn_error.layout.display == "none"
+
+
+def test_internal_error_is_short_and_logged(small_state, caplog):
+    panel = ThresholdPanel(small_state)
+
+    def boom():
+        raise ZeroDivisionError("secret detail")
+
+    with caplog.at_level("ERROR", logger="avpviz.ui"):
+        panel.guard(boom)()
+    assert "Something went wrong inside the app (ZeroDivisionError)" in panel.error.value
+    assert "secret detail" not in panel.error.value and "Traceback" not in panel.error.value
+    assert "secret detail" in caplog.text  # the details are in the log
+
+
+def test_url_state_round_trip_and_bad_values(trained):
+    from avpviz.ui import ShareBar
+
+    state, _ = trained
+    ThresholdPanel(state)
+    share = ShareBar(state)
+    share.read_url("model=lr&cv=stratified&features=paper&T=0.3&margin=0.2,0.6")
+    assert share.messages == []
+    assert state.current == ("paper/stratified", "lr")
+    assert state.threshold == 0.3 and state.margin == (0.2, 0.6)
+    assert share.sync.query == "model=lr&cv=stratified&features=paper&T=0.300&margin=0.2,0.6"
+    # a fresh state reads its own link back
+    other = AppState(dataset=state.dataset, results=dict(state.results))
+    assert other.apply_query(share.sync.query) == []
+    assert (other.current, other.threshold, other.margin) == (state.current, 0.3, (0.2, 0.6))
+    share.read_url("model=zz&T=7&margin=0.9,0.1&cv=nope")
+    text = " ".join(share.messages)
+    assert "model='zz' is not a model key" in text and "T='7' is not a number from 0 to 1" in text
+    assert "margin='0.9,0.1'" in text and "cv='nope' is not a CV scheme" in text
+    assert "Defaults are shown instead" in share.message.value
+    assert state.threshold == 0.3  # bad values change nothing
+
+
+def test_url_asks_for_an_untrained_model_presets_train(trained):
+    from avpviz.ui import ShareBar
+
+    state, train = trained
+    share = ShareBar(state)
+    share.read_url("model=rf&cv=blocked")
+    assert "is not trained on the data loaded here yet" in share.messages[0]
+    assert train.models.value == ("rf",) and train.cv.value == "blocked"
+
+
+def test_new_data_keeps_results_by_fingerprint(trained, tmp_path):
+    state, _ = trained
+    panel = DataPanel(state)
+    before = dict(state.results)
+    path = tmp_path / "more.csv"
+    to_real_csv(synthetic_log(400, seed=5, label=1), path)
+    panel.uploader.simulate_upload("more.csv", path.read_bytes())
+    assert state.results == {}
+    assert "belong to the previous data and are kept aside" in panel.results_note.value
+    state.set_dataset(state.dataset.remove("more.csv"), "test files")
+    assert state.results.keys() == before.keys()
+    assert "came back" in state.results_note
+    # the same file twice: said, not silent
+    panel.uploader.simulate_upload("more.csv", path.read_bytes())
+    panel.uploader.simulate_upload("more.csv", path.read_bytes())
+    assert "replaced it" in panel.notice.value
+
+
+def test_non_numeric_extra_column_is_noted_not_refused(small_state, tmp_path):
+    panel = DataPanel(small_state)
+    path = tmp_path / "c.csv"
+    to_real_csv(synthetic_log(300, seed=4, label=1), path)
+    lines = path.read_text().splitlines()
+    text = "\n".join([lines[0] + ",Comment"] + [ln + ",x" for ln in lines[1:]])
+    panel.uploader.simulate_upload("c.csv", text.encode())
+    assert "c.csv" in small_state.dataset.names and panel.error.value == ""
+    assert "column 'Comment' is not numbers" in panel.warning.value
+    panel.uploader.simulate_upload("u.csv", text.encode("utf-16"))
+    assert "u.csv: is UTF-16 text: save it as UTF-8" in panel.error.value
+
+
+def test_export_names_files_for_what_they_hold(trained):
+    import gzip
+    import io
+
+    import pandas as pd
+
+    from avpviz.ui import ExportPanel
+
+    state, _ = trained
+    state.margin = (0.25, 0.55)
+    state.compare = ("paper/stratified", "lr")
+    export = ExportPanel(state)
+    links = export.prepare()
+    names = [w.filename for w in links]
+    assert "avpviz-metrics-paper-stratified-2-models.csv" in names
+    assert "avpviz-scores-nb-lr-paper-stratified.csv.gz" in names
+    margins = next(w for w in links if w.filename.startswith("avpviz-margins-nb"))
+    assert "your-margin-0.25-0.55" in margins.filename
+    assert pd.read_csv(io.BytesIO(margins.data))["margin"].iloc[0] == "0.25 - 0.55"
+    scores = next(w for w in links if w.filename.endswith(".csv.gz"))
+    frame = pd.read_csv(io.BytesIO(gzip.decompress(scores.data)))
+    assert {"score_nb", "score_lr"} <= set(frame.columns)
+    for chart in ("histogram", "rates", "roc", "pr"):
+        assert any(n.startswith(f"avpviz-{chart}-nb") and n.endswith(".svg") for n in names)
+    assert all("(0 KiB)" not in w.size and w.size for w in links)
+    report = export.report()
+    page = report.data.decode()
+    assert "<svg" in page and "Naive Bayes" in page and "T = 0.500" in page
+    assert report.filename == "avpviz-report-nb-paper-stratified.html"

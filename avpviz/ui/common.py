@@ -211,7 +211,6 @@ class Panel(W.VBox):
         ``line`` defaults to the panel's error line; on success it is cleared.
         """
         target = line if line is not None else self.error
-        token = object()
 
         @functools.wraps(fn)
         def wrapper(*args, **kwargs):
@@ -221,10 +220,10 @@ class Panel(W.VBox):
                 if not isinstance(exc, AVPDataError):
                     log.exception("panel callback failed")
                 show_error(target, one_line(exc))
-                target._avp_owner = token
+                target._avp_owner = "guard"
                 return None
-            # Clear only what this callback said: a message shown by hand stays.
-            if getattr(target, "_avp_owner", None) is token:
+            # Clear what a guarded callback said on this line; a message shown by hand stays.
+            if getattr(target, "_avp_owner", None) == "guard":
                 clear_error(target)
             return result
 

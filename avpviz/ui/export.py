@@ -102,9 +102,9 @@ class Download(anywidget.AnyWidget):
     def __init__(self, filename: str, data: bytes, mime: str, **kwargs):
         super().__init__(filename=filename, mime=mime, size=size_text(len(data)), **kwargs)
         self.data = data
-        self.on_msg(self._send)
+        self.on_msg(self._on_request)
 
-    def _send(self, _widget, content, _buffers) -> None:
+    def _on_request(self, _widget, content, _buffers) -> None:
         if content.get("kind") == "get":
             self.send({"kind": "data"}, buffers=[self.data])
 
