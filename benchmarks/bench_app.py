@@ -3,10 +3,11 @@
 Run: ``python benchmarks/bench_app.py [--moves 50] [--json OUT]``. Needs Chromium
 (see tests/browser.py). Prints a table and, with --json, writes the figures.
 
-- threshold moved -> ``avp-fpfn`` text and the histogram's threshold rule
-  updated: in-page timestamps (``performance.now()`` at the key press, and
-  when a MutationObserver sees both the readout text and the chart's SVG
-  change), over N arrow-key moves of the slider;
+- threshold moved -> ``avp-fpfn`` text, the ``avp-confusion`` matrix, the
+  histogram's threshold rule and the ROC chart's operating point updated:
+  in-page timestamps (``performance.now()`` at the key press, and when
+  MutationObservers have seen all four change), over N arrow-key moves of the
+  slider;
 - page requested -> all panels rendered (every panel's last widget present and
   every chart's SVG drawn), against a one-cell notebook served the same way in
   the same run. ``avpviz app`` keeps one preheated kernel (Voila's pool), so it
@@ -36,18 +37,28 @@ from browser import launch, serve
 WATCH_JS = """
 () => {
   window.__lat = [];
-  const fpfn = document.querySelector('.avp-fpfn');
-  const svg = document.querySelector('.avp-hist-chart svg') || document.querySelector('.vega-embed svg');
+  const watched = {
+    text: document.querySelector('.avp-fpfn'),
+    matrix: document.querySelector('.avp-confusion-box'),
+    hist: document.querySelector('.avp-hist-chart svg') || document.querySelector('.vega-embed svg'),
+    roc: document.querySelector('.avp-roc-chart svg'),
+  };
   window.__pending = null;
   const done = () => {
     const p = window.__pending;
-    if (p && p.text && p.chart) { window.__lat.push(performance.now() - p.t0); window.__pending = null; }
+    if (p && Object.keys(watched).every(k => p[k])) {
+      window.__lat.push(performance.now() - p.t0); window.__pending = null;
+    }
   };
-  new MutationObserver(() => { if (window.__pending) { window.__pending.text = true; done(); } })
-    .observe(fpfn, {subtree: true, childList: true, characterData: true});
-  new MutationObserver(() => { if (window.__pending) { window.__pending.chart = true; done(); } })
-    .observe(svg, {subtree: true, attributes: true, childList: true});
-  document.addEventListener('keydown', () => { window.__pending = {t0: performance.now(), text: false, chart: false}; }, true);
+  for (const [name, el] of Object.entries(watched)) {
+    if (!el) { console.warn('bench: nothing to watch for', name); continue; }
+    new MutationObserver(() => { if (window.__pending) { window.__pending[name] = true; done(); } })
+      .observe(el, {subtree: true, attributes: true, childList: true, characterData: true});
+  }
+  document.addEventListener('keydown', () => {
+    window.__pending = Object.fromEntries(Object.keys(watched).map(k => [k, !watched[k]]));
+    window.__pending.t0 = performance.now();
+  }, true);
 }
 """
 
@@ -155,12 +166,50 @@ def one_cell_notebook(path: Path) -> Path:
     return path
 
 
+def quick(browser, args, env) -> None:
+    """Slider latency and warm page loads against the one-cell baseline."""
+    n, gap = args.loads, args.gap
+    with tempfile.TemporaryDirectory() as tmp:
+        one = one_cell_notebook(Path(tmp) / "one.ipynb")
+        with serve(notebook=one, env=env) as url:
+            base = loads(browser, url, False, n, gap)
+    with serve(env=env) as url:
+        page_load(browser, url, True)  # the first page: the pool is still filling
+        warm = loads(browser, url, True, n, gap)
+        time.sleep(gap)
+        page = browser.new_page(viewport={"width": 1280, "height": 900})
+        page.goto(url, timeout=180_000)
+        page.wait_for_function(ALL_DRAWN_JS, timeout=180_000, polling=50)
+        time.sleep(gap)  # past the pool's refill
+        lat = slider_latency(page, args.moves)
+        page.close(run_before_unload=True)
+    med = statistics.median
+    figures = {
+        "slider_ms_median": med(lat),
+        "slider_ms_p95": percentile(lat, 0.95),
+        "slider_moves": len(lat),
+        "load_s_app_warm_pool_median": med(warm),
+        "load_s_baseline_warm_pool_median": med(base),
+        "load_s_over_baseline_warm_pool": med(warm) - med(base),
+    }
+    for k, v in figures.items():
+        print(f"{k:36} {v:10.2f}")
+    print("loads [s]:", {"warm": warm, "baseline": base})
+    if args.json:
+        args.json.write_text(json.dumps(figures, indent=2))
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--moves", type=int, default=50)
     parser.add_argument("--loads", type=int, default=3)
     parser.add_argument("--gap", type=float, default=15.0, help="seconds between page loads")
     parser.add_argument("--json", type=Path)
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="only the slider and warm page loads (no cold servers, no training)",
+    )
     args = parser.parse_args()
     from playwright.sync_api import sync_playwright
 
@@ -175,6 +224,10 @@ def main():
     env = {"AVPVIZ_CACHE": str(cache)}
     with sync_playwright() as pw:
         browser = launch(pw)
+        if args.quick:
+            quick(browser, args, env)
+            browser.close()
+            return
         with tempfile.TemporaryDirectory() as tmp:
             one = one_cell_notebook(Path(tmp) / "one.ipynb")
             with serve(notebook=one, env=env) as url:

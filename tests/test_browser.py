@@ -94,6 +94,13 @@ def test_3_training_fills_the_metrics_table(page):
     assert re.search(r"0\.\d{3} ± 0\.\d{3}", table)
     page.wait_for_timeout(2000)  # the F1 bar chart re-renders about a second later
     shot(page, "3-trained", panel=2)
+    assert "This run" in text(page, ".avp-run-summary")
+    # Threshold, Replay and Export follow the model just trained, without a dropdown touched
+    page.wait_for_function(
+        "() => { const l = [...document.querySelectorAll('.avp-current-model')];"
+        " return l.length === 3 && l.every(e => e.innerText.includes('Naive Bayes')"
+        " && e.innerText.includes('blocked CV')); }"
+    )
 
 
 def _set_threshold(page, value: float):
@@ -156,3 +163,107 @@ def test_6_good_upload_is_added_to_the_data_in_use(page, tmp_path):
     assert "my-attack.csv (attack, 900 rows)" in text(page, ".avp-dataset")
     assert page.locator(".avp-error .avp-error-text").count() == 0
     shot(page, "6-good-upload", panel=0)
+    # the trained model belongs to the bundled data: kept aside, back with that data
+    assert "kept aside" in text(page, ".avp-results-note")
+    page.locator(".avp-bundled").click()
+    page.wait_for_function(
+        "document.querySelector('.avp-results-note').innerText.includes('came back')"
+    )
+    page.wait_for_function(
+        "document.querySelector('.avp-current-model').innerText.includes('Naive Bayes')"
+    )
+
+
+def _panel(page, css):
+    """The panel (.avp-panel) that holds ``css``."""
+    return page.locator(".avp-panel", has=page.locator(css)).first
+
+
+def test_7_confusion_matrix_equals_the_readout(page):
+    _set_threshold(page, 0.42)
+    shown = text(page, ".avp-fpfn")
+    counts = {k: int(v.replace(",", "")) for k, v in re.findall(r"(TP|FN|FP|TN) = ([\d,]+)", shown)}
+    cells = page.locator(".avp-confusion td b").all_inner_texts()
+    assert [int(c.replace(",", "")) for c in cells] == [counts[k] for k in ("TP", "FN", "FP", "TN")]
+    _set_threshold(page, 1.0)
+    assert "flags nothing" in text(page, ".avp-fpfn-note")
+    _set_threshold(page, 0.42)
+    # a second model: both curves, each with its operating point
+    compare = page.locator(".avp-compare select")
+    wanted = re.compile(r"Random\sForest\s·\spaper\sfeatures,\sblocked\sCV")
+    compare.select_option(label=compare.locator("option", has_text=wanted).first.inner_text())
+    page.wait_for_function(
+        "() => { const s = document.querySelector('.avp-roc-chart svg');"
+        " return s && s.textContent.includes('Random Forest')"
+        " && s.querySelectorAll('path.mark-symbol, g.mark-symbol path').length >= 2; }"
+    )
+    shot(page, "7-confusion-compare", panel=3)
+    compare.select_option(label="(none)")
+
+
+def test_8_error_next_to_k_clears_when_fixed(page):
+    replay = _panel(page, ".avp-kofn")
+    n = replay.locator(".avp-kofn input").nth(1)
+    k = replay.locator(".avp-kofn input").nth(0)
+    n.fill("20")
+    n.press("Enter")
+    k.fill("30")
+    k.press("Enter")
+    replay.locator(".avp-error-text", has_text="k must not exceed n").wait_for()
+    assert "internal error" not in replay.inner_text().lower()
+    shot(page, "8-k-above-n", panel=4)
+    n.fill("40")
+    n.press("Enter")
+    page.wait_for_function(
+        "() => ![...document.querySelectorAll('.avp-error-text')]"
+        ".some(e => e.innerText.includes('k must not exceed n'))"
+    )
+    k.fill("1")
+    k.press("Enter")
+    n.fill("1")
+    n.press("Enter")
+
+
+def test_9_layout_at_800_px_one_column_legends_inside(page):
+    page.set_viewport_size({"width": 800, "height": 2400})
+    page.wait_for_timeout(1500)
+    page.locator(".avp-threshold").scroll_into_view_if_needed()
+    boxes = page.evaluate(
+        """() => [...document.querySelectorAll('.avp-chart')].map(c => {
+          const r = c.getBoundingClientRect(), s = c.querySelector('svg.marks');
+          const q = s ? s.getBoundingClientRect() : r;
+          return {left: r.left, right: r.right, svgRight: q.right, svgLeft: q.left,
+                  width: document.documentElement.clientWidth, css: c.className};
+        })"""
+    )
+    assert boxes
+    for b in boxes:
+        assert b["svgRight"] <= b["width"] + 1, b  # no chart wider than the page
+        assert b["svgRight"] <= b["right"] + 1 and b["svgLeft"] >= b["left"] - 1, b  # legend inside
+    grid = page.evaluate(
+        "getComputedStyle(document.querySelector('.avp-chart-grid')).gridTemplateColumns"
+    )
+    assert len(grid.split()) == 1, grid  # one column when narrow
+    shot(page, "9-layout-800", panel=3)
+    page.set_viewport_size({"width": 1280, "height": 2400})
+
+
+def test_10_copied_link_opens_the_same_state(page):
+    _set_threshold(page, 0.3)
+    page.locator("button.avp-share").click()
+    page.wait_for_function("document.querySelector('.avp-share-url').value.includes('T=0.300')")
+    link = page.locator(".avp-share-url").input_value()
+    assert "model=nb" in link and "cv=blocked" in link and "features=paper" in link
+    assert "T=0.300" in page.url  # the address bar follows the state: a reload restores it
+    other = page.context.browser.new_page(viewport={"width": 1280, "height": 2400})
+    other.set_default_timeout(TIMEOUT)
+    other.goto(link, timeout=TIMEOUT)
+    other.wait_for_selector(".avp-export", timeout=TIMEOUT)
+    other.wait_for_function(
+        "document.querySelector('.avp-fpfn').innerText.includes('T = 0.300')", timeout=TIMEOUT
+    )
+    line = other.locator(".avp-current-model").first.inner_text()
+    assert "Naive Bayes" in line and "blocked CV" in line
+    assert text(other, ".avp-fpfn") == text(page, ".avp-fpfn")
+    other.locator(".avp-panel").nth(3).screenshot(path=str(ARTIFACTS / "10-from-link.png"))
+    other.close()

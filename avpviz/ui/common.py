@@ -342,9 +342,9 @@ class ModelChooser(W.VBox):
 
     def refresh(self) -> None:
         options = model_options(self._state.results)
-        if self._allow_none:
-            options = [("(none)", None), *options]
-        want = getattr(self._state, self._trait)
+        if self._allow_none:  # "" not None: a Dropdown shows None as a blank box
+            options = [("(none)", ""), *options]
+        want = getattr(self._state, self._trait) or ""
         values = [v for _, v in options]
         self._syncing = True
         try:
@@ -357,7 +357,7 @@ class ModelChooser(W.VBox):
 
     def _on_pick(self, change) -> None:
         if not self._syncing:
-            setattr(self._state, self._trait, change["new"])
+            setattr(self._state, self._trait, change["new"] or None)
 
 
 def html_table(

@@ -79,6 +79,8 @@ class ShareBar(Panel):
 
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
+        self.remove_class("avp-panel")  # not one of the numbered steps
+        self.add_class("avp-sharebar")
         self.sync = UrlSync(query=state.query())
         self.messages: list[str] = []
         self.message = W.HTML()

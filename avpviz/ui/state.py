@@ -85,8 +85,10 @@ class AppState(T.HasTraits):
         """Swap in a new dataset; results are kept by fingerprint and restored with their data."""
         old_fp, new_fp = self._fingerprint, dataset.fingerprint() if len(dataset) else ""
         if self.results and old_fp:
-            self._kept[old_fp] = dict(self.results)
-        restored = self._kept.get(new_fp, {}) if new_fp else {}
+            self._kept[old_fp] = (dict(self.results), self.current, self.compare)
+        restored, current, compare = (
+            self._kept.get(new_fp, ({}, None, None)) if new_fp else ({}, None, None)
+        )
         n_old = sum(len(r.models) for r in self.results.values())
         if restored:
             note = (
@@ -104,8 +106,8 @@ class AppState(T.HasTraits):
         self.results_note = note
         self.dataset_label = label
         self.dataset = dataset
-        self.current = None
-        self.compare = None
+        self.current = current if current and current[0] in restored else None
+        self.compare = compare if compare and compare[0] in restored else None
         self.results = restored
 
     # ------------------------------------------------------------------ URL state

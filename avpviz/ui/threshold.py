@@ -124,8 +124,8 @@ HELP = (
     "alarms); FN: attack samples missed. <b>Queue rate</b>: the share of all samples flagged, "
     "i.e. how much an operator would have to look at. All numbers here pool every out-of-fold "
     "sample into one count (<b>pooled</b>); Table III in panel 3 gives the <b>mean over the "
-    "folds</b> of each fold's score at T = 0.5, so its F1 can differ from the pooled F1 at the "
-    "same T. A sample is flagged when its score is above T: at T = 1 nothing is flagged; "
+    "folds</b> of each fold's score at the model's alarm threshold (0.5 for the classifiers), "
+    "so its F1 can differ from the pooled F1 here even at the same T. A sample is flagged when its score is above T: at T = 1 nothing is flagged; "
     "<i>below all scores</i> means every sample is flagged.</div>"
 )
 
