@@ -262,6 +262,11 @@ def test_10_copied_link_opens_the_same_state(page):
     other.wait_for_function(
         "document.querySelector('.avp-fpfn').innerText.includes('T = 0.300')", timeout=TIMEOUT
     )
+    # the charts too (each takes its params from its spec when drawn)
+    for css in (".avp-hist-chart svg", ".avp-roc-chart svg", ".avp-pr-chart svg"):
+        other.wait_for_function(
+            f"document.querySelector('{css}').textContent.includes('T = 0.300')", timeout=TIMEOUT
+        )
     line = other.locator(".avp-current-model").first.inner_text()
     assert "Naive Bayes" in line and "blocked CV" in line
     assert text(other, ".avp-fpfn") == text(page, ".avp-fpfn")

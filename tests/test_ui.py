@@ -253,10 +253,13 @@ def test_url_state_round_trip_and_bad_values(trained):
     from avpviz.ui import ShareBar
 
     state, _ = trained
-    ThresholdPanel(state)
+    panel = ThresholdPanel(state)
     share = ShareBar(state)
     share.read_url("model=lr&cv=stratified&features=paper&T=0.3&margin=0.2,0.6")
     assert share.messages == []
+    # the charts are rebuilt with the link's T and margin in their spec (what the browser draws)
+    params = {p["name"]: p.get("value") for p in panel._charts[0].spec["params"]}
+    assert params["threshold"] == 0.3 and (params["margin_lo"], params["margin_hi"]) == (0.2, 0.6)
     assert state.current == ("paper/stratified", "lr")
     assert state.threshold == 0.3 and state.margin == (0.2, 0.6)
     assert share.sync.query == "model=lr&cv=stratified&features=paper&T=0.300&margin=0.2,0.6"

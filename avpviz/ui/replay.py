@@ -81,6 +81,8 @@ class ReplayPanel(Panel):
         for w in (self.k, self.n):
             w.observe(self.guard(lambda _c: self.show_run(), self.kofn_error), names="value")
         state.observe(self.guard(self._on_threshold), names="threshold")
+        # a link set T: rebuild (a chart takes its params from its spec when drawn)
+        state.observe(self.guard(lambda _c: self.show_run()), names="url_applied")
 
         self.children = [
             STYLE,

@@ -108,8 +108,11 @@ class ShareBar(Panel):
 
         The messages stay in :attr:`messages`.
         """
-        messages = self.state.apply_query(page_query() if query is None else query)
+        query = page_query() if query is None else query
+        messages = self.state.apply_query(query)
         self.messages = messages
+        if query.strip("?"):
+            self.state.url_applied += 1
         self.message.value = (
             '<div class="avp-warn">From the link: '
             + " ".join(html.escape(m) for m in messages)

@@ -38,6 +38,12 @@ class AppState(T.HasTraits):
     margin = T.Tuple(T.Float(), T.Float(), default_value=DEFAULT_MARGIN)
     current = T.Any(None, allow_none=True)
     compare = T.Any(None, allow_none=True)
+    #: (model, features, cv) a link asked for that is not trained here.
+    requested = T.Any(None, allow_none=True)
+    #: Counts links applied: charts built before then are rebuilt (a chart widget
+    #: takes its params from its spec when the browser draws it, so a param set
+    #: before that is lost).
+    url_applied = T.Int(0)
     #: What happened to earlier results on the last dataset change (plain text).
     results_note = T.Unicode("")
 
@@ -183,8 +189,6 @@ class AppState(T.HasTraits):
                     f"margin={get['margin']!r} is not two numbers lo,hi with 0 <= lo <= hi <= 1."
                 )
         return messages
-
-    requested = T.Any(None, allow_none=True)  # (model, features, cv) a link asked for
 
 
 def page_query(wait: bool = True) -> str:

@@ -210,6 +210,7 @@ class ThresholdPanel(Panel):
         self.charts = W.Box()
         self.charts.add_class("avp-chart-grid")
         self._charts = []
+        self._built = None
 
         self.chooser.dropdown.observe(self.guard(lambda _c: self.show_model()), names="value")
         self.compare.dropdown.observe(self.guard(lambda _c: self.show_model()), names="value")
@@ -217,6 +218,7 @@ class ThresholdPanel(Panel):
         state.observe(self.guard(self._on_state_threshold), names="threshold")
         self.margin.observe(self.guard(lambda c: setattr(state, "margin", c["new"])), names="value")
         state.observe(self.guard(lambda _c: self.show_margin()), names="margin")
+        state.observe(self.guard(lambda _c: self._rebuild_if_moved()), names="url_applied")
         self.min_cost.on_click(self.guard(lambda _b: self.choose("cost"), self.choice_error))
         self.for_far.on_click(self.guard(lambda _b: self.choose("far"), self.choice_error))
         self.max_f1.on_click(self.guard(lambda _b: self.choose("f1"), self.choice_error))
@@ -307,9 +309,15 @@ class ThresholdPanel(Panel):
         ]
         css = ("avp-hist-chart", "avp-rates-chart", "avp-roc-chart", "avp-pr-chart")
         self._charts = [chart_widget(c, name) for c, name in zip(built, css, strict=True)]
+        self._built = (T, tuple(self.margin.value))
         self.charts.children = self._charts
         self.update(T)
         self.show_margin()
+
+    def _rebuild_if_moved(self) -> None:
+        """After a link set T or the margin: charts drawn from their spec need them in it."""
+        if self._charts and self._built != (self.state.threshold, tuple(self.state.margin)):
+            self.show_model()
 
     # ------------------------------------------------------------------ hot path
 
