@@ -345,3 +345,19 @@ def test_export_names_files_for_what_they_hold(trained):
     page = report.data.decode()
     assert "<svg" in page and "Naive Bayes" in page and "T = 0.500" in page
     assert report.filename == "avpviz-report-nb-paper-stratified.html"
+
+
+def test_panels_do_not_import_each_other():
+    import ast
+
+    from conftest import REPO
+
+    panels = {"data", "export", "model", "replay", "threshold", "train"}
+    for name in panels:
+        tree = ast.parse((REPO / "avpviz" / "ui" / f"{name}.py").read_text())
+        imported = {
+            node.module.rsplit(".", 1)[-1]
+            for node in ast.walk(tree)
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("avpviz.ui.")
+        }
+        assert not imported & (panels - {name}), (name, imported)

@@ -20,8 +20,18 @@ import traitlets as T
 
 from avpviz import charts
 from avpviz.errors import AVPDataError
-from avpviz.ui.common import STYLE, ModelChooser, Panel, html_table, model_name, pretty_label
-from avpviz.ui.threshold import ThresholdView, confusion_html, fpfn_text
+from avpviz.ui.common import (
+    STYLE,
+    ModelChooser,
+    Panel,
+    ThresholdView,
+    confusion_html,
+    fpfn_text,
+    html_table,
+    metrics_table,
+    model_name,
+    pretty_label,
+)
 
 
 def metrics_frame(result) -> pd.DataFrame:
@@ -125,8 +135,6 @@ def report_html(state, view, result, key, charts_svg: dict[str, str]) -> str:
         ]
         for m in margins
     ]
-    from avpviz.ui.train import metrics_table
-
     settings = [
         ["data", state.dataset_label or "(unnamed)"],
         ["subsets", ", ".join(state.dataset.names)],

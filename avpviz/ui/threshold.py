@@ -6,7 +6,6 @@ import html
 import math
 
 import ipywidgets as W
-import numpy as np
 
 from avpviz import charts
 from avpviz import threshold as th
@@ -15,108 +14,20 @@ from avpviz.ui.common import (
     STYLE,
     ModelChooser,
     Panel,
+    ThresholdView,
     chart_widget,
+    confusion_html,
     error_line,
+    fpfn_note,
+    fpfn_text,
     html_table,
     model_name,
-    model_options,
+    operating_xy,
 )
-
-
-def choose_model(dropdown, results: dict, default=None) -> bool:
-    """Refill a model dropdown from ``results``, keeping its choice while it is offered.
-
-    Otherwise picks ``default(values)`` (default: the first). Returns False when
-    there is nothing to choose.
-    """
-    options = model_options(results)
-    current = dropdown.value
-    dropdown.options = options
-    values = [v for _, v in options]
-    if values:
-        dropdown.value = current if current in values else (default or (lambda v: v[0]))(values)
-    return bool(values)
 
 
 def _fmt_t(t: float) -> str:
     return "below all scores" if t == -math.inf else f"{t:.3f}"
-
-
-def _num(x: float, digits: int = 4) -> str:
-    return "n/a" if x != x else f"{x:.{digits}f}"
-
-
-def fpfn_text(r: th.Rates) -> str:
-    """The plain-text readout (class ``avp-fpfn``) for one operating point, three lines."""
-    return (
-        f"T = {r.threshold:.3f}   FP = {r.fp:,}   FN = {r.fn:,}   TP = {r.tp:,}   TN = {r.tn:,}\n"
-        f"FP rate = {_num(r.fpr)}   FN rate = {_num(r.fnr)}   queue rate = {_num(r.queue_rate)}\n"
-        f"precision = {_num(r.precision)}   recall = {_num(r.recall)}   F1 = {_num(r.f1)}   "
-        f"accuracy = {_num(r.accuracy)}"
-    )
-
-
-def fpfn_note(r: th.Rates) -> str:
-    """A plain sentence for the edge cases of an operating point (empty when none)."""
-    if r.tp + r.fp == 0:
-        return (
-            "At this T no sample scores above the threshold: the detector flags nothing, so "
-            "every attack is missed (recall 0) and precision is undefined."
-        )
-    if r.tn + r.fn == 0:
-        return "At this T every sample is flagged: no attack is missed, but every normal one is a false alarm."
-    return ""
-
-
-def confusion_html(r: th.Rates) -> str:
-    """A 2 x 2 confusion matrix (class ``avp-confusion``), cells shaded by count."""
-    top = max(r.tp, r.fp, r.tn, r.fn, 1)
-
-    def cell(n: int, rgb: str, what: str) -> str:
-        alpha = 0.08 + 0.6 * n / top
-        return (
-            f'<td style="background: rgba({rgb}, {alpha:.2f})" title="{what}">'
-            f"<b>{n:,}</b><br><small>{what}</small></td>"
-        )
-
-    return (
-        '<table class="avp-confusion"><tr><th></th><th>flagged (score &gt; T)</th>'
-        "<th>not flagged</th></tr>"
-        f"<tr><th>attack</th>{cell(r.tp, '213, 94, 0', 'TP')}{cell(r.fn, '213, 94, 0', 'FN')}</tr>"
-        f"<tr><th>normal</th>{cell(r.fp, '0, 114, 178', 'FP')}{cell(r.tn, '0, 114, 178', 'TN')}</tr>"
-        "</table>"
-    )
-
-
-def operating_xy(r: th.Rates) -> dict[str, tuple[float, float]]:
-    """ROC and PR coordinates of an operating point; -1 marks undefined precision."""
-    prec = r.precision if r.precision == r.precision else -1.0
-    return {"roc": (float(r.fpr), float(r.tpr)), "pr": (float(r.recall), float(prec))}
-
-
-class ThresholdView:
-    """Everything the panel shows for one model, computed once (the fit step).
-
-    Moving the threshold only indexes :attr:`sweep` and sets chart params.
-    """
-
-    def __init__(self, result, key: str, bins: int = 50):
-        mask = np.isfinite(result.scores[key])
-        self.key = key
-        self.y = result.y[mask]
-        self.scores = result.scores[key][mask]
-        self.folds = result.fold[mask]
-        self.sweep = th.sweep(self.y, self.scores)
-        self.hist = th.histograms(self.y, self.scores, bins=bins, range=(0.0, 1.0))
-        self.roc = th.roc_points(self.sweep)
-        self.pr = th.pr_points(self.sweep)
-        self.bands = th.fold_bands(self.y, self.scores, self.folds)
-
-    def margin_rows(self, lo: float, hi: float) -> list[dict]:
-        margins = list(th.PAPER_MARGINS)
-        if (lo, hi) not in margins:
-            margins.insert(0, (lo, hi))
-        return th.margin_table(self.y, self.scores, margins=margins)
 
 
 HELP = (

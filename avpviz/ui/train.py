@@ -10,27 +10,17 @@ import ipywidgets as W
 import numpy as np
 
 from avpviz import evaluate, features, models
-from avpviz.ui.common import (
+from avpviz.ui.common import (  # noqa: F401  (METRICS, result_label: the panel's API too)
+    METRICS,
     STYLE,
     Panel,
     chart_widget,
     error_line,
-    html_table,
+    metrics_table,
     model_name,
     pretty_label,
     result_label,
 )
-
-METRICS = ("precision", "recall", "f1", "accuracy", "roc_auc", "pr_auc")
-METRIC_NAMES = {
-    "precision": "Precision",
-    "recall": "Recall",
-    "f1": "F1 score",
-    "accuracy": "Accuracy",
-    "roc_auc": "ROC AUC",
-    "pr_auc": "PR AUC",
-}
-
 
 #: Menu text of each CV scheme of :data:`avpviz.evaluate.CV_SCHEMES` (others: the name).
 CV_TEXT = {
@@ -74,43 +64,6 @@ def merge_results(old, new):
     )
 
 
-def metrics_table(result) -> str:
-    """HTML of the paper's Table III layout: metrics x models, mean ± std, best per row bold."""
-    keys = [m for m in result.models if m in result.summary]
-    header = ["Metric"] + [models.MODELS[k].name if k in models.MODELS else k for k in keys]
-    rows, bold = [], set()
-    for i, metric in enumerate(METRICS):
-        means = [result.summary[k][metric]["mean"] for k in keys]
-        row = [METRIC_NAMES[metric]]
-        for k in keys:
-            s = result.summary[k][metric]
-            row.append(f"{s['mean']:.3f} ± {s['std']:.3f}")
-        finite = [m for m in means if m == m]
-        if finite:
-            best = max(finite)
-            bold |= {(i, j + 1) for j, m in enumerate(means) if m == best}
-        rows.append(row)
-    times = ["Fit + predict [s]"] + [
-        "precomputed"
-        if result.cached.get(k)
-        else f"{result.fit_seconds.get(k, 0) + result.predict_seconds.get(k, 0):.1f}"
-        for k in keys
-    ]
-    rows.append(times)
-    notes = [
-        f"<li><b>{html.escape(models.MODELS[k].name)}</b>: {html.escape(result.notes[k])}</li>"
-        for k in keys
-        if result.notes.get(k)
-    ]
-    return (
-        html_table(rows, header, bold=bold)
-        + "<small>Mean ± std over the folds, each fold scored at its own alarm threshold "
-        "(0.5 for classifiers); 'precomputed': taken from the shipped results or the cache, "
-        "so no time was spent in this run.</small>"
-        + (f"<ul class='avp-notes'>{''.join(notes)}</ul>" if notes else "")
-    )
-
-
 class TrainPanel(Panel):
     """Train chosen models with cross-validation, with progress per model and fold.
 
@@ -129,7 +82,7 @@ class TrainPanel(Panel):
             value=("nb",),
             rows=min(len(options), 10),
             description="Models",
-            layout=W.Layout(width="360px"),
+            layout=W.Layout(width="440px"),
         )
         self.models.add_class("avp-models")
         self.features = W.Dropdown(
@@ -137,7 +90,10 @@ class TrainPanel(Panel):
         )
         self.features.add_class("avp-features")
         self.include_armed = W.Checkbox(
-            value=True, description="include ArmDisarm (can give the subset away)", indent=False
+            value=True,
+            description="include ArmDisarm (can give the subset away)",
+            indent=False,
+            layout=W.Layout(width="auto"),
         )
         self.cv = W.Dropdown(options=cv_options(), value="stratified", description="CV")
         self.cv.add_class("avp-cv")
