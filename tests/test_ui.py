@@ -361,3 +361,28 @@ def test_panels_do_not_import_each_other():
             if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("avpviz.ui.")
         }
         assert not imported & (panels - {name}), (name, imported)
+
+
+def test_simulated_laser_truth_survives_adding_a_file_without_it(
+    small_state, tmp_path, monkeypatch
+):
+    from avpviz import evaluate
+    from avpviz.ui import ReplayPanel
+
+    monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path / "cache"))
+    sim = synthetic_log(1500, seed=7, label=1)
+    sim["laser"] = (np.arange(len(sim)) % 500 > 200).astype(int)
+    path = tmp_path / "sim.csv"
+    sim.to_csv(path, index=False)  # canonical names, laser column kept
+    ds = small_state.dataset.load(path, label="attack", name="sim")
+    result = evaluate.cross_validate(ds, models=["nb"], cv="stratified")
+    assert result.laser is not None
+    in_sim = result.subset == "sim"
+    assert set(np.unique(result.laser[in_sim])) == {0, 1}  # the truth is kept
+    assert np.all(result.laser[~in_sim] == -1)  # unknown, not invented
+    state = AppState(dataset=ds, results={"paper/stratified": result})
+    replay = ReplayPanel(state)
+    replay.run.value = int(result.run[in_sim][0])
+    assert "laser on [s]" in replay.events.value
+    replay.run.value = int(result.run[~in_sim][0])
+    assert "No per-row laser ground truth" in replay.events.value
