@@ -272,3 +272,33 @@ def test_10_copied_link_opens_the_same_state(page):
     assert text(other, ".avp-fpfn") == text(page, ".avp-fpfn")
     other.locator(".avp-panel").nth(3).screenshot(path=str(ARTIFACTS / "10-from-link.png"))
     other.close()
+
+
+def test_11_downloads_are_links_fetched_on_click(page, tmp_path):
+    import gzip
+
+    export = _panel(page, ".avp-export")
+    export.locator(".avp-export").click()
+    link = export.locator("a.avp-download", has_text=".csv.gz").first
+    link.wait_for()
+    name = link.inner_text()
+    assert name == "avpviz-scores-nb-paper-blocked.csv.gz"
+    style = link.evaluate("a => getComputedStyle(a).textDecorationLine")
+    assert "underline" in style  # looks like a link
+    assert "KiB" in export.inner_text() or "MiB" in export.inner_text()
+    with page.expect_download() as info:
+        link.click()
+    path = tmp_path / name
+    info.value.save_as(path)
+    head = gzip.decompress(path.read_bytes()).decode().splitlines()[0]
+    assert "score_nb" in head and "score_rf" not in head  # the chosen model only
+    export.locator(".avp-report").click()
+    report = export.locator(".avp-report-link a.avp-download")
+    report.wait_for()
+    with page.expect_download() as info:
+        report.click()
+    html_path = tmp_path / "report.html"
+    info.value.save_as(html_path)
+    page_text = html_path.read_text()
+    assert "Naive Bayes" in page_text and "<svg" in page_text
+    shot(page, "11-export", panel=5)
