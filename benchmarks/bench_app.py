@@ -35,14 +35,19 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from browser import launch, serve
 
 WATCH_JS = """
-() => {
+(names) => {
   window.__lat = [];
-  const watched = {
+  const all = {
     text: document.querySelector('.avp-fpfn'),
     matrix: document.querySelector('.avp-confusion-box'),
     hist: document.querySelector('.avp-hist-chart svg') || document.querySelector('.vega-embed svg'),
     roc: document.querySelector('.avp-roc-chart svg'),
   };
+  const watched = Object.fromEntries(names.map(k => [k, all[k]]));
+  // a second call replaces the first one's observers and key listener
+  (window.__obs || []).forEach(o => o.disconnect());
+  if (window.__onkey) document.removeEventListener('keydown', window.__onkey, true);
+  window.__obs = [];
   window.__pending = null;
   const done = () => {
     const p = window.__pending;
@@ -52,13 +57,17 @@ WATCH_JS = """
   };
   for (const [name, el] of Object.entries(watched)) {
     if (!el) { console.warn('bench: nothing to watch for', name); continue; }
-    new MutationObserver(() => { if (window.__pending) { window.__pending[name] = true; done(); } })
-      .observe(el, {subtree: true, attributes: true, childList: true, characterData: true});
+    const obs = new MutationObserver(() => {
+      if (window.__pending) { window.__pending[name] = true; done(); }
+    });
+    obs.observe(el, {subtree: true, attributes: true, childList: true, characterData: true});
+    window.__obs.push(obs);
   }
-  document.addEventListener('keydown', () => {
+  window.__onkey = () => {
     window.__pending = Object.fromEntries(Object.keys(watched).map(k => [k, !watched[k]]));
     window.__pending.t0 = performance.now();
-  }, true);
+  };
+  document.addEventListener('keydown', window.__onkey, true);
 }
 """
 
@@ -102,8 +111,8 @@ def loads(browser, url, app: bool, n: int, gap: float) -> list[float]:
     return out
 
 
-def slider_latency(page, moves: int) -> list[float]:
-    page.evaluate(WATCH_JS)
+def slider_latency(page, moves: int, watch=("text", "matrix", "hist", "roc")) -> list[float]:
+    page.evaluate(WATCH_JS, list(watch))
     handle = page.locator(".avp-threshold .ui-slider-handle, .avp-threshold .noUi-handle").first
     handle.focus()
     lat = []
@@ -182,12 +191,16 @@ def quick(browser, args, env) -> None:
         page.wait_for_function(ALL_DRAWN_JS, timeout=180_000, polling=50)
         time.sleep(gap)  # past the pool's refill
         lat = slider_latency(page, args.moves)
+        # what earlier runs measured: the readout and the histogram's rule only
+        lat_old = slider_latency(page, args.moves, ("text", "hist"))
         page.close(run_before_unload=True)
     med = statistics.median
     figures = {
         "slider_ms_median": med(lat),
         "slider_ms_p95": percentile(lat, 0.95),
         "slider_moves": len(lat),
+        "slider_text_hist_ms_median": med(lat_old),
+        "slider_text_hist_ms_p95": percentile(lat_old, 0.95),
         "load_s_app_warm_pool_median": med(warm),
         "load_s_baseline_warm_pool_median": med(base),
         "load_s_over_baseline_warm_pool": med(warm) - med(base),

@@ -181,9 +181,13 @@ class ExportPanel(Panel):
         super().__init__(state, **kwargs)
         self.chooser = ModelChooser(state, "avp-export-model")
         self.model = self.chooser.dropdown
-        self.button = W.Button(description="Prepare downloads", icon="file-export")
+        self.button = W.Button(
+            description="Prepare downloads", icon="file-export", layout=W.Layout(width="auto")
+        )
         self.button.add_class("avp-export")
-        self.report_button = W.Button(description="HTML report", icon="file-alt")
+        self.report_button = W.Button(
+            description="HTML report", icon="file-alt", layout=W.Layout(width="auto")
+        )
         self.report_button.add_class("avp-report")
         self.all_scores = W.Checkbox(
             value=False, description="scores of every model in the result", indent=False

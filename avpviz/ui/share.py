@@ -42,6 +42,7 @@ class UrlSync(anywidget.AnyWidget):
         u.hash = "";
         return u.toString();
       };
+      let timer = null;
       const mirror = () => {
         const q = model.get("query");
         if (q && model.get("mirror")) {
@@ -49,7 +50,8 @@ class UrlSync(anywidget.AnyWidget):
         }
         if (url.value) url.value = link();
       };
-      model.on("change:query", mirror);
+      // Once the slider rests: browsers throttle frequent history updates.
+      model.on("change:query", () => { clearTimeout(timer); timer = setTimeout(mirror, 250); });
       mirror();
       button.addEventListener("click", async () => {
         url.value = link();
