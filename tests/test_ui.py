@@ -386,3 +386,20 @@ def test_simulated_laser_truth_survives_adding_a_file_without_it(
     assert "laser on [s]" in replay.events.value
     replay.run.value = int(result.run[~in_sim][0])
     assert "No per-row laser ground truth" in replay.events.value
+
+
+def test_recompute_of_the_shown_model_redraws_threshold_and_replay(trained):
+    from avpviz.ui import ReplayPanel
+
+    state, train = trained
+    panel, replay = ThresholdPanel(state), ReplayPanel(state)
+    old_view, old_chart = panel.view, replay._chart
+    train.models.value = ("nb",)
+    train.recompute.click()  # same model, same settings, new scores
+    new = state.results["paper/stratified"].scores["nb"]
+    assert panel.view is not old_view and np.array_equal(panel.view.scores, new[np.isfinite(new)])
+    assert replay._chart is not old_chart
+    # results of other settings arriving leave the shown model alone (no needless rebuild)
+    view = panel.view
+    state.add_result("paper/blocked", state.results["paper/stratified"])
+    assert panel.view is view

@@ -72,6 +72,7 @@ class ReplayPanel(Panel):
         self.events.add_class("avp-events")
         self.chart_box = W.VBox()
         self._chart = None
+        self._shown = None
         self._t = np.zeros(1)
 
         self.model.observe(self.guard(lambda _c: self._on_model()), names="value")
@@ -83,6 +84,7 @@ class ReplayPanel(Panel):
         state.observe(self.guard(self._on_threshold), names="threshold")
         # a link set T: rebuild (a chart takes its params from its spec when drawn)
         state.observe(self.guard(lambda _c: self.show_run()), names="url_applied")
+        state.observe(self.guard(lambda _c: self._rebuild_if_retrained()), names="results")
 
         self.children = [
             STYLE,
@@ -97,7 +99,19 @@ class ReplayPanel(Panel):
         ]
         self._on_model()
 
+    def _scores_now(self):
+        choice = self.state.current
+        if not choice or choice[0] not in self.state.results:
+            return None
+        return self.state.results[choice[0]].scores.get(choice[1])
+
+    def _rebuild_if_retrained(self) -> None:
+        """Same model chosen, new scores (Recompute): redraw the run."""
+        if self._scores_now() is not self._shown:
+            self._on_model()
+
     def _on_model(self) -> None:
+        self._shown = self._scores_now()
         if not self.model.value or self.model.value[0] not in self.state.results:
             with self._quietly():
                 self.run.options = []

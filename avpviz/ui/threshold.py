@@ -122,6 +122,7 @@ class ThresholdPanel(Panel):
         self.charts.add_class("avp-chart-grid")
         self._charts = []
         self._built = None
+        self._scores = [None, None]
 
         self.chooser.dropdown.observe(self.guard(lambda _c: self.show_model()), names="value")
         self.compare.dropdown.observe(self.guard(lambda _c: self.show_model()), names="value")
@@ -130,6 +131,7 @@ class ThresholdPanel(Panel):
         self.margin.observe(self.guard(lambda c: setattr(state, "margin", c["new"])), names="value")
         state.observe(self.guard(lambda _c: self.show_margin()), names="margin")
         state.observe(self.guard(lambda _c: self._rebuild_if_moved()), names="url_applied")
+        state.observe(self.guard(lambda _c: self._rebuild_if_retrained()), names="results")
         self.min_cost.on_click(self.guard(lambda _b: self.choose("cost"), self.choice_error))
         self.for_far.on_click(self.guard(lambda _b: self.choose("far"), self.choice_error))
         self.max_f1.on_click(self.guard(lambda _b: self.choose("f1"), self.choice_error))
@@ -174,6 +176,7 @@ class ThresholdPanel(Panel):
         """Build the view and charts of the current (and compared) model."""
         current, other = self.state.current, self.state.compare
         results = self.state.results
+        self._scores = self._shown_scores()
         if not current or current[0] not in results:
             self.view = self.view2 = None
             self.fpfn.value = "Train a model first (panel 3)."
@@ -224,6 +227,19 @@ class ThresholdPanel(Panel):
         self.charts.children = self._charts
         self.update(T)
         self.show_margin()
+
+    def _shown_scores(self) -> list:
+        picks = [self.state.current, self.state.compare]
+        return [
+            self.state.results[p[0]].scores.get(p[1]) if p and p[0] in self.state.results else None
+            for p in picks
+        ]
+
+    def _rebuild_if_retrained(self) -> None:
+        """Same model chosen, new scores (Recompute): the view must follow."""
+        now = self._shown_scores()
+        if any(a is not b for a, b in zip(now, self._scores, strict=True)):
+            self.show_model()
 
     def _rebuild_if_moved(self) -> None:
         """After a link set T or the margin: charts drawn from their spec need them in it."""
