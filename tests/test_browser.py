@@ -185,8 +185,20 @@ def test_7_confusion_matrix_equals_the_readout(page):
     counts = {k: int(v.replace(",", "")) for k, v in re.findall(r"(TP|FN|FP|TN) = ([\d,]+)", shown)}
     cells = page.locator(".avp-confusion td b").all_inner_texts()
     assert [int(c.replace(",", "")) for c in cells] == [counts[k] for k in ("TP", "FN", "FP", "TN")]
+    # the ROC and PR markers' labels carry the readout's numbers
+    fpr = float(re.search(r"FP rate = ([\d.]+)", shown).group(1))
+    recall = float(re.search(r"recall = ([\d.]+)", shown).group(1))
+    page.wait_for_function(
+        f"document.querySelector('.avp-roc-chart svg').textContent.includes('FPR {fpr:.3f}')"
+    )
+    page.wait_for_function(
+        f"document.querySelector('.avp-pr-chart svg').textContent.includes('recall {recall:.3f}')"
+    )
     _set_threshold(page, 1.0)
     assert "flags nothing" in text(page, ".avp-fpfn-note")
+    page.wait_for_function(
+        "document.querySelector('.avp-pr-chart svg').textContent.includes('recall 0.000')"
+    )
     _set_threshold(page, 0.42)
     # a second model: both curves, each with its operating point
     compare = page.locator(".avp-compare select")
@@ -245,6 +257,13 @@ def test_9_layout_at_800_px_one_column_legends_inside(page):
     )
     assert len(grid.split()) == 1, grid  # one column when narrow
     shot(page, "9-layout-800", panel=3)
+    page.set_viewport_size({"width": 1920, "height": 2400})
+    page.wait_for_timeout(1000)
+    wide = page.evaluate(
+        """() => [...document.querySelectorAll('.avp-chart svg.marks')].map(s =>
+          s.getBoundingClientRect().right <= document.documentElement.clientWidth + 1)"""
+    )
+    assert wide and all(wide)
     page.set_viewport_size({"width": 1280, "height": 2400})
 
 
@@ -254,7 +273,8 @@ def test_10_copied_link_opens_the_same_state(page):
     page.wait_for_function("document.querySelector('.avp-share-url').value.includes('T=0.300')")
     link = page.locator(".avp-share-url").input_value()
     assert "model=nb" in link and "cv=blocked" in link and "features=paper" in link
-    assert "T=0.300" in page.url  # the address bar follows the state: a reload restores it
+    # the address bar follows the state once the slider rests: a reload restores it
+    page.wait_for_function("window.location.search.includes('T=0.300')")
     other = page.context.browser.new_page(viewport={"width": 1280, "height": 2400})
     other.set_default_timeout(TIMEOUT)
     other.goto(link, timeout=TIMEOUT)
