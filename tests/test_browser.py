@@ -291,6 +291,13 @@ def test_10_copied_link_opens_the_same_state(page):
     assert "Naive Bayes" in line and "blocked CV" in line
     assert text(other, ".avp-fpfn") == text(page, ".avp-fpfn")
     other.locator(".avp-panel").nth(3).screenshot(path=str(ARTIFACTS / "10-from-link.png"))
+    # a bad link: a plain message, the defaults, the page works
+    other.goto(link.split("?")[0] + "?model=zz&T=7", timeout=TIMEOUT)
+    other.wait_for_selector(".avp-url-message .avp-warn", timeout=TIMEOUT)
+    message = other.locator(".avp-url-message").inner_text()
+    assert "model='zz' is not a model key" in message and "T='7' is not a number" in message
+    assert "Defaults are shown instead" in message and "Traceback" not in other.content()
+    other.locator(".avp-sharebar").screenshot(path=str(ARTIFACTS / "10-bad-link.png"))
     other.close()
 
 

@@ -259,7 +259,8 @@ class TrainPanel(Panel):
         self.metrics.value = metrics_table(result)
         from avpviz import charts
 
-        self.chart_box.children = [chart_widget(charts.metric_bars(result.summary, metric="f1"))]
+        named = {model_name(k): result.summary[k] for k in result.models if k in result.summary}
+        self.chart_box.children = [chart_widget(charts.metric_bars(named, metric="f1"))]
 
 
 RUN = "__this_run__"
