@@ -49,7 +49,8 @@ class AppState(T.HasTraits):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        self._kept: dict[str, dict] = {}
+        # fingerprint -> (results, current, compare) of data not loaded now
+        self._kept: dict[str, tuple] = {}
         self._fingerprint = self.dataset.fingerprint() if len(self.dataset) else ""
 
     @T.default("params")
