@@ -314,6 +314,8 @@ def test_non_numeric_extra_column_is_noted_not_refused(small_state, tmp_path):
     assert "column 'Comment' is not numbers" in panel.warning.value
     panel.uploader.simulate_upload("u.csv", text.encode("utf-16"))
     assert "u.csv: is UTF-16 text: save it as UTF-8" in panel.error.value
+    panel.uploader.simulate_upload("w.csv", text.encode("utf-32-le"))  # no byte-order mark
+    assert "w.csv: is UTF-32 text: save it as UTF-8" in panel.error.value
 
 
 def test_export_names_files_for_what_they_hold(trained):
@@ -403,3 +405,16 @@ def test_recompute_of_the_shown_model_redraws_threshold_and_replay(trained):
     view = panel.view
     state.add_result("paper/blocked", state.results["paper/stratified"])
     assert panel.view is view
+
+
+def test_app_charts_skip_validation_but_their_specs_are_valid(trained):
+    import altair as alt
+    import jsonschema
+
+    state, _ = trained
+    panel = ThresholdPanel(state)
+    for chart in panel._charts:  # built without validation (start-up time); valid all the same
+        alt.LayerChart.validate(chart.spec)
+    broken = {**panel._charts[0].spec, "layer": "not a list"}
+    with pytest.raises(jsonschema.ValidationError, match="is not of type 'array'"):
+        alt.LayerChart.validate(broken)

@@ -150,6 +150,9 @@ def chart_widget(chart, css: str | None = None):
     cls = shared_bundle_chart_class()  # offline: classroom networks may block CDNs
     # The embed menu's export actions make every chart savable as SVG or PNG.
     actions = {"export": True, "source": False, "compiled": False, "editor": False}
+    # JupyterChart serialises with schema validation: about a third of a panel's start-up.
+    # The builders in avpviz.charts are validated by the tests, so the app skips it.
+    object.__setattr__(chart, "to_dict", functools.partial(chart.to_dict, validate=False))
     widget = cls(chart, embed_options={"renderer": "svg", "actions": actions})
     widget.add_class("avp-chart")
     if css:
