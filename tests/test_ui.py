@@ -294,6 +294,7 @@ def test_new_data_keeps_results_by_fingerprint(trained, tmp_path):
     panel.uploader.simulate_upload("more.csv", path.read_bytes())
     assert state.results == {}
     assert "belong to the previous data and are kept aside" in panel.results_note.value
+    assert "model results (trained or precomputed)" in panel.results_note.value
     state.set_dataset(state.dataset.remove("more.csv"), "test files")
     assert state.results.keys() == before.keys()
     assert "came back" in state.results_note

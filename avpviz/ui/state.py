@@ -99,13 +99,14 @@ class AppState(T.HasTraits):
         n_old = sum(len(r.models) for r in self.results.values())
         if restored:
             note = (
-                f"{sum(len(r.models) for r in restored.values())} trained models of this exact "
-                "data came back."
+                f"{sum(len(r.models) for r in restored.values())} model results (trained or "
+                "precomputed) for this exact data came back."
             )
         elif n_old:
             note = (
-                f"The {n_old} trained models belong to the previous data and are kept aside: "
-                "they come back if that data is loaded again. Train again for the data now loaded."
+                f"The {n_old} model results (trained or precomputed) belong to the previous "
+                "data and are kept aside: they come back if that data is loaded again. Train "
+                "again for the data now loaded."
             )
         else:
             note = ""
