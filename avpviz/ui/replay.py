@@ -211,7 +211,13 @@ class ReplayPanel(Panel):
         false_alarms += self._pooled_false_alarms(result, key)
         header = ["episode", "laser on [s]", "laser off [s]", "detected", "delay [s]"]
         table = html_table(rows, header) if rows else "No laser episode in this run. "
-        self.events.value = table + html.escape(false_alarms)
+        self.events.value = (
+            table
+            + html.escape(false_alarms)
+            + "<br><small>An alarm onset is the alarm switching on after being off; a run "
+            "of flagged samples counts once. Per minute of normal driving: rows labelled "
+            "normal (and laser off, where the laser truth is known).</small>"
+        )
 
     def _pooled_false_alarms(self, result, key) -> str:
         """False alarms per minute over all normal runs together (one pooled figure)."""
