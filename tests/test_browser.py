@@ -189,15 +189,17 @@ def test_7_confusion_matrix_equals_the_readout(page):
     fpr = float(re.search(r"FP rate = ([\d.]+)", shown).group(1))
     recall = float(re.search(r"recall = ([\d.]+)", shown).group(1))
     page.wait_for_function(
-        f"document.querySelector('.avp-roc-chart svg').textContent.includes('FPR {fpr:.3f}')"
+        f"(document.querySelector('.avp-roc-chart svg') || {{textContent: ''}})"
+        f".textContent.includes('FPR {fpr:.3f}')"
     )
     page.wait_for_function(
-        f"document.querySelector('.avp-pr-chart svg').textContent.includes('recall {recall:.3f}')"
+        f"(document.querySelector('.avp-pr-chart svg') || {{textContent: ''}})"
+        f".textContent.includes('recall {recall:.3f}')"
     )
     _set_threshold(page, 1.0)
     assert "flags nothing" in text(page, ".avp-fpfn-note")
     page.wait_for_function(
-        "document.querySelector('.avp-pr-chart svg').textContent.includes('recall 0.000')"
+        "(document.querySelector('.avp-pr-chart svg') || {textContent: ''}).textContent.includes('recall 0.000')"
     )
     _set_threshold(page, 0.42)
     # a second model: both curves, each with its operating point
@@ -285,7 +287,9 @@ def test_10_copied_link_opens_the_same_state(page):
     # the charts too (each takes its params from its spec when drawn)
     for css in (".avp-hist-chart svg", ".avp-roc-chart svg", ".avp-pr-chart svg"):
         other.wait_for_function(
-            f"document.querySelector('{css}').textContent.includes('T = 0.300')", timeout=TIMEOUT
+            f"(document.querySelector('{css}') || {{textContent: ''}}).textContent"
+            ".includes('T = 0.300')",
+            timeout=TIMEOUT,
         )
     line = other.locator(".avp-current-model").first.inner_text()
     assert "Naive Bayes" in line and "blocked CV" in line
