@@ -347,6 +347,7 @@ def test_export_names_files_for_what_they_hold(trained):
     report = export.report()
     page = report.data.decode()
     assert "<svg" in page and "Naive Bayes" in page and "T = 0.500" in page
+    assert "normal.csv (normal, " in page  # each subset named with its label and origin
     assert report.filename == "avpviz-report-nb-paper-stratified.html"
 
 

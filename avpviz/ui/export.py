@@ -137,7 +137,14 @@ def report_html(state, view, result, key, charts_svg: dict[str, str]) -> str:
     ]
     settings = [
         ["data", state.dataset_label or "(unnamed)"],
-        ["subsets", ", ".join(state.dataset.names)],
+        [
+            "subsets",
+            ", ".join(
+                f"{sub.name} ({'attack' if sub.label else 'normal'}, "
+                f"{sub.provenance.get('origin', 'real')})"
+                for sub in state.dataset
+            ),
+        ],
         ["model", f"{model_name(key)} ({key})"],
         ["features, CV", pretty_label(f"{result.feature_set}/{result.scheme}")],
         ["include ArmDisarm", "yes" if result.include_armed else "no"],
@@ -159,7 +166,7 @@ figure {{display: inline-block; margin: 8px;}}</style></head><body>
 <p>Made with avpviz from the data named below (out-of-fold scores of cross-validation).</p>
 <h2>Settings</h2>{html_table(settings, ["setting", "value"])}
 <h2>Operating point</h2><pre>{html.escape(fpfn_text(r))}</pre>{confusion_html(r)}
-<h2>Metrics (Table III layout, mean ± std over folds at T = 0.5)</h2>{metrics_table(result)}
+<h2>Metrics (Table III layout: mean ± std over folds, each at the model's alarm threshold)</h2>{metrics_table(result)}
 <h2>Detection margins (Table IV layout; first row: the chosen margin)</h2>
 {html_table(margin_rows, ["margin", "normal misclassified", "attack misclassified", "FP rate", "FN rate"])}
 <h2>Charts</h2>{figures}
