@@ -208,7 +208,7 @@ def _titled(chart: Any, title: str | None) -> Any:
 
 
 def _threshold_rule(
-    threshold: float, orient: str = "vertical", label: bool = True
+    threshold: float, orient: str = "vertical", label: bool = True, label_x: int | None = None
 ) -> alt.LayerChart | alt.Chart:
     """Rule (+ "T = ..." label) at the ``threshold`` param; the param is declared here."""
     T = _param("threshold", threshold)
@@ -232,9 +232,15 @@ def _threshold_rule(
             fontSize=11,
         ).encode(x="th:Q", y=alt.value(0), text="label:N")
     else:
-        text = text.mark_text(align="left", baseline="bottom", dx=2, dy=-2, fontSize=11).encode(
-            y="th:Q", x=alt.value(0), text="label:N"
-        )
+        # At the right end when a width is given: the left end is where a time cursor starts.
+        at_right = label_x is not None
+        text = text.mark_text(
+            align="right" if at_right else "left",
+            baseline="bottom",
+            dx=-2 if at_right else 2,
+            dy=-2,
+            fontSize=11,
+        ).encode(y="th:Q", x=alt.value(label_x if at_right else 0), text="label:N")
     return alt.layer(rule, text)
 
 
@@ -1199,7 +1205,7 @@ def replay_chart(
         .mark_tick(**tick)
         .encode(x=alt.X("t:Q", scale=xs), y=alt.value(height - 5), color=colour)
     )
-    layers.append(_threshold_rule(threshold, orient="horizontal"))
+    layers.append(_threshold_rule(threshold, orient="horizontal", label_x=width))
     cur = alt.Chart(pd.DataFrame({"a": [0]})).transform_calculate(
         tc="cursor", label="'t = ' + format(cursor, '.2f') + ' s'"
     )
