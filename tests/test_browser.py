@@ -94,6 +94,13 @@ def test_3_training_fills_the_metrics_table(page):
     assert re.search(r"0\.\d{3} ± 0\.\d{3}", table)
     page.wait_for_timeout(2000)  # the F1 bar chart re-renders about a second later
     shot(page, "3-trained", panel=2)
+    assert "This run" in text(page, ".avp-run-summary")
+    # Threshold, Replay and Export follow the model just trained, without a dropdown touched
+    page.wait_for_function(
+        "() => { const l = [...document.querySelectorAll('.avp-current-model')];"
+        " return l.length === 3 && l.every(e => e.innerText.includes('Naive Bayes')"
+        " && e.innerText.includes('blocked CV')); }"
+    )
 
 
 def _set_threshold(page, value: float):
@@ -156,3 +163,173 @@ def test_6_good_upload_is_added_to_the_data_in_use(page, tmp_path):
     assert "my-attack.csv (attack, 900 rows)" in text(page, ".avp-dataset")
     assert page.locator(".avp-error .avp-error-text").count() == 0
     shot(page, "6-good-upload", panel=0)
+    # the trained model belongs to the bundled data: kept aside, back with that data
+    assert "kept aside" in text(page, ".avp-results-note")
+    page.locator(".avp-bundled").click()
+    page.wait_for_function(
+        "document.querySelector('.avp-results-note').innerText.includes('came back')"
+    )
+    page.wait_for_function(
+        "document.querySelector('.avp-current-model').innerText.includes('Naive Bayes')"
+    )
+
+
+def _panel(page, css):
+    """The panel (.avp-panel) that holds ``css``."""
+    return page.locator(".avp-panel", has=page.locator(css)).first
+
+
+def test_7_confusion_matrix_equals_the_readout(page):
+    _set_threshold(page, 0.42)
+    shown = text(page, ".avp-fpfn")
+    counts = {k: int(v.replace(",", "")) for k, v in re.findall(r"(TP|FN|FP|TN) = ([\d,]+)", shown)}
+    cells = page.locator(".avp-confusion td b").all_inner_texts()
+    assert [int(c.replace(",", "")) for c in cells] == [counts[k] for k in ("TP", "FN", "FP", "TN")]
+    # the ROC and PR markers' labels carry the readout's numbers
+    fpr = float(re.search(r"FP rate = ([\d.]+)", shown).group(1))
+    recall = float(re.search(r"recall = ([\d.]+)", shown).group(1))
+    page.wait_for_function(
+        f"(document.querySelector('.avp-roc-chart svg') || {{textContent: ''}})"
+        f".textContent.includes('FPR {fpr:.3f}')"
+    )
+    page.wait_for_function(
+        f"(document.querySelector('.avp-pr-chart svg') || {{textContent: ''}})"
+        f".textContent.includes('recall {recall:.3f}')"
+    )
+    _set_threshold(page, 1.0)
+    assert "flags nothing" in text(page, ".avp-fpfn-note")
+    page.wait_for_function(
+        "(document.querySelector('.avp-pr-chart svg') || {textContent: ''}).textContent.includes('recall 0.000')"
+    )
+    _set_threshold(page, 0.42)
+    # a second model: both curves, each with its operating point
+    compare = page.locator(".avp-compare select")
+    wanted = re.compile(r"Random\sForest\s·\spaper\sfeatures,\sblocked\sCV")
+    compare.select_option(label=compare.locator("option", has_text=wanted).first.inner_text())
+    page.wait_for_function(
+        "() => { const s = document.querySelector('.avp-roc-chart svg');"
+        " return s && s.textContent.includes('Random Forest')"
+        " && s.querySelectorAll('path.mark-symbol, g.mark-symbol path').length >= 2; }"
+    )
+    shot(page, "7-confusion-compare", panel=3)
+    compare.select_option(label="(none)")
+
+
+def test_8_error_next_to_k_clears_when_fixed(page):
+    replay = _panel(page, ".avp-kofn")
+    n = replay.locator(".avp-kofn input").nth(1)
+    k = replay.locator(".avp-kofn input").nth(0)
+    n.fill("20")
+    n.press("Enter")
+    k.fill("30")
+    k.press("Enter")
+    replay.locator(".avp-error-text", has_text="k must not exceed n").wait_for()
+    assert "internal error" not in replay.inner_text().lower()
+    shot(page, "8-k-above-n", panel=4)
+    n.fill("40")
+    n.press("Enter")
+    page.wait_for_function(
+        "() => ![...document.querySelectorAll('.avp-error-text')]"
+        ".some(e => e.innerText.includes('k must not exceed n'))"
+    )
+    k.fill("1")
+    k.press("Enter")
+    n.fill("1")
+    n.press("Enter")
+
+
+def test_9_layout_at_800_px_one_column_legends_inside(page):
+    page.set_viewport_size({"width": 800, "height": 2400})
+    page.wait_for_timeout(1500)
+    page.locator(".avp-threshold").scroll_into_view_if_needed()
+    boxes = page.evaluate(
+        """() => [...document.querySelectorAll('.avp-chart')].map(c => {
+          const r = c.getBoundingClientRect(), s = c.querySelector('svg.marks');
+          const q = s ? s.getBoundingClientRect() : r;
+          return {left: r.left, right: r.right, svgRight: q.right, svgLeft: q.left,
+                  width: document.documentElement.clientWidth, css: c.className};
+        })"""
+    )
+    assert boxes
+    for b in boxes:
+        assert b["svgRight"] <= b["width"] + 1, b  # no chart wider than the page
+        assert b["svgRight"] <= b["right"] + 1 and b["svgLeft"] >= b["left"] - 1, b  # legend inside
+    grid = page.evaluate(
+        "getComputedStyle(document.querySelector('.avp-chart-grid')).gridTemplateColumns"
+    )
+    assert len(grid.split()) == 1, grid  # one column when narrow
+    shot(page, "9-layout-800", panel=3)
+    page.set_viewport_size({"width": 1920, "height": 2400})
+    page.wait_for_timeout(1000)
+    wide = page.evaluate(
+        """() => [...document.querySelectorAll('.avp-chart svg.marks')].map(s =>
+          s.getBoundingClientRect().right <= document.documentElement.clientWidth + 1)"""
+    )
+    assert wide and all(wide)
+    page.set_viewport_size({"width": 1280, "height": 2400})
+
+
+def test_10_copied_link_opens_the_same_state(page):
+    _set_threshold(page, 0.3)
+    page.locator("button.avp-share").click()
+    page.wait_for_function("document.querySelector('.avp-share-url').value.includes('T=0.300')")
+    link = page.locator(".avp-share-url").input_value()
+    assert "model=nb" in link and "cv=blocked" in link and "features=paper" in link
+    # the address bar follows the state once the slider rests: a reload restores it
+    page.wait_for_function("window.location.search.includes('T=0.300')")
+    other = page.context.browser.new_page(viewport={"width": 1280, "height": 2400})
+    other.set_default_timeout(TIMEOUT)
+    other.goto(link, timeout=TIMEOUT)
+    other.wait_for_selector(".avp-export", timeout=TIMEOUT)
+    other.wait_for_function(
+        "document.querySelector('.avp-fpfn').innerText.includes('T = 0.300')", timeout=TIMEOUT
+    )
+    # the charts too (each takes its params from its spec when drawn)
+    for css in (".avp-hist-chart svg", ".avp-roc-chart svg", ".avp-pr-chart svg"):
+        other.wait_for_function(
+            f"(document.querySelector('{css}') || {{textContent: ''}}).textContent"
+            ".includes('T = 0.300')",
+            timeout=TIMEOUT,
+        )
+    line = other.locator(".avp-current-model").first.inner_text()
+    assert "Naive Bayes" in line and "blocked CV" in line
+    assert text(other, ".avp-fpfn") == text(page, ".avp-fpfn")
+    other.locator(".avp-panel").nth(3).screenshot(path=str(ARTIFACTS / "10-from-link.png"))
+    # a bad link: a plain message, the defaults, the page works
+    other.goto(link.split("?")[0] + "?model=zz&T=7", timeout=TIMEOUT)
+    other.wait_for_selector(".avp-url-message .avp-warn", timeout=TIMEOUT)
+    message = other.locator(".avp-url-message").inner_text()
+    assert "model='zz' is not a model key" in message and "T='7' is not a number" in message
+    assert "Defaults are shown instead" in message and "Traceback" not in other.content()
+    other.locator(".avp-sharebar").screenshot(path=str(ARTIFACTS / "10-bad-link.png"))
+    other.close()
+
+
+def test_11_downloads_are_links_fetched_on_click(page, tmp_path):
+    import gzip
+
+    export = _panel(page, ".avp-export")
+    export.locator(".avp-export").click()
+    link = export.locator("a.avp-download", has_text=".csv.gz").first
+    link.wait_for()
+    name = link.inner_text()
+    assert name == "avpviz-scores-nb-paper-blocked.csv.gz"
+    style = link.evaluate("a => getComputedStyle(a).textDecorationLine")
+    assert "underline" in style  # looks like a link
+    assert "KiB" in export.inner_text() or "MiB" in export.inner_text()
+    with page.expect_download() as info:
+        link.click()
+    path = tmp_path / name
+    info.value.save_as(path)
+    head = gzip.decompress(path.read_bytes()).decode().splitlines()[0]
+    assert "score_nb" in head and "score_rf" not in head  # the chosen model only
+    export.locator(".avp-report").click()
+    report = export.locator(".avp-report-link a.avp-download")
+    report.wait_for()
+    with page.expect_download() as info:
+        report.click()
+    html_path = tmp_path / "report.html"
+    info.value.save_as(html_path)
+    page_text = html_path.read_text()
+    assert "Naive Bayes" in page_text and "<svg" in page_text
+    shot(page, "11-export", panel=5)

@@ -11,8 +11,10 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import ipywidgets as W
+import numpy as np
 import pooch
 
+from avpviz import threshold as th
 from avpviz.errors import AVPDataError
 
 log = logging.getLogger("avpviz.ui")
@@ -146,7 +148,12 @@ def chart_widget(chart, css: str | None = None):
     SVG rendering keeps text crisp and lets tests and benchmarks observe updates.
     """
     cls = shared_bundle_chart_class()  # offline: classroom networks may block CDNs
-    widget = cls(chart, embed_options={"renderer": "svg", "actions": False})
+    # The embed menu's export actions make every chart savable as SVG or PNG.
+    actions = {"export": True, "source": False, "compiled": False, "editor": False}
+    # JupyterChart serialises with schema validation: about a third of a panel's start-up.
+    # The builders in avpviz.charts are validated by the tests, so the app skips it.
+    object.__setattr__(chart, "to_dict", functools.partial(chart.to_dict, validate=False))
+    widget = cls(chart, embed_options={"renderer": "svg", "actions": actions})
     widget.add_class("avp-chart")
     if css:
         widget.add_class(css)
@@ -154,26 +161,34 @@ def chart_widget(chart, css: str | None = None):
 
 
 def one_line(exc: BaseException) -> str:
-    """A user-facing one-line message for an exception."""
+    """A user-facing one-line message for an exception.
+
+    A user mistake (:class:`AVPDataError`) is its own plain sentence; anything
+    else is an internal error: a short message (the details go to the log).
+    """
     text = " ".join(str(exc).split())
     if isinstance(exc, AVPDataError):
         return text
-    return f"internal error ({type(exc).__name__}): {text}" if text else type(exc).__name__
+    return (
+        f"Something went wrong inside the app ({type(exc).__name__}); it was logged. "
+        "Try again, or reload the page."
+    )
 
 
 class Panel(W.VBox):
     """A titled panel with an error line (class ``avp-error``).
 
     Callbacks wrapped with :meth:`guard` never let an exception reach the
-    page: the message goes to the error line, the traceback to the log.
+    page: the message goes to an error line (the panel's, or one placed next
+    to the control), the traceback of an internal error to the log. The line
+    is cleared as soon as the same callback succeeds.
     """
 
     title = "Panel"
 
     def __init__(self, state, **kwargs):
         self.state = state
-        self.error = W.HTML("", layout=W.Layout(display="none"))
-        self.error.add_class("avp-error")
+        self.error = error_line()
         self.status = W.HTML("")
         self.status.add_class("avp-status")
         self._quiet = False
@@ -189,16 +204,18 @@ class Panel(W.VBox):
         finally:
             self._quiet = False
 
-    def show_error(self, message: str) -> None:
-        self.error.value = f'<div class="avp-error-text" role="alert">{html.escape(message)}</div>'
-        self.error.layout.display = None
+    def show_error(self, message: str, line: W.HTML | None = None) -> None:
+        show_error(line or self.error, message)
 
-    def clear_error(self) -> None:
-        self.error.value = ""
-        self.error.layout.display = "none"
+    def clear_error(self, line: W.HTML | None = None) -> None:
+        clear_error(line or self.error)
 
-    def guard(self, fn: Callable) -> Callable:
-        """Wrap a widget callback: errors become the panel's one-line message."""
+    def guard(self, fn: Callable, line: W.HTML | None = None) -> Callable:
+        """Wrap a widget callback: errors become a one-line message on ``line``.
+
+        ``line`` defaults to the panel's error line; on success it is cleared.
+        """
+        target = line if line is not None else self.error
 
         @functools.wraps(fn)
         def wrapper(*args, **kwargs):
@@ -207,11 +224,145 @@ class Panel(W.VBox):
             except Exception as exc:  # the UI never shows a traceback
                 if not isinstance(exc, AVPDataError):
                     log.exception("panel callback failed")
-                self.show_error(one_line(exc))
+                show_error(target, one_line(exc))
+                target._avp_owner = "guard"
                 return None
+            # Clear what a guarded callback said on this line; a message shown by hand stays.
+            if getattr(target, "_avp_owner", None) == "guard":
+                clear_error(target)
             return result
 
         return wrapper
+
+
+def error_line() -> W.HTML:
+    """A hidden error line (class ``avp-error``), shown by :func:`show_error`."""
+    line = W.HTML("", layout=W.Layout(display="none"))
+    line.add_class("avp-error")
+    return line
+
+
+def show_error(line: W.HTML, message: str) -> None:
+    line._avp_owner = None
+    line.value = f'<div class="avp-error-text" role="alert">{html.escape(message)}</div>'
+    line.layout.display = None
+
+
+def clear_error(line: W.HTML) -> None:
+    line.value = ""
+    line.layout.display = "none"
+
+
+# --------------------------------------------------------------------------- models
+
+
+def result_label(feature_set: str, cv: str, include_armed: bool = True) -> str:
+    """The key a training result is filed under (as the shipped results are)."""
+    return f"{feature_set}/{cv}" + ("" if include_armed else "/no-armed")
+
+
+def pretty_label(label: str) -> str:
+    """``paper/blocked`` -> ``paper features, blocked CV`` for menus."""
+    parts = label.split("/")
+    if len(parts) < 2:
+        return label
+    text = f"{parts[0]} features, {parts[1]} CV"
+    return text + (", no ArmDisarm" if "no-armed" in parts[2:] else "")
+
+
+def model_name(key: str) -> str:
+    """Display name of a model key (the key itself when unknown)."""
+    from avpviz import models
+
+    return models.MODELS[key].name if key in models.MODELS else key
+
+
+def model_options(results: dict) -> list[tuple[str, tuple[str, str]]]:
+    """Dropdown options: one per (result, model)."""
+    options = []
+    for label, result in results.items():
+        for key in result.models:
+            if key in result.scores:
+                options.append((f"{model_name(key)} · {pretty_label(label)}", (label, key)))
+    return options
+
+
+def best_model(results: dict) -> tuple[str, str] | None:
+    """The (label, key) with the highest mean F1 (the paper tunes T on its best model)."""
+
+    def f1(v):
+        label, key = v
+        m = results[label].summary.get(key, {}).get("f1", {}).get("mean", float("nan"))
+        return -1.0 if m != m else m
+
+    values = [v for _, v in model_options(results)]
+    return max(values, key=f1) if values else None
+
+
+def describe_model(results: dict, choice) -> str:
+    """One line saying which model, feature set and CV scheme a panel shows, and whence."""
+    if not choice or choice[0] not in results:
+        return "<i>No model yet: train one in panel 3.</i>"
+    label, key = choice
+    result = results[label]
+    origin = (
+        "precomputed (shipped or cached results)"
+        if result.cached.get(key)
+        else "trained in this session"
+    )
+    armed = "" if result.include_armed else ", without ArmDisarm"
+    return (
+        f"Showing <b>{html.escape(model_name(key))}</b> · {html.escape(result.feature_set)} "
+        f"features · {html.escape(result.scheme)} CV{armed} <small>({origin}; "
+        "choosing another model in any panel changes them all)</small>"
+    )
+
+
+class ModelChooser(W.VBox):
+    """A model dropdown bound to one trait of the app state (``current`` or ``compare``).
+
+    Every panel that shows a model holds one; choosing in any of them sets the
+    state, and every chooser follows. Shows the choice in a line with CSS class
+    ``avp-current-model``.
+    """
+
+    def __init__(self, state, css: str, trait: str = "current", allow_none: bool = False):
+        self._state = state
+        self._trait = trait
+        self._allow_none = allow_none
+        self.dropdown = W.Dropdown(description="Model", layout=W.Layout(width="min(560px, 100%)"))
+        self.dropdown.add_class(css)
+        self.line = W.HTML()
+        if trait == "current":
+            self.line.add_class("avp-current-model")
+        super().__init__([self.dropdown, self.line])
+        self._syncing = False
+        self.dropdown.observe(self._on_pick, names="value")
+        state.observe(lambda _c: self.refresh(), names=["results", trait])
+        self.refresh()
+
+    @property
+    def value(self):
+        return getattr(self._state, self._trait)
+
+    def refresh(self) -> None:
+        options = model_options(self._state.results)
+        if self._allow_none:  # "" not None: a Dropdown shows None as a blank box
+            options = [("(none)", ""), *options]
+        want = getattr(self._state, self._trait) or ""
+        values = [v for _, v in options]
+        self._syncing = True
+        try:
+            self.dropdown.options = options
+            self.dropdown.value = want if want in values else (values[0] if values else None)
+        finally:
+            self._syncing = False
+        if self._trait == "current":
+            self.line.value = describe_model(self._state.results, self.dropdown.value)
+
+    def _on_pick(self, change) -> None:
+        if not self._syncing:
+            setattr(self._state, self._trait, change["new"] or None)
 
 
 def html_table(
@@ -232,6 +383,133 @@ def html_table(
     )
 
 
+# --------------------------------------------------------------------------- views
+
+METRICS = ("precision", "recall", "f1", "accuracy", "roc_auc", "pr_auc")
+METRIC_NAMES = {
+    "precision": "Precision",
+    "recall": "Recall",
+    "f1": "F1 score",
+    "accuracy": "Accuracy",
+    "roc_auc": "ROC AUC",
+    "pr_auc": "PR AUC",
+}
+
+
+def metrics_table(result) -> str:
+    """HTML of the paper's Table III layout: metrics x models, mean ± std, best per row bold."""
+    keys = [m for m in result.models if m in result.summary]
+    header = ["Metric"] + [model_name(k) for k in keys]
+    rows, bold = [], set()
+    for i, metric in enumerate(METRICS):
+        means = [result.summary[k][metric]["mean"] for k in keys]
+        row = [METRIC_NAMES[metric]]
+        for k in keys:
+            s = result.summary[k][metric]
+            row.append(f"{s['mean']:.3f} ± {s['std']:.3f}")
+        finite = [m for m in means if m == m]
+        if finite:
+            best = max(finite)
+            bold |= {(i, j + 1) for j, m in enumerate(means) if m == best}
+        rows.append(row)
+    times = ["Fit + predict [s]"] + [
+        "precomputed"
+        if result.cached.get(k)
+        else f"{result.fit_seconds.get(k, 0) + result.predict_seconds.get(k, 0):.1f}"
+        for k in keys
+    ]
+    rows.append(times)
+    notes = [
+        f"<li><b>{html.escape(model_name(k))}</b>: {html.escape(result.notes[k])}</li>"
+        for k in keys
+        if result.notes.get(k)
+    ]
+    return (
+        html_table(rows, header, bold=bold)
+        + "<small>Mean ± std over the folds, each fold scored at its own alarm threshold "
+        "(0.5 for classifiers); 'precomputed': taken from the shipped results or the cache, "
+        "so no time was spent in this run.</small>"
+        + (f"<ul class='avp-notes'>{''.join(notes)}</ul>" if notes else "")
+    )
+
+
+def _num(x: float, digits: int = 4) -> str:
+    return "n/a" if x != x else f"{x:.{digits}f}"
+
+
+def fpfn_text(r: th.Rates) -> str:
+    """The plain-text readout (class ``avp-fpfn``) for one operating point, three lines."""
+    return (
+        f"T = {r.threshold:.3f}   FP = {r.fp:,}   FN = {r.fn:,}   TP = {r.tp:,}   TN = {r.tn:,}\n"
+        f"FP rate = {_num(r.fpr)}   FN rate = {_num(r.fnr)}   queue rate = {_num(r.queue_rate)}\n"
+        f"precision = {_num(r.precision)}   recall = {_num(r.recall)}   F1 = {_num(r.f1)}   "
+        f"accuracy = {_num(r.accuracy)}"
+    )
+
+
+def fpfn_note(r: th.Rates) -> str:
+    """A plain sentence for the edge cases of an operating point (empty when none)."""
+    if r.tp + r.fp == 0:
+        return (
+            "At this T no sample scores above the threshold: the detector flags nothing, so "
+            "every attack is missed (recall 0) and precision is undefined."
+        )
+    if r.tn + r.fn == 0:
+        return "At this T every sample is flagged: no attack is missed, but every normal one is a false alarm."
+    return ""
+
+
+def confusion_html(r: th.Rates) -> str:
+    """A 2 x 2 confusion matrix (class ``avp-confusion``), cells shaded by count."""
+    top = max(r.tp, r.fp, r.tn, r.fn, 1)
+
+    def cell(n: int, rgb: str, what: str) -> str:
+        alpha = 0.08 + 0.6 * n / top
+        return (
+            f'<td style="background: rgba({rgb}, {alpha:.2f})" title="{what}">'
+            f"<b>{n:,}</b><br><small>{what}</small></td>"
+        )
+
+    return (
+        '<table class="avp-confusion"><tr><th></th><th>flagged (score &gt; T)</th>'
+        "<th>not flagged</th></tr>"
+        f"<tr><th>attack</th>{cell(r.tp, '213, 94, 0', 'TP')}{cell(r.fn, '213, 94, 0', 'FN')}</tr>"
+        f"<tr><th>normal</th>{cell(r.fp, '0, 114, 178', 'FP')}{cell(r.tn, '0, 114, 178', 'TN')}</tr>"
+        "</table>"
+    )
+
+
+def operating_xy(r: th.Rates) -> dict[str, tuple[float, float]]:
+    """ROC and PR coordinates of an operating point; -1 marks undefined precision."""
+    prec = r.precision if r.precision == r.precision else -1.0
+    return {"roc": (float(r.fpr), float(r.tpr)), "pr": (float(r.recall), float(prec))}
+
+
+class ThresholdView:
+    """Everything the panel shows for one model, computed once (the fit step).
+
+    Moving the threshold only indexes :attr:`sweep` and sets chart params.
+    """
+
+    def __init__(self, result, key: str, bins: int = 50):
+        mask = np.isfinite(result.scores[key])
+        self.key = key
+        self.y = result.y[mask]
+        self.scores = result.scores[key][mask]
+        self.folds = result.fold[mask]
+        self.sweep = th.sweep(self.y, self.scores)
+        self.hist = th.histograms(self.y, self.scores, bins=bins, range=(0.0, 1.0))
+        self.roc = th.roc_points(self.sweep)
+        self.pr = th.pr_points(self.sweep)
+        self.bands = th.fold_bands(self.y, self.scores, self.folds)
+
+    def margin_rows(self, lo: float, hi: float) -> list[dict]:
+        margins = list(th.PAPER_MARGINS)
+        if (lo, hi) not in margins:
+            margins.insert(0, (lo, hi))
+        return th.margin_table(self.y, self.scores, margins=margins)
+
+
 STYLE = W.HTML(
     """<style>
 .avp-table {border-collapse: collapse; font-size: 13px; margin: 4px 0;}
@@ -241,6 +519,14 @@ STYLE = W.HTML(
 .avp-warn {color: #6b4e00; background: #fff8e0; border-left: 4px solid #E69F00; padding: 4px 8px;}
 .avp-badge-ok {background: #009E73; color: white; padding: 1px 8px; border-radius: 8px;}
 .avp-badge-bad {background: #D55E00; color: white; padding: 1px 8px; border-radius: 8px;}
-.avp-readout {font-family: monospace; font-size: 14px;}
+.avp-readout {font-family: monospace; font-size: 13px; white-space: pre-wrap; word-break: normal; overflow-wrap: normal;}
+.avp-table td {white-space: nowrap;}
+.avp-confusion {border-collapse: collapse; font-size: 13px; margin: 4px 0;}
+.avp-confusion td, .avp-confusion th {border: 1px solid #ccc; padding: 4px 10px; text-align: center; white-space: nowrap;}
+.avp-chart-grid {display: grid; grid-template-columns: repeat(auto-fit, minmax(480px, 1fr)); gap: 8px; max-width: 100%;}
+.avp-chart-grid > * {min-width: 0; overflow-x: auto;}
+.avp-current-model {font-size: 13px;}
+.avp-downloads a, a.avp-download {color: #0b5cad; text-decoration: underline; cursor: pointer;}
+.avp-help {font-size: 12px; color: #333;}
 </style>"""
 )
