@@ -125,13 +125,15 @@ def protocol_findings(
     return _findings.protocol_findings(grid, data)
 
 
-def _grid_table(grid: dict[tuple[str, str], CVResult], metric: str = "f1") -> str:
+def _grid_table(
+    grid: dict[tuple[str, str], CVResult], metric: str = "f1", first: str = "features / CV"
+) -> str:
     keys: list[str] = []
     for r in grid.values():
         keys += [k for k in r.models if k not in keys]
     order = {s: i for i, s in enumerate(CV_SCHEMES)}
     cells = sorted(grid, key=lambda c: (c[0], order.get(c[1], 9)))
-    head = "| features / CV | " + " | ".join(k.upper() for k in keys) + " |"
+    head = f"| {first} | " + " | ".join(k.upper() for k in keys) + " |"
     lines = [head, "|---|" + "---:|" * len(keys)]
     for fs, scheme in cells:
         r = grid[(fs, scheme)]
@@ -657,7 +659,59 @@ def ship(
         progress=_stderr_progress(),
         source="bundled simulated dataset",
     )
-    return _results.write_shipped(rep["grid"], directory, rep["markdown"])
+    mixes = normal_mix_table(rep["grid"], seed=seed, cache=cache, progress=_stderr_progress())
+    return _results.write_shipped(rep["grid"], directory, rep["markdown"] + "\n\n" + mixes)
+
+
+def normal_mix_table(
+    grid: dict[tuple[str, str], CVResult],
+    seed: int = 0,
+    cache: bool = True,
+    progress: Callable[[str, int, int], Any] | None = None,
+) -> str:
+    """Table III under both normal mixes of the simulator, as markdown.
+
+    The normal subset is a simulator assumption (no real normal file here), so
+    the report shows how much the classifiers' F1 depends on it: the bundled
+    data (default ``paper`` mix) beside the same seed simulated with the
+    ``with-parked`` mix (parked, disarmed normal runs added), paper features,
+    every CV scheme.
+
+    Parameters
+    ----------
+    grid : dict
+        The report's grid on the bundled data; its ``("paper", scheme)`` cells
+        are the default mix's rows.
+    seed, cache, progress
+        As for :func:`avpviz.evaluate.cross_validate`.
+    """
+    import tempfile
+
+    from avpviz import simulate
+
+    rows = {("paper (bundled)", s): grid[("paper", s)] for s in CV_SCHEMES if ("paper", s) in grid}
+    cfg = simulate.SimConfig(normal_mix=simulate.NORMAL_MIXES["with-parked"])
+    with tempfile.TemporaryDirectory() as d:
+        simulate.write_dataset(d, config=cfg)
+        other = bundled_dataset(d)
+    for s in CV_SCHEMES:
+        rows[("with-parked", s)] = evaluate.cross_validate(
+            other, models.PAPER_MODELS, "paper", s, seed=seed, cache=cache, progress=progress
+        )
+    return "\n".join(
+        [
+            "## Table III under both normal mixes (a simulator assumption)",
+            "",
+            "F1 of the attack class (mean ± std over 5 folds), paper features with ArmDisarm. "
+            "The real normal file cannot be had here, so its scenario mix is assumed "
+            "(`avpviz simulate --normal-mix`, see `data/DATA.md`): `paper` is the paper's own list "
+            "(driving at different speeds, obstacle braking, obstacle following), the bundled "
+            "data; `with-parked` adds parked, disarmed normal runs, simulated here with the same "
+            f"seed ({simulate.DEFAULT_SEED}).",
+            "",
+            _grid_table(rows, "f1", first="normal mix / CV"),
+        ]
+    )
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -180,6 +180,12 @@ def test_paper_checks_widget_lists_each_check():
     assert "78.1%" in w.value and "0.044145" in w.value
 
 
+def test_threshold_panel_shows_the_paper_beside_avpviz(small_state):
+    panel = ThresholdPanel(small_state)
+    shown = [c for c in panel.children if "avp-paper" in getattr(c, "_dom_classes", ())]
+    assert len(shown) == 1 and "Table IV" in shown[0].value
+
+
 def test_train_panel_offers_every_scheme_and_physics_for_detectors(
     small_state, tmp_path, monkeypatch
 ):

@@ -24,6 +24,7 @@ from avpviz.ui.common import (
     model_name,
     operating_xy,
 )
+from avpviz.ui.paper import paper_checks_widget
 
 
 def _fmt_t(t: float) -> str:
@@ -167,6 +168,7 @@ class ThresholdPanel(Panel):
             ),
             self.margin,
             self.margin_table,
+            paper_checks_widget(),
         ]
         self.show_model()
 
