@@ -126,11 +126,15 @@ def protocol_findings(
 
 
 def _grid_table(
-    grid: dict[tuple[str, str], CVResult], metric: str = "f1", first: str = "features / CV"
+    grid: dict[tuple[str, str], CVResult],
+    metric: str = "f1",
+    first: str = "features / CV",
+    keys: list[str] | None = None,
 ) -> str:
-    keys: list[str] = []
-    for r in grid.values():
-        keys += [k for k in r.models if k not in keys]
+    if keys is None:
+        keys = []
+        for r in grid.values():
+            keys += [k for k in r.models if k not in keys]
     order = {s: i for i, s in enumerate(CV_SCHEMES)}
     cells = sorted(grid, key=lambda c: (c[0], order.get(c[1], 9)))
     head = f"| {first} | " + " | ".join(k.upper() for k in keys) + " |"
@@ -709,7 +713,7 @@ def normal_mix_table(
             "data; `with-parked` adds parked, disarmed normal runs, simulated here with the same "
             f"seed ({simulate.DEFAULT_SEED}).",
             "",
-            _grid_table(rows, "f1", first="normal mix / CV"),
+            _grid_table(rows, "f1", first="normal mix / CV", keys=list(models.PAPER_MODELS)),
         ]
     )
 

@@ -468,3 +468,16 @@ def test_app_charts_skip_validation_but_their_specs_are_valid(trained):
     broken = {**panel._charts[0].spec, "layer": "not a list"}
     with pytest.raises(jsonschema.ValidationError, match="is not of type 'array'"):
         alt.LayerChart.validate(broken)
+
+
+def test_model_panel_opens_where_the_car_drives():
+    import pandas as pd
+
+    from avpviz.ui.model import moving_range
+
+    v = np.zeros(1000)
+    v[50:120] = 1.0  # too short for a 200-sample window
+    v[400:700] = 0.8
+    assert moving_range(pd.DataFrame({"v_x": v})) == (400, 600)
+    assert moving_range(pd.DataFrame({"v_x": np.zeros(1000)})) == (0, 200)  # never drives
+    assert moving_range(pd.DataFrame({"v_x": np.ones(50)})) == (0, 49)  # shorter than a window

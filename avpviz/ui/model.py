@@ -53,6 +53,26 @@ def estimate_range(frame: pd.DataFrame, params, method: str, convention: str, lo
     return out.iloc[lo - start :].reset_index(drop=True)
 
 
+def moving_range(frame: pd.DataFrame, width: int = 200, v_min: float = 0.3) -> tuple[int, int]:
+    """The first ``width`` samples on which the car drives (v_x > ``v_min`` [m/s] throughout).
+
+    The panel opens there, so its first view shows the model on a moving car,
+    not a parked one (where every lateral state is 0); ``(0, width)`` when the
+    car never drives that long.
+    """
+    v = frame["v_x"].to_numpy(float) if "v_x" in frame else np.zeros(len(frame))
+    n = len(v)
+    width = max(1, min(width, n - 1))
+    if n <= width:
+        return 0, max(n - 1, 0)
+    moving = np.nan_to_num(v, nan=0.0) > v_min
+    # samples i..i+width-1 all moving <=> the count over that window equals width
+    counts = np.convolve(moving.astype(np.int32), np.ones(width, np.int32), "valid")
+    hits = np.flatnonzero(counts == width)
+    lo = int(hits[0]) if hits.size else 0
+    return lo, lo + width
+
+
 #: Length of the free run [samples]: at least this many from the range's start (about
 #: 10 s at 600 Hz), so a growing mode has time to show; the range itself when longer.
 FREE_RUN_SAMPLES = 6000
@@ -170,6 +190,7 @@ class ModelPanel(Panel):
             layout=W.Layout(width="600px"),
         )
         self.range.add_class("avp-range")
+        self._range_of = None  # the subset the range was last placed on
         self.delay = W.BoundedFloatText(
             value=0.0,
             min=0.0,
@@ -294,22 +315,25 @@ class ModelPanel(Panel):
             self.subset.options = names
             if names:
                 self.subset.value = normal[0] if normal else names[0]
-            self._fit_range()
+            self._fit_range(reset=True)
         self.show_estimates()
 
     def _on_control(self) -> None:
         if self._quiet:
             return
         with self._quietly():
-            self._fit_range()
+            self._fit_range(reset=self.subset.value != self._range_of)
         self.show_estimates()
 
-    def _fit_range(self) -> None:
-        """Let the instance range span the chosen subset."""
+    def _fit_range(self, reset: bool = False) -> None:
+        """Let the instance range span the chosen subset; on a new subset, start where it drives."""
         if self.subset.value:
             top = max(self.state.dataset[self.subset.value].rows - 1, 1)
             if self.range.max != top:
                 self.range.max = top
+            if reset:
+                self.range.value = moving_range(self.state.dataset[self.subset.value].frame)
+                self._range_of = self.subset.value
 
     def show_estimates(self) -> None:
         if not self.subset.value:
