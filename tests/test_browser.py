@@ -99,7 +99,7 @@ def test_3_training_fills_the_metrics_table(page):
     page.wait_for_function(
         "() => { const l = [...document.querySelectorAll('.avp-current-model')];"
         " return l.length === 3 && l.every(e => e.innerText.includes('Naive Bayes')"
-        " && e.innerText.includes('blocked CV')); }"
+        " && e.innerText.includes('runs held out')); }"
     )
 
 
@@ -118,7 +118,7 @@ def test_4_threshold_readout_matches_the_library(page):
     from avpviz import threshold as th
 
     select = page.locator(".avp-model-select select")
-    wanted = re.compile(r"Naive\sBayes\s·\spaper\sfeatures,\sruns\sCV")  # \s: nbsp too
+    wanted = re.compile(r"Naive\sBayes\s·\spaper\sfeatures,\sruns\sheld\sout")  # \s: nbsp too
     option = select.locator("option", has_text=wanted).first.inner_text()
     assert "Naive Bayes" in option.replace("\xa0", " ")  # ipywidgets writes nbsp
     select.select_option(label=option)
@@ -204,7 +204,7 @@ def test_7_confusion_matrix_equals_the_readout(page):
     _set_threshold(page, 0.42)
     # a second model: both curves, each with its operating point
     compare = page.locator(".avp-compare select")
-    wanted = re.compile(r"Random\sForest\s·\spaper\sfeatures,\sblocked\sCV")
+    wanted = re.compile(r"Random\sForest\s·\spaper\sfeatures,\sruns\sheld\sout")
     compare.select_option(label=compare.locator("option", has_text=wanted).first.inner_text())
     page.wait_for_function(
         "() => { const s = document.querySelector('.avp-roc-chart svg');"
@@ -274,7 +274,7 @@ def test_10_copied_link_opens_the_same_state(page):
     page.locator("button.avp-share").click()
     page.wait_for_function("document.querySelector('.avp-share-url').value.includes('T=0.300')")
     link = page.locator(".avp-share-url").input_value()
-    assert "model=nb" in link and "cv=blocked" in link and "features=paper" in link
+    assert "model=nb" in link and "cv=runs" in link and "features=paper" in link
     # the address bar follows the state once the slider rests: a reload restores it
     page.wait_for_function("window.location.search.includes('T=0.300')")
     other = page.context.browser.new_page(viewport={"width": 1280, "height": 2400})
@@ -292,7 +292,7 @@ def test_10_copied_link_opens_the_same_state(page):
             timeout=TIMEOUT,
         )
     line = other.locator(".avp-current-model").first.inner_text()
-    assert "Naive Bayes" in line and "blocked CV" in line
+    assert "Naive Bayes" in line and "runs held out" in line
     assert text(other, ".avp-fpfn") == text(page, ".avp-fpfn")
     other.locator(".avp-panel").nth(3).screenshot(path=str(ARTIFACTS / "10-from-link.png"))
     # a bad link: a plain message, the defaults, the page works
@@ -313,7 +313,7 @@ def test_11_downloads_are_links_fetched_on_click(page, tmp_path):
     link = export.locator("a.avp-download", has_text=".csv.gz").first
     link.wait_for()
     name = link.inner_text()
-    assert name == "avpviz-scores-nb-paper-blocked.csv.gz"
+    assert name == "avpviz-scores-nb-paper-runs.csv.gz"
     style = link.evaluate("a => getComputedStyle(a).textDecorationLine")
     assert "underline" in style  # looks like a link
     assert "KiB" in export.inner_text() or "MiB" in export.inner_text()

@@ -225,7 +225,7 @@ def test_one_current_model_followed_by_every_panel(trained):
     assert state.current == ("paper/stratified", "nb")  # the first model trained
     for p in panels:
         assert p.chooser.dropdown.value == state.current
-        assert "Naive Bayes" in p.chooser.line.value and "stratified CV" in p.chooser.line.value
+        assert "Naive Bayes" in p.chooser.line.value and "stratified 5-fold" in p.chooser.line.value
     panels[1].chooser.dropdown.value = ("paper/stratified", "lr")  # choose in Replay
     assert state.current == ("paper/stratified", "lr")
     for p in panels:

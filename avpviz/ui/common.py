@@ -261,12 +261,19 @@ def result_label(feature_set: str, cv: str, include_armed: bool = True) -> str:
     return f"{feature_set}/{cv}" + ("" if include_armed else "/no-armed")
 
 
+def scheme_label(scheme: str) -> str:
+    """A CV scheme's short description (``"runs"`` -> ``"runs held out"``), one wording everywhere."""
+    from avpviz import evaluate
+
+    return evaluate.CV_DESCRIPTIONS.get(scheme, (f"{scheme} CV",))[0]
+
+
 def pretty_label(label: str) -> str:
-    """``paper/blocked`` -> ``paper features, blocked CV`` for menus."""
+    """``paper/runs`` -> ``paper features, runs held out`` for menus."""
     parts = label.split("/")
     if len(parts) < 2:
         return label
-    text = f"{parts[0]} features, {parts[1]} CV"
+    text = f"{parts[0]} features, {scheme_label(parts[1])}"
     return text + (", no ArmDisarm" if "no-armed" in parts[2:] else "")
 
 
@@ -313,7 +320,7 @@ def describe_model(results: dict, choice) -> str:
     armed = "" if result.include_armed else ", without ArmDisarm"
     return (
         f"Showing <b>{html.escape(model_name(key))}</b> · {html.escape(result.feature_set)} "
-        f"features · {html.escape(result.scheme)} CV{armed} <small>({origin}; "
+        f"features · {html.escape(scheme_label(result.scheme))}{armed} <small>({origin}; "
         "choosing another model in any panel changes them all)</small>"
     )
 
