@@ -258,6 +258,12 @@ def test_9_layout_at_800_px_one_column_legends_inside(page):
         "getComputedStyle(document.querySelector('.avp-chart-grid')).gridTemplateColumns"
     )
     assert len(grid.split()) == 1, grid  # one column when narrow
+    # the tables of sentences wrap inside the panel (number tables may scroll, these must not)
+    prose = page.evaluate(
+        """() => [...document.querySelectorAll('.avp-prose')].map(t =>
+          [t.getBoundingClientRect().right, t.closest('.avp-panel').getBoundingClientRect().right])"""
+    )
+    assert prose and all(right <= panel + 1 for right, panel in prose), prose
     shot(page, "9-layout-800", panel=3)
     page.set_viewport_size({"width": 1920, "height": 2400})
     page.wait_for_timeout(1000)

@@ -528,6 +528,7 @@ STYLE = W.HTML(
 .avp-badge-bad {background: #D55E00; color: white; padding: 1px 8px; border-radius: 8px;}
 .avp-readout {font-family: monospace; font-size: 13px; white-space: pre-wrap; word-break: normal; overflow-wrap: normal;}
 .avp-table td {white-space: nowrap;}
+.avp-table.avp-prose td {white-space: normal; text-align: left; vertical-align: top; max-width: 60ch;}
 .avp-confusion {border-collapse: collapse; font-size: 13px; margin: 4px 0;}
 .avp-confusion td, .avp-confusion th {border: 1px solid #ccc; padding: 4px 10px; text-align: center; white-space: nowrap;}
 .avp-chart-grid {display: grid; grid-template-columns: repeat(auto-fit, minmax(480px, 1fr)); gap: 8px; max-width: 100%;}

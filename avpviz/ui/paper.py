@@ -31,7 +31,10 @@ def paper_checks_widget(checks: list[dict] | None = None) -> W.HTML:
     rows = [[c["claim"], c["check"]] for c in checks]
     out = W.HTML(
         "<b>The paper beside avpviz</b>"
-        + html_table(rows, ["What the paper prints", "The check (computed)"])
+        # sentences, not numbers: these cells wrap (the number tables' cells do not)
+        + html_table(
+            rows, ["What the paper prints", "The check (computed)"], css="avp-table avp-prose"
+        )
         + "<small>Source: the paper's own tables and equations; the checks are computed from "
         "its printed numbers, not from the data loaded here.</small>"
     )
