@@ -72,6 +72,10 @@ WATCH_JS = """
 """
 
 
+#: Where the slider is measured (the share link's query keys, see README).
+SLIDER_QUERY = "?model=lr&cv=stratified&features=paper&T=0.4"
+
+
 def percentile(values, q):
     values = sorted(values)
     k = (len(values) - 1) * q
@@ -187,8 +191,14 @@ def quick(browser, args, env) -> None:
         warm = loads(browser, url, True, n, gap)
         time.sleep(gap)
         page = browser.new_page(viewport={"width": 1280, "height": 900})
-        page.goto(url, timeout=180_000)
+        # A model whose scores spread over T, so every step changes the counts (the matrix
+        # and the markers move): the default, RF, scores nearly every row 0 or 1 on the
+        # bundled data, where a step moves the rule only.
+        page.goto(url + SLIDER_QUERY, timeout=180_000)
         page.wait_for_function(ALL_DRAWN_JS, timeout=180_000, polling=50)
+        page.wait_for_function(
+            "document.querySelector('.avp-fpfn').innerText.includes('T = 0.400')"
+        )
         time.sleep(gap)  # past the pool's refill
         lat = slider_latency(page, args.moves)
         # what earlier runs measured: the readout and the histogram's rule only
@@ -255,7 +265,7 @@ def main():
             warm = loads(browser, url, True, n, gap)
             time.sleep(gap)
             page = browser.new_page(viewport={"width": 1280, "height": 900})
-            page.goto(url, timeout=180_000)
+            page.goto(url + SLIDER_QUERY, timeout=180_000)
             page.wait_for_function(ALL_DRAWN_JS, timeout=180_000, polling=50)
             # right after the load the pool refills (5 s of notebook run on the other core)
             lat_refill = slider_latency(page, args.moves)
