@@ -49,7 +49,6 @@ __all__ = [
     "ModelSpec",
     "OneClassSVMDetector",
     "PhysicsResidualDetector",
-    "SupervisedDetector",
     "TieSharingKNN",
     "attack_scores",
     "describe_model",
@@ -503,35 +502,6 @@ class PhysicsResidualDetector(Detector):
     def _raw(self, X):
         Z = X[:, self.columns_] - self.mean_
         return np.einsum("ij,jk,ik->i", Z, self.precision_, Z)
-
-
-class SupervisedDetector(Detector):
-    """A trained classifier as a detector: ``f`` = its attack probability.
-
-    Parameters
-    ----------
-    estimator : classifier
-        Fitted or not; :meth:`fit` fits a clone with labels.
-    """
-
-    normal_only = False
-
-    def __init__(self, estimator=None):
-        self.estimator = estimator
-
-    def fit(self, X, y=None, feature_names=None):
-        if y is None:
-            raise AVPDataError("a supervised detector needs labels to fit", "models")
-        self.model_ = clone(self.estimator).fit(X, y)
-        self.train_scores_ = np.empty(0)
-        return self
-
-    def score(self, X) -> np.ndarray:  # type: ignore[override]
-        check_is_fitted(self, "model_")
-        return attack_scores(self.model_, X)
-
-    def raw_score(self, X) -> np.ndarray:
-        return self.score(X)
 
 
 # --------------------------------------------------------------------------- factory

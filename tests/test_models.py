@@ -13,7 +13,6 @@ from avpviz.models import (
     NORMAL_ONLY_MODELS,
     PAPER_MODELS,
     Detector,
-    SupervisedDetector,
     attack_scores,
     make_model,
     model_params,
@@ -31,8 +30,13 @@ def toy():
     return X, y
 
 
+#: Supervised keys of the registry (the paper's seven and any added later).
+SUPERVISED = tuple(k for k, spec in MODELS.items() if not spec.normal_only)
+
+
 def test_registry():
-    assert set(PAPER_MODELS) | set(NORMAL_ONLY_MODELS) == set(MODELS)
+    assert set(PAPER_MODELS) <= set(SUPERVISED)
+    assert set(NORMAL_ONLY_MODELS) == set(MODELS) - set(SUPERVISED)
     assert PAPER_MODELS == ("lr", "rf", "xgb", "knn", "svc", "mlp", "nb")
     for key, spec in MODELS.items():
         assert spec.key == key
@@ -42,7 +46,7 @@ def test_registry():
         assert spec.exact or spec.note
 
 
-@pytest.mark.parametrize("key", PAPER_MODELS)
+@pytest.mark.parametrize("key", SUPERVISED)
 def test_supervised_scores_in_unit_interval_and_deterministic(toy, key):
     X, y = toy
     a = attack_scores(make_model(key, seed=1).fit(X[:900], y[:900]), X[900:])
@@ -77,12 +81,29 @@ def test_svc_probabilities_come_from_calibration(exact):
         assert isinstance(final.calibrated_, CalibratedClassifierCV)
 
 
-@pytest.mark.parametrize("key", [k for k in PAPER_MODELS if MODELS[k].exact])
-def test_models_labelled_exact_give_the_exact_scores(toy, key):
+def _library_default(key: str, seed: int):
+    """The library's own estimator for a key labelled exact, built here, not by the registry."""
+    from sklearn.linear_model import LogisticRegression
+    from sklearn.naive_bayes import GaussianNB
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    from xgboost import XGBClassifier
+
+    return {
+        # max_iter raised from 100 so that lbfgs converges: the same optimum, not another model
+        "lr": make_pipeline(StandardScaler(), LogisticRegression(max_iter=1000, random_state=seed)),
+        "xgb": XGBClassifier(random_state=seed, verbosity=0),
+        "nb": GaussianNB(),
+    }[key]
+
+
+@pytest.mark.parametrize("key", [k for k in SUPERVISED if MODELS[k].exact])
+def test_models_labelled_exact_give_the_library_default_scores(toy, key):
+    """A key labelled exact must score like the library's default estimator (independently built)."""
     X, y = toy
-    fast = attack_scores(make_model(key).fit(X[:900], y[:900]), X[900:])
-    exact = attack_scores(make_model(key, exact=True).fit(X[:900], y[:900]), X[900:])
-    np.testing.assert_allclose(fast, exact, rtol=1e-6, atol=1e-7)
+    ours = attack_scores(make_model(key, seed=3).fit(X[:900], y[:900]), X[900:])
+    lib = attack_scores(_library_default(key, 3).fit(X[:900], y[:900]), X[900:])
+    np.testing.assert_allclose(ours, lib, rtol=1e-6, atol=1e-7)
 
 
 def test_model_params_change_with_seed():
@@ -133,14 +154,6 @@ def test_physres_picks_residual_columns():
     np.testing.assert_array_equal(det_all.columns_, [0, 1, 2])
 
 
-def test_supervised_detector(toy):
-    X, y = toy
-    det = SupervisedDetector(make_model("lr")).fit(X, y)
-    s = det.score(X)
-    np.testing.assert_allclose(s, attack_scores(det.model_, X))
-    assert det.alarm(X, 0.5).dtype == bool
-
-
 @pytest.mark.parametrize(
     "call, match",
     [
@@ -148,7 +161,6 @@ def test_supervised_detector(toy):
         (lambda X, y: models.describe_model("svm"), "unknown model 'svm'"),
         (lambda X, y: make_model("iforest").fit(X[:1]), "at least 2 normal samples"),
         (lambda X, y: make_model("physres").fit(X).alarm(X, 1.5), r"T must lie in \[0, 1\]"),
-        (lambda X, y: SupervisedDetector(make_model("lr")).fit(X), "needs labels"),
     ],
 )
 def test_errors(toy, call, match):
