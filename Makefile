@@ -18,6 +18,7 @@ install-test:
 test: install-test
 	$(PYTHON) -m ruff check avpviz tests benchmarks
 	$(PYTHON) -m ruff format --check avpviz tests benchmarks
+	$(PYTHON) -m mypy  # avpviz/, lenient settings in pyproject.toml
 	$(PYTHON) -m pytest
 
 binder-test:  # builds the Binder environment in a clean venv (minutes, needs the package index)
@@ -25,6 +26,7 @@ binder-test:  # builds the Binder environment in a clean venv (minutes, needs th
 
 lint:
 	$(PYTHON) -m ruff check avpviz tests benchmarks
+	$(PYTHON) -m mypy
 
 format:
 	$(PYTHON) -m ruff format avpviz tests benchmarks

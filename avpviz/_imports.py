@@ -16,4 +16,4 @@ def skip_slow_iri_validator() -> None:
     nothing once jsonschema's format module is loaded.
     """
     if "jsonschema._format" not in sys.modules and "rfc3987_syntax" not in sys.modules:
-        sys.modules["rfc3987_syntax"] = None  # import raises ImportError, which jsonschema expects
+        sys.modules["rfc3987_syntax"] = None  # type: ignore[assignment]  # import raises ImportError, which jsonschema expects

@@ -209,7 +209,7 @@ def _titled(chart: Any, title: str | None) -> Any:
 
 def _threshold_rule(
     threshold: float, orient: str = "vertical", label: bool = True, label_x: int | None = None
-) -> alt.LayerChart | alt.Chart:
+) -> Any:
     """Rule (+ "T = ..." label) at the ``threshold`` param; the param is declared here."""
     T = _param("threshold", threshold)
     base = alt.Chart(pd.DataFrame({"a": [0]})).transform_calculate(th="threshold")
@@ -536,7 +536,7 @@ def _curve_chart(
     vert, horiz = corner.split("-")
     text = (
         op.transform_calculate(label=f"'T = ' + format(threshold, '.3f') + ': ' + {label}")
-        .mark_text(align=horiz, baseline=vert, fontSize=11)
+        .mark_text(align=horiz, baseline=vert, fontSize=11)  # type: ignore[arg-type]  # from corner
         .encode(
             x=alt.value(4 if horiz == "left" else width - 4),
             y=alt.value(4 if vert == "top" else height - 4),
@@ -545,7 +545,7 @@ def _curve_chart(
     )
     T = _param("threshold", threshold)
     chart = alt.layer(*extra, curve, marker.add_params(T), text)
-    return chart.properties(**_size(width, height))
+    return chart.properties(**_size(width, height))  # type: ignore[return-value]  # a LayerChart
 
 
 def roc_chart(
@@ -1195,7 +1195,7 @@ def replay_chart(
             tooltip=[alt.Tooltip("t:Q", format=".2f"), alt.Tooltip("score:Q", format=".3f")],
         )
     )
-    tick = dict(thickness=1.5, size=10, orient="vertical")
+    tick: dict[str, Any] = dict(thickness=1.5, size=10, orient="vertical")
     if ad is None:
         ticks = base.transform_filter("datum.score > threshold")
     else:

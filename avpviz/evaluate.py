@@ -757,7 +757,7 @@ def _run_model(
     # single-threaded ones fit their folds side by side in threads (numpy, libsvm,
     # liblinear and the SGD solvers release the GIL). Results do not depend on it.
     workers = 1 if key in _models.MULTITHREADED else jobs
-    done: list[tuple[np.ndarray, dict] | None] = [None] * n_splits
+    done: list[Any] = [None] * n_splits  # (scores, metrics) per fold, all set below
     # One BLAS thread: on a shared or 1-CPU machine idle BLAS threads spin-wait
     # (measured here: an MLP fit 30x slower with two BLAS threads under load).
     # Convergence warnings of capped iterations are expected and labelled in the note.
@@ -995,7 +995,8 @@ def table_iii(result: CVResult, metrics: Iterable[str] = METRICS, std: bool = Tr
         if m not in METRICS:
             raise AVPDataError(f"unknown metric '{m}'; choose from {', '.join(METRICS)}", "table")
     keys = list(result.models)
-    marks, foot = {}, []
+    marks: dict = {}
+    foot: list[str] = []
     for k in keys:
         note = result.notes.get(k, "")
         if note:

@@ -308,7 +308,7 @@ def _download(
         ) from exc
     except ValueError as exc:  # pooch's hash mismatch; it already deleted the download
         raise AVPDataError(
-            f"downloaded {name} but its sha256 differs from the expected {sha[:12]}... "
+            f"downloaded {name} but its sha256 differs from the expected {str(sha)[:12]}... "
             f"(corrupted in transit, or changed upstream and avpviz.fetch.REAL_FILES needs the "
             f"new hash), deleted it: {by_hand}{also}"
         ) from exc
@@ -395,7 +395,7 @@ class _TextBar:
         self.name = name
         self.stream = stream
         self.width = width
-        self._last = None
+        self._last: str | None = None
         self._drawn = False
 
     def __call__(self, name: str, done: int, total: int | None) -> None:

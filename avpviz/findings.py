@@ -490,7 +490,7 @@ def real_vs_simulated(grid, data, seed: int = 0) -> Finding | None:
     origins = _origins(data)
     if {"real", "simulated"} - set(origins.values()):
         return None
-    frame = _frame(data)
+    frame: Any = _frame(data)  # a frame: the origins above came from data
     from sklearn.linear_model import LogisticRegression
     from sklearn.metrics import roc_auc_score
     from sklearn.model_selection import GroupKFold, cross_val_predict

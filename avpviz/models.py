@@ -397,7 +397,7 @@ class Detector(BaseEstimator):
         check_is_fitted(self, "train_scores_")
         return self._raw(np.asarray(X, dtype=np.float64))
 
-    def score(self, X) -> np.ndarray:  # type: ignore[override]
+    def score(self, X) -> np.ndarray:
         """Degree of abnormality ``f`` in [0, 1] (empirical CDF of normal training scores)."""
         s = self.raw_score(X)
         ref = self.train_scores_

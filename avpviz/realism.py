@@ -88,7 +88,7 @@ def _q(x: np.ndarray, q: float) -> float:
     return float(np.quantile(x, q)) if x.size else float("nan")
 
 
-def _median(x: np.ndarray) -> float:
+def _median(x: np.ndarray | list[float]) -> float:
     return float(np.median(x)) if len(x) else float("nan")
 
 
@@ -231,7 +231,7 @@ class Metric:
 
     name: str
     unit: str
-    func: Callable[[_Log], float]
+    func: Callable[..., float]  # (log) -> value; lambdas bind loop values as defaults
     tolerance: float
     why: str
     kind: str = "abs"

@@ -198,7 +198,7 @@ def _merge(a: CVResult, b: CVResult) -> CVResult:
     return dataclasses.replace(
         a,
         models=keys,
-        **{
+        **{  # type: ignore[arg-type]  # the dict fields merged by name
             n: both(n)
             for n in (
                 "scores",
@@ -252,7 +252,7 @@ def protocol_report(
         ``f1`` (``"fs/scheme" -> model -> mean``), ``grid``.
     """
     keys = list(models_)
-    grid: dict[tuple[str, str], CVResult] = {}
+    grid: dict[tuple[str, str], Any] = {}  # CVResult per cell, all set by the loop
     for fs in REPORT_FEATURES:
         for scheme in schemes:
             r = (have or {}).get((fs, scheme))

@@ -63,7 +63,7 @@ REQUIRED: tuple[str, ...] = tuple(c.name for c in COLUMNS if c.paper_name is not
 DERIVED: tuple[str, ...] = ("run", "subset")
 
 #: The real CSV header, in file order (what the simulator writes too).
-REAL_HEADER: tuple[str, ...] = tuple(c.real_header for c in COLUMNS)
+REAL_HEADER: tuple[str, ...] = tuple(str(c.real_header) for c in COLUMNS)  # all set for COLUMNS
 
 
 def _key(header: str) -> str:

@@ -372,7 +372,7 @@ closes, or {CULL_IDLE_S // 60} minutes after its page was lost.</p>
 _TICKET: contextvars.ContextVar[dict | None] = contextvars.ContextVar("avpviz_ticket", default=None)
 
 
-def install_guards(max_kernels: int, allowed_hosts: Iterable[str]):
+def install_guards(max_kernels: int, allowed_hosts: Iterable[str]):  # noqa: C901, PLR0915  one closure per patched Voila/Jupyter handler, sharing the counters; split when a guard is added
     """Patch Voila's handlers and kernel manager in this process (the child ``avpviz app`` runs).
 
     Host check on every Jupyter handler, cross-site refusal and the kernel
@@ -397,7 +397,7 @@ def install_guards(max_kernels: int, allowed_hosts: Iterable[str]):
             )
         return ok
 
-    JupyterHandler.check_host = check_host
+    JupyterHandler.check_host = check_host  # type: ignore[method-assign]  # the guard, on purpose
 
     original_prepare = VoilaHandler.prepare
 
@@ -518,8 +518,8 @@ def nodelay_kernel_websockets() -> bool:
         self.set_nodelay(True)
         return await original(self, *args, **kwargs)
 
-    open._avpviz_nodelay = True
-    KernelWebsocketHandler.open = open
+    open._avpviz_nodelay = True  # type: ignore[attr-defined]  # marks the patch as applied
+    KernelWebsocketHandler.open = open  # type: ignore[method-assign]  # the patch, on purpose
     return True
 
 

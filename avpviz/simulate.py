@@ -54,6 +54,7 @@ import os
 from dataclasses import dataclass, field, fields
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -795,7 +796,7 @@ def _run_streams(
     return _Streams(u, enc, steer_add, cam_u, cam_noise, onset, blind, slip)
 
 
-def _simulate_run(
+def _simulate_run(  # noqa: C901, PLR0915  one run drawn from one rng in a fixed order: a split must keep every draw in place (the byte-for-byte data test guards it)
     rng: np.random.Generator,
     dt: np.ndarray,
     dt_index: np.ndarray,
@@ -1039,7 +1040,7 @@ def _simulate_run(
         o_laser[k] = 1.0 if on else 0.0
         o_vy[k] = vy
         o_r[k] = r
-    out = {
+    out: dict[str, Any] = {
         "v_des": o_vdes, "v_x": o_vx, "d_obs": o_d, "delta": o_delta, "v_cmd": o_vcmd,
         "throttle": o_thr, "laser": o_laser, "v_y_true": o_vy, "r_true": o_r,
     }  # fmt: skip
@@ -1365,7 +1366,7 @@ def to_csv_bytes(frame: pd.DataFrame) -> bytes:
     Timestamps with 4 decimals, flags as integers, other values with 6
     significant digits (like the real files); empty cells for NaN.
     """
-    headers = list(schema.REAL_HEADER) + [c.real_header for c in schema.SIM_COLUMNS]
+    headers = list(schema.REAL_HEADER) + [str(c.real_header) for c in schema.SIM_COLUMNS]
     cells = []
     for name in COLUMNS:
         values = frame[name].to_numpy()

@@ -813,7 +813,7 @@ def one_step_ahead(
     return vy_hat, r_hat
 
 
-def free_run(
+def free_run(  # noqa: C901, PLR0915  argument checks plus the per-run loop of the integrator; split the checks out first
     t: np.ndarray,
     v_x: np.ndarray | float,
     delta: np.ndarray,
@@ -1061,9 +1061,11 @@ def model_report(
     order = sorted(range(len(vals)), key=lambda i: (-round(yaw_share[i], 12), -vals[i].imag))
     yaw = complex(vals[order[0]])
     kind, time = _mode_time(yaw)
+    vy_gain: float | None
+    r_gain: float | None
     try:
-        vy_gain, r_gain = steady_state(params, v_x, 1.0, convention)
-        vy_gain, r_gain = float(vy_gain), float(r_gain)
+        gains = steady_state(params, v_x, 1.0, convention)
+        vy_gain, r_gain = float(gains[0]), float(gains[1])
     except AVPDataError:
         vy_gain = r_gain = None
     modes = []

@@ -76,7 +76,7 @@ def _bundle_cache() -> Path:
     import vl_convert
 
     base = Path(os.environ.get("AVPVIZ_CACHE") or pooch.os_cache("avpviz"))
-    return base / f"jupyterchart-{alt.__version__}-{vl_convert.__version__}.js"
+    return base / f"jupyterchart-{alt.__version__}-{vl_convert.__version__}.js"  # type: ignore[attr-defined]
 
 
 def enable_offline() -> None:
@@ -346,7 +346,7 @@ class ModelChooser(W.VBox):
         return getattr(self._state, self._trait)
 
     def refresh(self) -> None:
-        options = model_options(self._state.results)
+        options: list = model_options(self._state.results)
         if self._allow_none:  # "" not None: a Dropdown shows None as a blank box
             options = [("(none)", ""), *options]
         want = getattr(self._state, self._trait) or ""

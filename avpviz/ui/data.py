@@ -154,7 +154,7 @@ class DataPanel(Panel):
     def _on_file(self, name: str, data: bytes | None, refused: str | None) -> None:
         if refused:
             raise AVPDataError(refused)
-        self.load_bytes(name, data, self.upload_label.value)
+        self.load_bytes(name, data, self.upload_label.value)  # type: ignore[arg-type]  # set unless refused
 
     def fetch(self) -> None:
         """Download the real AVP files (internet needed) and load them."""

@@ -262,7 +262,7 @@ class ReplayPanel(Panel):
         self._debounce = loop.call_later(DEBOUNCE_S, self._apply_threshold)
 
     def _apply_threshold(self) -> None:
-        self._debounce = None
+        self._debounce = None  # type: ignore[assignment]  # no timer pending
         if self._chart is not None:
             self.guard(self._follow_threshold)()
 
