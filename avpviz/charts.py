@@ -30,6 +30,7 @@ import altair as alt
 import numpy as np
 import pandas as pd
 
+from avpviz import _utils
 from avpviz.errors import AVPDataError
 
 __all__ = [
@@ -104,8 +105,7 @@ RATE_LABELS: dict[str, str] = {
 
 METRIC_LABELS: dict[str, str] = {
     **RATE_LABELS,
-    "f1": "F1 score",
-    "roc_auc": "ROC AUC",
+    **_utils.METRIC_LABELS,
     "auc": "ROC AUC",
     "average_precision": "Average precision",
 }
@@ -177,9 +177,7 @@ def _size(width: Any, height: Any) -> dict[str, int]:
 
 
 def _array(x: Any, name: str, n: int | None = None) -> np.ndarray:
-    arr = np.asarray(x)
-    if arr.ndim != 1:
-        raise AVPDataError(f"{name} must be one-dimensional; got shape {arr.shape}")
+    arr = _utils.as_1d(x, name)
     try:
         arr = arr.astype(np.float64)
     except (TypeError, ValueError):

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from avpviz._utils import json_clean
 from avpviz.errors import AVPDataError
 
 
@@ -26,19 +26,8 @@ def _json_default(obj):
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def _clean(obj):
-    """NaN/inf -> None so the JSON is standard."""
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    return obj
-
-
 def _print_json(obj) -> None:
-    print(json.dumps(_clean(obj), indent=2, default=_json_default))
+    print(json.dumps(json_clean(obj), indent=2, default=_json_default))
 
 
 # --------------------------------------------------------------------------- commands

@@ -62,8 +62,10 @@ from sklearn.metrics import average_precision_score, roc_auc_score
 from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 from threadpoolctl import threadpool_limits
 
+from avpviz import _utils
 from avpviz import models as _models
 from avpviz import results as _results
+from avpviz._utils import precision_recall_f1, run_ends, run_starts
 from avpviz.dataset import Dataset, segment_runs
 from avpviz.errors import AVPDataError
 from avpviz.features import FEATURE_SETS, WINDOWS, build_features
@@ -120,16 +122,10 @@ CV_DESCRIPTIONS: dict[str, tuple[str, str]] = {
 }
 
 #: Metrics per fold, in table order.
-METRICS: tuple[str, ...] = ("precision", "recall", "f1", "accuracy", "roc_auc", "pr_auc")
+METRICS: tuple[str, ...] = _utils.METRICS
 
-_METRIC_LABELS = {
-    "precision": "Precision",
-    "recall": "Recall",
-    "f1": "F1 Score",
-    "accuracy": "Accuracy",
-    "roc_auc": "ROC AUC",
-    "pr_auc": "PR AUC",
-}
+# Table III keeps the paper's spelling "F1 Score" (the shipped REPORT.md prints it).
+_METRIC_LABELS = {**_utils.METRIC_LABELS, "f1": "F1 Score"}
 
 #: Alarm threshold of the supervised classifiers (class with the larger probability).
 CLASSIFIER_THRESHOLD = 0.5
@@ -151,22 +147,11 @@ _Q = 65535.0  # score grid
 # --------------------------------------------------------------------------- splits
 
 
-def _starts_ends(run: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    n = run.size
-    new = np.ones(n, dtype=bool)
-    new[1:] = run[1:] != run[:-1]
-    starts = np.maximum.accumulate(np.where(new, np.arange(n), 0))
-    last = np.ones(n, dtype=bool)
-    last[:-1] = run[1:] != run[:-1]
-    ends = np.minimum.accumulate(np.where(last, np.arange(n), n - 1)[::-1])[::-1]
-    return starts, ends
-
-
 def _near(mask: np.ndarray, run: np.ndarray, gap: int) -> np.ndarray:
     """Samples within ``gap`` samples of a ``mask`` sample of the same run (mask included)."""
     if gap <= 0:
         return mask.copy()
-    starts, ends = _starts_ends(run)
+    starts, ends = run_starts(run), run_ends(run)
     c = np.concatenate([[0], np.cumsum(mask)])
     i = np.arange(mask.size)
     lo = np.maximum(i - gap, starts)
@@ -416,10 +401,11 @@ def fold_metrics(
     fn = int(np.sum(~flag & (y == 1)))
     tn = int(np.sum(~flag & (y == 0)))
     both = 0 < y.sum() < y.size
+    precision, recall, f1 = precision_recall_f1(tp, fp, fn)
     return {
-        "precision": tp / (tp + fp) if tp + fp else math.nan,
-        "recall": tp / (tp + fn) if tp + fn else math.nan,
-        "f1": 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else math.nan,
+        "precision": precision,
+        "recall": recall,
+        "f1": f1,
         "accuracy": (tp + tn) / y.size if y.size else math.nan,
         "roc_auc": float(roc_auc_score(y, s)) if both else math.nan,
         "pr_auc": float(average_precision_score(y, s)) if both else math.nan,
@@ -617,8 +603,8 @@ class CVResult:
 # The store lives in avpviz.results; these names stay for callers of evaluate.
 default_cache_dir = _results.default_cache_dir
 shipped_dir = _results.shipped_dir
-_clean = _results.clean
-_unclean = _results.unclean
+_clean = _utils.json_clean
+_unclean = _utils.json_unclean
 _hash = _results.hash_key
 _fold_hash = _results.fold_hash
 _save_entry = _results.save_entry

@@ -13,17 +13,18 @@ from typing import Any
 
 import numpy as np
 
-from avpviz.errors import AVPDataError
-from avpviz.threshold import (
-    _as_1d,
-    _as_binary,
-    _as_finite,
-    _check_len,
-    _div_scalar,
-    _labels_scores,
-    _positive_int,
-    _threshold_value,
+from avpviz._utils import (
+    as_1d,
+    as_binary,
+    as_finite,
+    check_len,
+    div_scalar,
+    labels_scores,
+    positive_int,
+    run_starts,
+    threshold_value,
 )
+from avpviz.errors import AVPDataError
 
 __all__ = ["episodes", "event_metrics", "k_of_n"]
 
@@ -36,12 +37,10 @@ def _run_starts(run: Any, n: int) -> np.ndarray:
     start = np.zeros(n, dtype=np.int64)
     if run is None or n == 0:
         return start
-    r = _as_1d(run, "run")
+    r = as_1d(run, "run")
     if len(r) != n:
         raise AVPDataError(f"run has {len(r)} values but the data has {n}; lengths must match")
-    new = np.flatnonzero(r[1:] != r[:-1]) + 1
-    start[new] = new
-    return np.maximum.accumulate(start)
+    return run_starts(r).astype(np.int64, copy=False)
 
 
 def k_of_n(alarms: Any, k: int, n: int, run: Any = None) -> np.ndarray:
@@ -64,9 +63,9 @@ def k_of_n(alarms: Any, k: int, n: int, run: Any = None) -> np.ndarray:
     -------
     ndarray of bool, shape (m,)
     """
-    a = _as_binary(alarms, "alarms").astype(bool)
-    k = _positive_int(k, "k")
-    n = _positive_int(n, "n")
+    a = as_binary(alarms, "alarms").astype(bool)
+    k = positive_int(k, "k")
+    n = positive_int(n, "n")
     if k > n:
         raise AVPDataError(f"k must be <= n; got k={k}, n={n}")
     start = _run_starts(run, len(a))
@@ -106,8 +105,8 @@ def episodes(laser: Any, t: Any, run: Any = None) -> list[tuple[int, int]]:
         Row indices, **both inclusive**: ``t[start]`` is the laser onset, ``t[end]`` the last
         laser-on sample. Slice with ``[start : end + 1]``.
     """
-    on = _as_binary(laser, "laser").astype(bool)
-    tt = _as_finite(t, "t")
+    on = as_binary(laser, "laser").astype(bool)
+    tt = as_finite(t, "t")
     if len(tt) != len(on):
         raise AVPDataError(f"t has {len(tt)} values but laser has {len(on)}; lengths must match")
     start = _run_starts(run, len(on))
@@ -183,16 +182,16 @@ def event_metrics(
         ``false_alarms_per_min`` (``nan`` without normal driving time), ``alarm_share_normal``
         (share of normal rows in alarm).
     """
-    y, s = _labels_scores(labels, scores)
-    tt = _as_finite(t, "t")
-    _check_len(len(y), t=tt)
-    T = _threshold_value(T)
+    y, s = labels_scores(labels, scores)
+    tt = as_finite(t, "t")
+    check_len(len(y), t=tt)
+    T = threshold_value(T)
     start = _run_starts(run, len(y))
     _check_time(tt, start)
     on = None
     if laser is not None:
-        on = _as_binary(laser, "laser").astype(bool)
-        _check_len(len(y), laser=on)
+        on = as_binary(laser, "laser").astype(bool)
+        check_len(len(y), laser=on)
     a = k_of_n(s > T, k, n, run)
 
     m = len(y)
@@ -236,7 +235,7 @@ def event_metrics(
             episodes=len(per),
             detected=n_det,
             missed=len(per) - n_det,
-            detection_rate=_div_scalar(n_det, len(per)),
+            detection_rate=div_scalar(n_det, len(per)),
             delay_median_s=float(np.median(delays)) if n_det else math.nan,
             delay_mean_s=float(delays.mean()) if n_det else math.nan,
             delay_max_s=float(delays.max()) if n_det else math.nan,
@@ -257,7 +256,7 @@ def event_metrics(
         normal_rows=n_normal,
         normal_duration_min=normal_min,
         false_alarm_onsets=fa,
-        false_alarms_per_min=_div_scalar(fa, normal_min),
-        alarm_share_normal=_div_scalar(int((a & normal).sum()), n_normal),
+        false_alarms_per_min=div_scalar(fa, normal_min),
+        alarm_share_normal=div_scalar(int((a & normal).sum()), n_normal),
     )
     return out

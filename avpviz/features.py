@@ -41,6 +41,7 @@ import numpy as np
 import pandas as pd
 
 from avpviz import vehicle
+from avpviz._utils import run_starts
 from avpviz.dataset import segment_runs
 from avpviz.errors import AVPDataError
 
@@ -148,14 +149,6 @@ def _check_set(name: str) -> None:
 # --------------------------------------------------------------------------- rolling helpers
 
 
-def _starts(run: np.ndarray) -> np.ndarray:
-    """Index of the first sample of each sample's run."""
-    n = run.size
-    new = np.ones(n, dtype=bool)
-    new[1:] = run[1:] != run[:-1]
-    return np.maximum.accumulate(np.where(new, np.arange(n), 0))
-
-
 def _window_lo(starts: np.ndarray, window: int) -> np.ndarray:
     """First index of the trailing window ``[k - W + 1, k]`` clipped to the run."""
     return np.maximum(np.arange(starts.size) - window + 1, starts)
@@ -218,7 +211,7 @@ def _physics(
     throttle = np.nan_to_num(_column(frame, "throttle"))
     v_cmd = _column(frame, "v_cmd") if "v_cmd" in frame else v_x.copy()
     n = t.size
-    starts = _starts(run)
+    starts = run_starts(run)
     short, long = windows
 
     # One-step-ahead residuals against the textbook model (stable, exact ZOH).

@@ -34,6 +34,7 @@ import pandas as pd
 from avpviz import evaluate, events, models, threshold
 from avpviz import findings as _findings
 from avpviz import results as _results
+from avpviz._utils import json_clean
 from avpviz.dataset import Dataset, bundled_dataset, read_subset
 from avpviz.errors import AVPDataError
 from avpviz.evaluate import CV_SCHEMES, CVResult
@@ -543,7 +544,7 @@ def to_json(out: dict, data: Dataset | None = None) -> dict:
             "rows": data.rows,
             "fingerprint": data.fingerprint(),
         }
-    return evaluate._clean(doc)
+    return json_clean(doc)
 
 
 def scores_frame(out: dict) -> pd.DataFrame:

@@ -23,12 +23,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from avpviz._utils import json_clean, json_unclean
 
 __all__ = [
     "SCORE_GRID",
@@ -46,28 +47,6 @@ __all__ = [
 
 #: Scores are stored as integers ``round(s * SCORE_GRID)`` (16 bits); NaN as ``SCORE_GRID + 1``.
 SCORE_GRID = 65535.0
-
-
-def clean(obj):
-    """NaN/inf -> None, numpy scalars -> Python, recursively (JSON-safe)."""
-    if isinstance(obj, dict):
-        return {str(k): clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [clean(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
-def unclean(obj):
-    """None -> NaN inside metric dicts (inverse of :func:`clean` for numbers)."""
-    if isinstance(obj, dict):
-        return {k: unclean(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [unclean(v) for v in obj]
-    return math.nan if obj is None else obj
 
 
 def default_cache_dir() -> Path:
@@ -121,7 +100,7 @@ def save_entry(path: str | os.PathLike, scores: np.ndarray, fold: np.ndarray, in
     np.savez_compressed(
         tmp,
         scores=q.astype(np.uint32 if q.max(initial=0) > SCORE_GRID else np.uint16),
-        info=np.frombuffer(json.dumps(clean(info)).encode(), dtype=np.uint8),
+        info=np.frombuffer(json.dumps(json_clean(info)).encode(), dtype=np.uint8),
     )
     os.replace(tmp, path)
 
@@ -136,7 +115,7 @@ def load_entry(path: str | os.PathLike) -> tuple[np.ndarray, str, dict] | None:
     except (OSError, ValueError, KeyError, json.JSONDecodeError):
         return None  # a damaged entry is recomputed
     scores = np.where(q > SCORE_GRID, np.nan, q / SCORE_GRID)
-    return scores, fh, unclean(info)
+    return scores, fh, json_unclean(info)
 
 
 def find_entry(
@@ -321,7 +300,7 @@ def write_shipped(
         "cache_version": CACHE_VERSION,
         "results": entries,
     }
-    (d / "manifest.json").write_text(json.dumps(clean(manifest), indent=1))
+    (d / "manifest.json").write_text(json.dumps(json_clean(manifest), indent=1))
     if report_markdown is not None:
         (d / "REPORT.md").write_text(report_markdown)
     for f in d.iterdir():  # entries of older data would only take space

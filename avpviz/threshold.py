@@ -36,6 +36,18 @@ from typing import Any
 import numpy as np
 from sklearn.metrics import confusion_matrix_at_thresholds
 
+from avpviz._utils import (
+    as_1d,
+    as_finite,
+    check_len,
+    div_array,
+    div_scalar,
+    labels_scores,
+    positive_int,
+    precision_recall_f1,
+    py_scalar,
+    threshold_value,
+)
 from avpviz.errors import AVPDataError
 
 __all__ = [
@@ -77,63 +89,6 @@ _BAND_METRICS: tuple[str, ...] = ("fpr", "fnr", "precision", "recall", "f1", "qu
 # --------------------------------------------------------------------------- validation
 
 
-def _as_1d(x: Any, name: str) -> np.ndarray:
-    arr = np.asarray(x)
-    if arr.ndim != 1:
-        raise AVPDataError(f"{name} must be one-dimensional; got shape {arr.shape}")
-    return arr
-
-
-def _as_binary(x: Any, name: str) -> np.ndarray:
-    """0/1 (or bool) array-like -> int8 array, or AVPDataError."""
-    arr = _as_1d(x, name)
-    if arr.dtype == bool:
-        return arr.astype(np.int8)
-    try:
-        values = arr.astype(np.float64)
-    except (TypeError, ValueError):
-        raise AVPDataError(f"{name} must be 0 or 1; got non-numeric values") from None
-    bad = ~((values == 0) | (values == 1))  # NaN is bad too
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise AVPDataError(
-            f"{name} must be 0 or 1; {int(bad.sum())} other values (first {_py(arr[i])!r} at index {i})"
-        )
-    return values.astype(np.int8)
-
-
-def _as_finite(x: Any, name: str) -> np.ndarray:
-    arr = _as_1d(x, name)
-    try:
-        values = arr.astype(np.float64)
-    except (TypeError, ValueError):
-        raise AVPDataError(f"{name} must be numeric") from None
-    bad = ~np.isfinite(values)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise AVPDataError(
-            f"{name} must be finite; {int(bad.sum())} NaN/inf values (first at index {i})"
-        )
-    return values
-
-
-def _check_len(n: int, **arrays: np.ndarray) -> None:
-    for name, arr in arrays.items():
-        if len(arr) != n:
-            raise AVPDataError(
-                f"{name} has {len(arr)} values but labels has {n}; lengths must match"
-            )
-
-
-def _labels_scores(labels: Any, scores: Any) -> tuple[np.ndarray, np.ndarray]:
-    y = _as_binary(labels, "labels")
-    s = _as_finite(scores, "scores")
-    _check_len(len(y), scores=s)
-    if len(y) == 0:
-        raise AVPDataError("labels and scores are empty; need at least one sample")
-    return y, s
-
-
 def _check_unit_interval(s: np.ndarray, name: str = "scores") -> None:
     bad = (s < 0) | (s > 1)
     if bad.any():
@@ -150,48 +105,22 @@ def _need_classes(n_pos: int, n_neg: int, what: str, pos: bool = True, neg: bool
         raise AVPDataError(f"{what} needs at least one attack sample (label 1); found none")
 
 
-def _threshold_value(T: Any, name: str = "T") -> float:
-    try:
-        value = float(T)
-    except (TypeError, ValueError):
-        raise AVPDataError(f"{name} must be a number; got {T!r}") from None
-    if math.isnan(value):
-        raise AVPDataError(f"{name} must not be NaN")
-    return value
-
-
-def _positive_int(x: Any, name: str, minimum: int = 1) -> int:
-    if isinstance(x, bool) or not isinstance(x, int | np.integer):
-        raise AVPDataError(f"{name} must be an integer; got {x!r}")
-    if x < minimum:
-        raise AVPDataError(f"{name} must be >= {minimum}; got {x}")
-    return int(x)
-
-
 # --------------------------------------------------------------------------- ratios
-
-
-def _div_scalar(a: float, b: float) -> float:
-    return a / b if b else math.nan
-
-
-def _div_array(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    a = np.asarray(a, dtype=np.float64)
-    b = np.broadcast_to(np.asarray(b, dtype=np.float64), a.shape)
-    return np.divide(a, b, out=np.full(a.shape, np.nan), where=b != 0)
 
 
 def _ratios(tp, fp, tn, fn, n_pos, n_neg, div) -> dict[str, Any]:
     """The ratios of RATE_NAMES from counts; ``div`` returns nan on 0/0."""
     n = n_pos + n_neg
+    # recall as TP / n_pos (the same as TP / (TP + FN)) and the precision and F1 of _utils
     recall = div(tp, n_pos)
+    precision, _, f1 = precision_recall_f1(tp, fp, fn, div)
     return {
         "fpr": div(fp, n_neg),
         "fnr": div(fn, n_pos),
         "tpr": recall,
-        "precision": div(tp, tp + fp),
+        "precision": precision,
         "recall": recall,
-        "f1": div(2 * tp, 2 * tp + fp + fn),
+        "f1": f1,
         "accuracy": div(tp + tn, n),
         "queue_rate": div(tp + fp, n),
     }
@@ -289,7 +218,7 @@ class Sweep:
         return self.n_pos + self.n_neg
 
     def _ratios_array(self) -> dict[str, np.ndarray]:
-        return _ratios(self.tp, self.fp, self.tn, self.fn, self.n_pos, self.n_neg, _div_array)
+        return _ratios(self.tp, self.fp, self.tn, self.fn, self.n_pos, self.n_neg, div_array)
 
     @cached_property
     def _all_ratios(self) -> dict[str, np.ndarray]:
@@ -345,7 +274,7 @@ class Sweep:
         ``i = searchsorted(thresholds, T, side="right") - 1``: the last threshold <= T, so
         ``T`` equal to a score value does not flag samples with that score.
         """
-        T = _threshold_value(T)
+        T = threshold_value(T)
         return int(np.searchsorted(self.thresholds, T, side="right")) - 1
 
     def interval(self, T: float) -> tuple[float, float]:
@@ -359,7 +288,7 @@ class Sweep:
 
     def _rates_at(self, i: int, T: float) -> Rates:
         tp, fp, tn, fn = int(self.tp[i]), int(self.fp[i]), int(self.tn[i]), int(self.fn[i])
-        r = _ratios(tp, fp, tn, fn, self.n_pos, self.n_neg, _div_scalar)
+        r = _ratios(tp, fp, tn, fn, self.n_pos, self.n_neg, div_scalar)
         return Rates(T, tp, fp, tn, fn, n_pos=self.n_pos, n_neg=self.n_neg, **r)
 
     def at(self, T: float) -> Rates:
@@ -375,7 +304,7 @@ class Sweep:
         Rates
             With ``threshold = T`` as given.
         """
-        T = _threshold_value(T)
+        T = threshold_value(T)
         i = int(np.searchsorted(self.thresholds, T, side="right")) - 1
         return self._rates_at(i, T)
 
@@ -393,7 +322,7 @@ class Sweep:
             "tn": tn,
             "fn": fn,
         }
-        out.update(_ratios(tp, fp, tn, fn, self.n_pos, self.n_neg, _div_array))
+        out.update(_ratios(tp, fp, tn, fn, self.n_pos, self.n_neg, div_array))
         out["n_pos"] = np.full(i.shape, self.n_pos, dtype=np.int64)
         out["n_neg"] = np.full(i.shape, self.n_neg, dtype=np.int64)
         return {k: out[k].reshape(T.shape) for k in _RATE_FIELDS}
@@ -426,7 +355,7 @@ def sweep(labels: Any, scores: Any) -> Sweep:
     AVPDataError
         Labels not 0/1, scores not finite, lengths differ, or no samples.
     """
-    y, s = _labels_scores(labels, scores)
+    y, s = labels_scores(labels, scores)
     n_pos = int(y.sum())
     n_neg = len(y) - n_pos
     # pos_label=1 so a single-class input is still counted (sklearn cannot infer it then).
@@ -478,8 +407,8 @@ def histograms(
     AVPDataError
         Bad labels/scores, or scores outside ``range`` (they would be silently dropped).
     """
-    y, s = _labels_scores(labels, scores)
-    bins = _positive_int(bins, "bins")
+    y, s = labels_scores(labels, scores)
+    bins = positive_int(bins, "bins")
     if range is not None:
         lo, hi = (float(v) for v in range)
         if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
@@ -524,7 +453,7 @@ def _downsample(x: np.ndarray, y: np.ndarray, max_points: int) -> np.ndarray:
 
 
 def _max_points(max_points: Any) -> int:
-    return _positive_int(max_points, "max_points", minimum=2)
+    return positive_int(max_points, "max_points", minimum=2)
 
 
 def roc_points(sweep: Sweep, max_points: int = 500) -> dict[str, np.ndarray]:
@@ -601,17 +530,13 @@ def operating_point(sweep: Sweep, T: float) -> dict[str, Any]:
 
 
 def _fold_ids(folds: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
-    f = _as_1d(folds, "folds")
-    _check_len(n, folds=f)
+    f = as_1d(folds, "folds")
+    check_len(n, folds=f)
     try:
         uniq, inv = np.unique(f, return_inverse=True)
     except TypeError:
         raise AVPDataError("folds must be sortable ids (all numbers or all strings)") from None
     return uniq, inv
-
-
-def _py(v: Any) -> Any:
-    return v.item() if isinstance(v, np.generic) else v
 
 
 def fold_bands(
@@ -644,9 +569,9 @@ def fold_bands(
         ``threshold`` (g,), ``quantiles`` (q,), ``folds`` (list of ids), for each metric an
         array (q, g) (row j = quantile j), and ``per_fold`` {metric: (n_folds, g)}.
     """
-    y, s = _labels_scores(labels, scores)
+    y, s = labels_scores(labels, scores)
     uniq, inv = _fold_ids(folds, len(y))
-    grid = np.linspace(0.0, 1.0, 101) if grid is None else _as_finite(grid, "grid")
+    grid = np.linspace(0.0, 1.0, 101) if grid is None else as_finite(grid, "grid")
     q = np.asarray(quantiles, dtype=np.float64)
     if q.ndim != 1 or len(q) == 0 or np.isnan(q).any() or (q < 0).any() or (q > 1).any():
         raise AVPDataError(
@@ -660,7 +585,7 @@ def fold_bands(
         got = sweep(y[rows], s[rows]).at_many(grid)
         for m in _BAND_METRICS:
             per_fold[m][j] = got[m]
-    out: dict[str, Any] = {"threshold": grid, "quantiles": q, "folds": [_py(v) for v in uniq]}
+    out: dict[str, Any] = {"threshold": grid, "quantiles": q, "folds": [py_scalar(v) for v in uniq]}
     with warnings.catch_warnings():
         # An all-NaN column (e.g. precision where no fold flags anything) stays NaN, quietly.
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -705,8 +630,8 @@ def _margin_rows(y: np.ndarray, s: np.ndarray, pairs, fold: Any) -> list[dict[st
                 "attack_misclassified": fn,
                 "n_normal": len(s0),
                 "n_attack": len(s1),
-                "fp_rate": _div_scalar(fp, len(s0)),
-                "fn_rate": _div_scalar(fn, len(s1)),
+                "fp_rate": div_scalar(fp, len(s0)),
+                "fn_rate": div_scalar(fn, len(s1)),
             }
         )
     return rows
@@ -751,7 +676,7 @@ def margin_table(
         Bad labels/scores, scores outside [0, 1], a bad margin, or either class absent from
         the data as a whole.
     """
-    y, s = _labels_scores(labels, scores)
+    y, s = labels_scores(labels, scores)
     _check_unit_interval(s)
     pairs = _check_margins(margins)
     _need_classes(int(y.sum()), int((y == 0).sum()), "margin_table")
@@ -760,7 +685,7 @@ def margin_table(
         uniq, inv = _fold_ids(folds, len(y))
         for j, fold in enumerate(uniq):
             mask = inv == j
-            rows += _margin_rows(y[mask], s[mask], pairs, _py(fold))
+            rows += _margin_rows(y[mask], s[mask], pairs, py_scalar(fold))
     rows += _margin_rows(y, s, pairs, "all")
     return rows
 
@@ -784,7 +709,7 @@ def threshold_min_cost(sweep: Sweep, cost_ratio: float) -> Rates:
         Ties (equal cost within 1e-12 relative) go to the lowest threshold, i.e. the fewest
         missed attacks among equally cheap choices.
     """
-    c = _threshold_value(cost_ratio, "cost_ratio")
+    c = threshold_value(cost_ratio, "cost_ratio")
     if not (math.isfinite(c) and c >= 0):
         raise AVPDataError(f"cost_ratio must be finite and >= 0; got {cost_ratio!r}")
     cost = c * sweep.fp.astype(np.float64) + sweep.fn
@@ -804,7 +729,7 @@ def threshold_for_fpr(sweep: Sweep, target_fpr: float) -> Rates:
     AVPDataError
         ``target_fpr`` outside [0, 1], or no normal samples.
     """
-    target = _threshold_value(target_fpr, "target_fpr")
+    target = threshold_value(target_fpr, "target_fpr")
     if not 0 <= target <= 1:
         raise AVPDataError(f"target_fpr must lie in [0, 1]; got {target_fpr!r}")
     _need_classes(sweep.n_pos, sweep.n_neg, "threshold_for_fpr", pos=False)

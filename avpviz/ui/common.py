@@ -14,6 +14,7 @@ import ipywidgets as W
 import numpy as np
 import pooch
 
+from avpviz import _utils
 from avpviz import threshold as th
 from avpviz.errors import AVPDataError
 
@@ -385,15 +386,8 @@ def html_table(
 
 # --------------------------------------------------------------------------- views
 
-METRICS = ("precision", "recall", "f1", "accuracy", "roc_auc", "pr_auc")
-METRIC_NAMES = {
-    "precision": "Precision",
-    "recall": "Recall",
-    "f1": "F1 score",
-    "accuracy": "Accuracy",
-    "roc_auc": "ROC AUC",
-    "pr_auc": "PR AUC",
-}
+METRICS = _utils.METRICS
+METRIC_NAMES = _utils.METRIC_LABELS
 
 
 def metrics_table(result) -> str:

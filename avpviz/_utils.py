@@ -1,0 +1,193 @@
+"""Private helpers shared by several modules (in the spirit of ``sklearn.utils``).
+
+Not part of the public API: names here may change without notice. Each helper
+had two or more copies before; every module now calls the one here, so a fix
+lands everywhere. Depends on numpy and :mod:`avpviz.errors` only (layer 0).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from avpviz.errors import AVPDataError
+
+# --------------------------------------------------------------------------- metric names
+
+#: Per-fold metrics, in table order (the paper's Table III rows).
+METRICS: tuple[str, ...] = ("precision", "recall", "f1", "accuracy", "roc_auc", "pr_auc")
+
+#: Display label of each metric (the app's sentence case; Table III keeps the paper's "F1 Score").
+METRIC_LABELS: dict[str, str] = {
+    "precision": "Precision",
+    "recall": "Recall",
+    "f1": "F1 score",
+    "accuracy": "Accuracy",
+    "roc_auc": "ROC AUC",
+    "pr_auc": "PR AUC",
+}
+
+# --------------------------------------------------------------------------- arithmetic
+
+
+def div_scalar(a: float, b: float) -> float:
+    """``a / b``, NaN when ``b`` is 0 (a rate with nothing to count)."""
+    return a / b if b else math.nan
+
+
+def div_array(a: Any, b: Any) -> np.ndarray:
+    """Element-wise ``a / b`` [float64], NaN where ``b`` is 0."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.broadcast_to(np.asarray(b, dtype=np.float64), a.shape)
+    return np.divide(a, b, out=np.full(a.shape, np.nan), where=b != 0)
+
+
+def precision_recall_f1(
+    tp: Any, fp: Any, fn: Any, div: Callable[[Any, Any], Any] = div_scalar
+) -> tuple[Any, Any, Any]:
+    """Precision ``TP / (TP + FP)``, recall ``TP / (TP + FN)``, F1 ``2 TP / (2 TP + FP + FN)``.
+
+    Parameters
+    ----------
+    tp, fp, fn : int or ndarray
+        Counts of true positives, false positives and false negatives [samples].
+    div : callable
+        ``div(a, b)``, NaN where ``b`` is 0: :func:`div_scalar` for counts,
+        :func:`div_array` for arrays of counts.
+
+    Returns
+    -------
+    precision, recall, f1 : float or ndarray [-]
+        NaN where the denominator is 0 (precision when nothing is flagged).
+    """
+    return div(tp, tp + fp), div(tp, tp + fn), div(2 * tp, 2 * tp + fp + fn)
+
+
+# --------------------------------------------------------------------------- runs
+
+
+def run_starts(run: np.ndarray) -> np.ndarray:
+    """For each sample, the index of the first sample of its run (contiguous equal ids) [int64]."""
+    n = run.size
+    new = np.ones(n, dtype=bool)
+    new[1:] = run[1:] != run[:-1]
+    return np.maximum.accumulate(np.where(new, np.arange(n), 0))
+
+
+def run_ends(run: np.ndarray) -> np.ndarray:
+    """For each sample, the index of the last sample of its run [int64]."""
+    n = run.size
+    last = np.ones(n, dtype=bool)
+    last[:-1] = run[1:] != run[:-1]
+    return np.minimum.accumulate(np.where(last, np.arange(n), n - 1)[::-1])[::-1]
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def as_1d(x: Any, name: str) -> np.ndarray:
+    arr = np.asarray(x)
+    if arr.ndim != 1:
+        raise AVPDataError(f"{name} must be one-dimensional; got shape {arr.shape}")
+    return arr
+
+
+def as_binary(x: Any, name: str) -> np.ndarray:
+    """0/1 (or bool) array-like -> int8 array, or AVPDataError."""
+    arr = as_1d(x, name)
+    if arr.dtype == bool:
+        return arr.astype(np.int8)
+    try:
+        values = arr.astype(np.float64)
+    except (TypeError, ValueError):
+        raise AVPDataError(f"{name} must be 0 or 1; got non-numeric values") from None
+    bad = ~((values == 0) | (values == 1))  # NaN is bad too
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise AVPDataError(
+            f"{name} must be 0 or 1; {int(bad.sum())} other values (first {py_scalar(arr[i])!r} at index {i})"
+        )
+    return values.astype(np.int8)
+
+
+def as_finite(x: Any, name: str) -> np.ndarray:
+    arr = as_1d(x, name)
+    try:
+        values = arr.astype(np.float64)
+    except (TypeError, ValueError):
+        raise AVPDataError(f"{name} must be numeric") from None
+    bad = ~np.isfinite(values)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise AVPDataError(
+            f"{name} must be finite; {int(bad.sum())} NaN/inf values (first at index {i})"
+        )
+    return values
+
+
+def check_len(n: int, **arrays: np.ndarray) -> None:
+    for name, arr in arrays.items():
+        if len(arr) != n:
+            raise AVPDataError(
+                f"{name} has {len(arr)} values but labels has {n}; lengths must match"
+            )
+
+
+def labels_scores(labels: Any, scores: Any) -> tuple[np.ndarray, np.ndarray]:
+    y = as_binary(labels, "labels")
+    s = as_finite(scores, "scores")
+    check_len(len(y), scores=s)
+    if len(y) == 0:
+        raise AVPDataError("labels and scores are empty; need at least one sample")
+    return y, s
+
+
+def threshold_value(T: Any, name: str = "T") -> float:
+    try:
+        value = float(T)
+    except (TypeError, ValueError):
+        raise AVPDataError(f"{name} must be a number; got {T!r}") from None
+    if math.isnan(value):
+        raise AVPDataError(f"{name} must not be NaN")
+    return value
+
+
+def positive_int(x: Any, name: str, minimum: int = 1) -> int:
+    if isinstance(x, bool) or not isinstance(x, int | np.integer):
+        raise AVPDataError(f"{name} must be an integer; got {x!r}")
+    if x < minimum:
+        raise AVPDataError(f"{name} must be >= {minimum}; got {x}")
+    return int(x)
+
+
+def py_scalar(v: Any) -> Any:
+    """A numpy scalar as the Python number (for messages and JSON)."""
+    return v.item() if isinstance(v, np.generic) else v
+
+
+# --------------------------------------------------------------------------- JSON
+
+
+def json_clean(obj: Any) -> Any:
+    """NaN/inf -> None, numpy scalars -> Python, keys -> str, recursively (standard JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): json_clean(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_clean(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def json_unclean(obj: Any) -> Any:
+    """None -> NaN inside metric dicts (inverse of :func:`json_clean` for numbers)."""
+    if isinstance(obj, dict):
+        return {k: json_unclean(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [json_unclean(v) for v in obj]
+    return math.nan if obj is None else obj
