@@ -45,6 +45,7 @@ stored scores, so a cached and a fresh result agree exactly.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import os
@@ -88,6 +89,7 @@ __all__ = [
     "summarize",
     "fold_metrics",
     "make_splits",
+    "merge_results",
     "shipped_dir",
     "shipped_results",
     "table_iii",
@@ -596,6 +598,31 @@ class CVResult:
             raise AVPDataError(
                 f"not a saved CV result (missing or bad entry {exc})", "cv"
             ) from None
+
+
+#: The per-model fields of a :class:`CVResult` (dicts keyed by model).
+_PER_MODEL_FIELDS: tuple[str, ...] = (
+    "scores",
+    "per_fold",
+    "summary",
+    "fit_seconds",
+    "predict_seconds",
+    "notes",
+    "thresholds",
+    "cached",
+    "entries",
+)
+
+
+def merge_results(old: CVResult, new: CVResult) -> CVResult:
+    """``old`` with the models of ``new`` added, or replaced where both have one.
+
+    The caller checks that both come from the same data and folds; the set-up
+    fields (scheme, folds, labels) are those of ``old``.
+    """
+    keys = list(dict.fromkeys([*old.models, *new.models]))
+    merged: dict[str, Any] = {n: {**getattr(old, n), **getattr(new, n)} for n in _PER_MODEL_FIELDS}
+    return dataclasses.replace(old, models=keys, **merged)
 
 
 # --------------------------------------------------------------------------- store

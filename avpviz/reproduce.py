@@ -187,33 +187,9 @@ def _scheme_lines(grid: dict[tuple[str, str], CVResult]) -> list[str]:
 
 def _merge(a: CVResult, b: CVResult) -> CVResult:
     """The models of two results of the same set-up (same data, scheme, folds) in one."""
-    import dataclasses
-
     if a.fingerprint != b.fingerprint or not np.array_equal(a.fold, b.fold):
         raise AVPDataError("cannot merge results of different data or folds", "reproduce")
-    keys = list(a.models) + [k for k in b.models if k not in a.models]
-
-    def both(name: str) -> dict:
-        return {**getattr(b, name), **getattr(a, name)}
-
-    return dataclasses.replace(
-        a,
-        models=keys,
-        **{  # type: ignore[arg-type]  # the dict fields merged by name
-            n: both(n)
-            for n in (
-                "scores",
-                "per_fold",
-                "summary",
-                "fit_seconds",
-                "predict_seconds",
-                "notes",
-                "thresholds",
-                "cached",
-                "entries",
-            )
-        },  # fmt: skip
-    )
+    return evaluate.merge_results(a, b)
 
 
 def protocol_report(

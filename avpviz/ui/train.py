@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import html
 import time
 
@@ -33,29 +32,7 @@ def merge_results(old, new):
     """``old`` with the models of ``new`` added or replaced (same data, folds and settings)."""
     if old is None or not np.array_equal(old.fold, new.fold) or old.y.shape != new.y.shape:
         return new
-    keys = list(dict.fromkeys([*old.models, *new.models]))
-
-    def both(name):
-        return {**getattr(old, name), **getattr(new, name)}
-
-    return dataclasses.replace(
-        old,
-        models=keys,
-        **{
-            name: both(name)
-            for name in (
-                "scores",
-                "per_fold",
-                "summary",
-                "fit_seconds",
-                "predict_seconds",
-                "notes",
-                "thresholds",
-                "cached",
-                "entries",
-            )
-        },
-    )
+    return evaluate.merge_results(old, new)
 
 
 class TrainPanel(Panel):
