@@ -12,6 +12,7 @@ from avpviz.errors import AVPDataError
 from avpviz.features import (
     FEATURE_SETS,
     PAPER_COLUMNS,
+    WINDOWS,
     build_features,
     describe_feature_set,
 )
@@ -137,10 +138,21 @@ def test_runs_found_from_timestamps_without_run_column():
     )
 
 
-@pytest.mark.parametrize("name", FEATURE_SETS)
-def test_describe(name):
-    text = describe_feature_set(name)
-    assert isinstance(text, str) and len(text) > 40
+def test_descriptions_say_what_the_sets_compute():
+    """The UI's paragraphs must match the columns built (a changed recipe fails here)."""
+    frame = synthetic_log(n=800, seed=0)
+    paper = build_features(frame, "paper").names
+    assert "armed" in paper and "Arm/Disarm flag" in describe_feature_set("paper")
+    assert "armed" not in build_features(frame, "paper", include_armed=False).names
+    assert "t" not in paper and "timestamp is left out" in describe_feature_set("paper")
+    text = describe_feature_set("physics")
+    short, long = WINDOWS  # [samples] at the logs' ~600 Hz
+    assert f"about {short / 600:.1f} s and {long / 600:.1f} s" in text
+    physics = build_features(frame, "physics").names
+    assert {"res_v_y", "res_r"} <= set(physics) and "one-step-ahead residuals" in text
+    assert any(n.startswith("d_flicker") for n in physics) and "flicker" in text
+    both = build_features(frame, "all").names
+    assert set(both) == set(paper) | set(physics) and "side by side" in describe_feature_set("all")
 
 
 @pytest.mark.parametrize(

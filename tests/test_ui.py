@@ -70,6 +70,20 @@ def test_convention_shows_stability(small_state):
     assert "unstable" in panel.matrices.value and "avp-badge-ok" in panel.matrices.value
 
 
+def test_convention_toggle_redraws_matrices_and_estimates(small_state):
+    panel = ModelPanel(small_state)
+    assert panel.convention.value == "paper"
+    assert 'font-weight:bold">paper:' in panel.matrices.value
+    before = panel.residual.value
+    panel.convention.value = "textbook"  # the change event a click on the toggle sends
+    assert 'font-weight:bold">textbook:' in panel.matrices.value
+    assert 'font-weight:normal">paper:' in panel.matrices.value
+    # the one-step estimates are recomputed in the other convention (their RMSE changes)
+    assert panel.residual.value != before
+    panel.convention.value = "paper"
+    assert panel.residual.value == before
+
+
 def test_train_then_threshold_readout_matches_library(small_state):
     train = TrainPanel(small_state)
     panel = ThresholdPanel(small_state)
