@@ -5,7 +5,7 @@ builds a fresh scikit-learn-compatible estimator for a key. Supervised models
 (``fit(X, y)``, ``predict_proba``) are pipelines that scale their input where the
 method needs it. Normal-only models are :class:`Detector` objects: the paper's
 ``D = (f, M)`` (section III-A), with ``M`` learnt from normal data only
-(``fit(X_normal)``), ``f = score(X)`` in [0, 1] and ``alarm(X, T) = f > T``.
+(``fit(X_normal)``), ``f = score_samples(X)`` in [0, 1] (scikit-learn's name for a per-sample score) and ``alarm(X, T) = f > T``.
 
 Each key has a fast default (what the app and ``avpviz reproduce`` use) and an
 exact variant (``exact=True``, each library's textbook estimator). Where they
@@ -34,7 +34,8 @@ from sklearn.neural_network import MLPClassifier
 from sklearn.pipeline import Pipeline, make_pipeline
 from sklearn.preprocessing import StandardScaler
 from sklearn.svm import SVC
-from sklearn.utils.validation import check_is_fitted
+from sklearn.utils.multiclass import check_classification_targets
+from sklearn.utils.validation import check_is_fitted, validate_data
 
 from avpviz.errors import AVPDataError
 
@@ -263,7 +264,8 @@ class HoldoutCalibratedClassifier(ClassifierMixin, BaseEstimator):
         from sklearn.frozen import FrozenEstimator
         from sklearn.model_selection import train_test_split
 
-        y = np.asarray(y)
+        X, y = validate_data(self, X, y)
+        check_classification_targets(y)
         fit_idx, cal_idx = train_test_split(
             np.arange(y.size), test_size=self.holdout, stratify=y, random_state=self.random_state
         )
@@ -275,7 +277,7 @@ class HoldoutCalibratedClassifier(ClassifierMixin, BaseEstimator):
 
     def predict_proba(self, X):
         check_is_fitted(self, "calibrated_")
-        return self.calibrated_.predict_proba(X)
+        return self.calibrated_.predict_proba(validate_data(self, X, reset=False))
 
     def predict(self, X):
         return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
@@ -309,8 +311,9 @@ class TieSharingKNN(ClassifierMixin, BaseEstimator):
         self.n_jobs = n_jobs
 
     def fit(self, X, y):
-        X = np.asarray(X, dtype=np.float64)
-        y = np.asarray(y).astype(int)
+        X, y = validate_data(self, X, y, dtype=np.float64)
+        check_classification_targets(y)
+        y = y.astype(int)
         self.classes_ = np.array([0, 1])
         U, inv, counts = np.unique(X, axis=0, return_inverse=True, return_counts=True)
         self.counts_ = counts.astype(float)
@@ -322,7 +325,8 @@ class TieSharingKNN(ClassifierMixin, BaseEstimator):
         check_is_fitted(self, "nn_")
         k = int(self.n_neighbors)
         m = min(2 * k, self.counts_.size)
-        d, idx = self.nn_.kneighbors(np.asarray(X, dtype=np.float64), n_neighbors=m)
+        X = validate_data(self, X, reset=False, dtype=np.float64)
+        d, idx = self.nn_.kneighbors(X, n_neighbors=m)
         q = d.shape[0]
         cnt = self.counts_[idx]
         att = self.attack_[idx]
@@ -349,9 +353,9 @@ class _ScaledNystroem(Nystroem):
     def __init__(self, n_components: int = 100, random_state: int | None = None):
         super().__init__(kernel="rbf", n_components=n_components, random_state=random_state)
 
-    def fit(self, X, y=None):
-        self.gamma = 1.0 / max(1, np.asarray(X).shape[1])
-        return super().fit(X, y)
+    def _get_kernel_params(self):
+        # gamma from the fitted width, not written into the parameter (sklearn convention)
+        return {"gamma": 1.0 / max(1, self.n_features_in_)}
 
 
 # --------------------------------------------------------------------------- detectors
@@ -361,7 +365,7 @@ class Detector(BaseEstimator):
     """The paper's detector ``D = (f, M)``: memory of normal behaviour, score, alarm.
 
     Subclasses implement :meth:`_fit_raw` (learn ``M`` from normal samples) and
-    :meth:`_raw` (raw abnormality, larger is more abnormal). :meth:`score`
+    :meth:`_raw` (raw abnormality, larger is more abnormal). :meth:`score_samples`
     maps the raw value through the empirical CDF of the normal training scores,
     ``f(x) = #{i : s_i <= s(x)} / n``, so ``f`` is in [0, 1] and an alarm at
     ``f > 1 - a`` fires on about a share ``a`` of normal data.
@@ -382,11 +386,14 @@ class Detector(BaseEstimator):
         feature_names : list of str, optional
             Column names, for detectors that pick columns.
         """
-        X = np.asarray(X, dtype=np.float64)
+        X = validate_data(self, X, dtype=np.float64)
         if y is not None:
             X = X[np.asarray(y) == 0]
-        if X.ndim != 2 or X.shape[0] < 2:
-            raise AVPDataError("a detector needs at least 2 normal samples to fit", "models")
+        if X.shape[0] < 2:
+            raise AVPDataError(
+                f"a detector needs at least 2 normal samples to fit; got n_samples={X.shape[0]}",
+                "models",
+            )
         self.feature_names_ = list(feature_names) if feature_names is not None else None
         self._fit_raw(X)
         self.train_scores_ = np.sort(self._raw(X))
@@ -395,9 +402,9 @@ class Detector(BaseEstimator):
     def raw_score(self, X) -> np.ndarray:
         """Raw abnormality (larger is more abnormal), unscaled."""
         check_is_fitted(self, "train_scores_")
-        return self._raw(np.asarray(X, dtype=np.float64))
+        return self._raw(validate_data(self, X, reset=False, dtype=np.float64))
 
-    def score(self, X) -> np.ndarray:
+    def score_samples(self, X) -> np.ndarray:
         """Degree of abnormality ``f`` in [0, 1] (empirical CDF of normal training scores)."""
         s = self.raw_score(X)
         ref = self.train_scores_
@@ -408,11 +415,11 @@ class Detector(BaseEstimator):
         T = float(T)
         if not 0.0 <= T <= 1.0:
             raise AVPDataError(f"threshold T must lie in [0, 1], got {T!r}", "models")
-        return self.score(X) > T
+        return self.score_samples(X) > T
 
     def predict_proba(self, X) -> np.ndarray:
         """``[1 - f, f]`` so detectors and classifiers share :func:`attack_scores`."""
-        f = self.score(X)
+        f = self.score_samples(X)
         return np.column_stack([1.0 - f, f])
 
     def _fit_raw(self, X):  # pragma: no cover - abstract
@@ -526,7 +533,7 @@ def make_model(key: str, seed: int = 0, exact: bool = False):
     estimator
         Supervised: a scikit-learn classifier or pipeline (``fit(X, y)``,
         ``predict_proba``). Normal-only: a :class:`Detector`
-        (``fit(X_normal)``, ``score``, ``alarm``).
+        (``fit(X_normal)``, ``score_samples``, ``alarm``).
     """
     _check_key(key)
     seed = int(seed)
@@ -563,10 +570,10 @@ def attack_scores(model, X) -> np.ndarray:
     """Attack-class score in [0, 1] for each row of ``X``.
 
     ``predict_proba(X)[:, 1]`` (the column of class 1) for classifiers,
-    :meth:`Detector.score` for detectors.
+    :meth:`Detector.score_samples` for detectors.
     """
     if isinstance(model, Detector):
-        return np.asarray(model.score(X), dtype=float)
+        return np.asarray(model.score_samples(X), dtype=float)
     proba = model.predict_proba(X)
     classes = list(getattr(model, "classes_", [0, 1]))
     col = classes.index(1) if 1 in classes else proba.shape[1] - 1

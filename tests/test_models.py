@@ -116,7 +116,7 @@ def test_detectors_map_to_unit_interval_and_alarm(toy, key):
     det = make_model(key, seed=0)
     assert isinstance(det, Detector)
     det.fit(X[y == 0])
-    s = det.score(X)
+    s = det.score_samples(X)
     assert np.all((s >= 0) & (s <= 1))
     np.testing.assert_array_equal(det.alarm(X, 0.9), s > 0.9)
     np.testing.assert_allclose(attack_scores(det, X), s)
@@ -140,8 +140,8 @@ def test_threshold_gives_target_false_alarm_rate(key, rate):
 
 def test_detector_fit_with_labels_uses_normal_rows_only(toy):
     X, y = toy
-    a = make_model("physres").fit(X, y).score(X)
-    b = make_model("physres").fit(X[y == 0]).score(X)
+    a = make_model("physres").fit(X, y).score_samples(X)
+    b = make_model("physres").fit(X[y == 0]).score_samples(X)
     np.testing.assert_array_equal(a, b)
 
 
