@@ -76,6 +76,7 @@ __all__ = [
     "CV_SCHEMES",
     "DETECTOR_THRESHOLD",
     "METRICS",
+    "N_SPLITS",
     "CVResult",
     "CV_DESCRIPTIONS",
     "DETECTOR_FEATURES",
@@ -122,6 +123,9 @@ CV_DESCRIPTIONS: dict[str, tuple[str, str]] = {
         "may test one attack subset only",
     ),
 }
+
+#: Folds of every scheme (the paper's 5-fold cross-validation).
+N_SPLITS = 5
 
 #: Metrics per fold, in table order.
 METRICS: tuple[str, ...] = _utils.METRICS
@@ -187,7 +191,7 @@ def _codes(values: Any, n: int) -> np.ndarray:
 
 
 def run_groups(
-    y: Any, run: Any, subset: Any, n_splits: int = 5
+    y: Any, run: Any, subset: Any, n_splits: int = N_SPLITS
 ) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
     """Groups of the "runs" scheme: whole runs, or contiguous chunks of too few runs.
 
@@ -275,7 +279,7 @@ def make_splits(
     y: Any,
     run: Any,
     scheme: str,
-    n_splits: int = 5,
+    n_splits: int = N_SPLITS,
     seed: int = 0,
     gap: int = 0,
     blocks_per_fold: int = 1,
@@ -492,7 +496,7 @@ class CVResult:
     predict_seconds: dict[str, float]
     notes: dict[str, str]
     thresholds: dict[str, float] = field(default_factory=dict)
-    n_splits: int = 5
+    n_splits: int = N_SPLITS
     include_armed: bool = True
     gap: int = 0
     fingerprint: str = ""
@@ -804,7 +808,7 @@ def cross_validate(
     feature_set: str = "paper",
     cv: str = "stratified",
     seed: int = 0,
-    n_splits: int = 5,
+    n_splits: int = N_SPLITS,
     include_armed: bool = True,
     progress: Callable[[str, int, int], Any] | None = None,
     cache: bool = True,

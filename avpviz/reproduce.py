@@ -31,8 +31,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from avpviz import evaluate, events, models, threshold
+from avpviz import evaluate, events, threshold
 from avpviz import findings as _findings
+from avpviz import models as _models
 from avpviz import results as _results
 from avpviz._utils import json_clean
 from avpviz.dataset import Dataset, bundled_dataset, read_subset
@@ -194,7 +195,7 @@ def _merge(a: CVResult, b: CVResult) -> CVResult:
 
 def protocol_report(
     data: Dataset | pd.DataFrame,
-    models_: Iterable[str] = models.PAPER_MODELS,
+    models: Iterable[str] = _models.PAPER_MODELS,
     seed: int = 0,
     cache: bool = True,
     progress: Callable[[str, int, int], Any] | None = None,
@@ -208,7 +209,7 @@ def protocol_report(
     Parameters
     ----------
     data : Dataset or DataFrame
-    models_ : iterable of str
+    models : iterable of str
     seed : int
     cache : bool
     progress : callable, optional
@@ -228,7 +229,7 @@ def protocol_report(
         ``findings`` (list of :class:`avpviz.findings.Finding`), ``markdown``,
         ``f1`` (``"fs/scheme" -> model -> mean``), ``grid``.
     """
-    keys = list(models_)
+    keys = list(models)
     grid: dict[tuple[str, str], Any] = {}  # CVResult per cell, all set by the loop
     for fs in REPORT_FEATURES:
         for scheme in schemes:
@@ -369,7 +370,7 @@ def _format_events(ev: dict, key: str) -> str:
 
 def reproduce(
     data: Dataset,
-    models_: Iterable[str] = models.PAPER_MODELS,
+    models: Iterable[str] = _models.PAPER_MODELS,
     feature_set: str = "paper",
     cv: Iterable[str] = CV_SCHEMES,
     seed: int = 0,
@@ -385,7 +386,7 @@ def reproduce(
     Parameters
     ----------
     data : Dataset
-    models_ : iterable of str
+    models : iterable of str
     feature_set : {"paper", "physics", "all"}
         Features of the classifiers.
     cv : iterable of str
@@ -413,7 +414,7 @@ def reproduce(
         ``events`` (scheme -> dict or None), ``findings`` (of the report when
         built, else those the schemes run support), ``report`` (or None).
     """
-    keys = _split_list(models_, models.MODELS, "model", "--models")
+    keys = _split_list(models, _models.MODELS, "model", "--models")
     schemes = _split_list(cv, CV_SCHEMES, "cv scheme", "--cv")
     if feature_set not in FEATURE_SETS:
         raise AVPDataError(
@@ -426,8 +427,8 @@ def reproduce(
             f"unknown feature set '{det_fs}'; choose from {', '.join(FEATURE_SETS)}", "--features"
         )
     split = det_fs != feature_set
-    main_keys = [k for k in keys if not (split and models.MODELS[k].normal_only)]
-    det_keys = [k for k in keys if split and models.MODELS[k].normal_only]
+    main_keys = [k for k in keys if not (split and _models.MODELS[k].normal_only)]
+    det_keys = [k for k in keys if split and _models.MODELS[k].normal_only]
     if report is None:
         report = set(schemes) == set(CV_SCHEMES)
 
@@ -549,7 +550,7 @@ def _stderr_progress() -> Callable[[str, int, int], None]:
 
 def main(args) -> int:
     """Entry of ``avpviz reproduce`` (arguments parsed by :mod:`avpviz.cli`)."""
-    keys = _split_list(args.models, models.MODELS, "model", "--models")
+    keys = _split_list(args.models, _models.MODELS, "model", "--models")
     schemes = _split_list(args.cv, CV_SCHEMES, "cv scheme", "--cv")
     if args.features not in FEATURE_SETS:
         raise AVPDataError(
@@ -614,7 +615,7 @@ def main(args) -> int:
 
 def ship(
     directory: str | Path | None = None,
-    models_: Iterable[str] = models.PAPER_MODELS + models.NORMAL_ONLY_MODELS,
+    models: Iterable[str] = _models.PAPER_MODELS + _models.NORMAL_ONLY_MODELS,
     seed: int = 0,
     data_directory: str | Path | None = None,
     cache: bool = True,
@@ -628,7 +629,7 @@ def ship(
     ds = bundled_dataset(data_directory)
     rep = protocol_report(
         ds,
-        list(models_),
+        list(models),
         seed=seed,
         cache=cache,
         progress=_stderr_progress(),

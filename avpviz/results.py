@@ -25,7 +25,7 @@ import hashlib
 import json
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -33,6 +33,7 @@ from avpviz._utils import json_clean, json_unclean
 
 __all__ = [
     "SCORE_GRID",
+    "Entry",
     "default_cache_dir",
     "entry_name",
     "find_entry",
@@ -105,7 +106,15 @@ def save_entry(path: str | os.PathLike, scores: np.ndarray, fold: np.ndarray, in
     os.replace(tmp, path)
 
 
-def load_entry(path: str | os.PathLike) -> tuple[np.ndarray, str, dict] | None:
+class Entry(NamedTuple):
+    """One stored entry: scores [0, 1] (NaN where a row was not scored), fold hash, info."""
+
+    scores: np.ndarray
+    fold_hash: str
+    info: dict
+
+
+def load_entry(path: str | os.PathLike) -> Entry | None:
     """Scores, fold hash and info of a stored entry (None when missing or damaged)."""
     try:
         with np.load(Path(path)) as z:
@@ -115,7 +124,7 @@ def load_entry(path: str | os.PathLike) -> tuple[np.ndarray, str, dict] | None:
     except (OSError, ValueError, KeyError, json.JSONDecodeError):
         return None  # a damaged entry is recomputed
     scores = np.where(q > SCORE_GRID, np.nan, q / SCORE_GRID)
-    return scores, fh, json_unclean(info)
+    return Entry(scores, fh, json_unclean(info))
 
 
 def find_entry(
@@ -130,8 +139,8 @@ def find_entry(
     want = fold_hash(fold)
     for d in directories:
         hit = load_entry(Path(d) / name)
-        if hit is not None and hit[1] == want and hit[0].size == np.asarray(fold).size:
-            return hit[0], hit[2]
+        if hit is not None and hit.fold_hash == want and hit.scores.size == np.asarray(fold).size:
+            return hit.scores, hit.info
     return None
 
 

@@ -642,7 +642,7 @@ def margin_table(
 ) -> list[dict[str, Any]]:
     """The paper's Table IV: errors for detection margins [lo, hi].
 
-    Paper semantics (decoded in ``notes/bicycle-model.md``): the band is "unsure" and counts
+    Paper semantics (decoded from its Table IV counts): the band is "unsure" and counts
     against both classes::
 
         normal_misclassified = #{normal : score > lo}      fp_rate = that / n_normal

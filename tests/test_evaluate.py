@@ -345,7 +345,7 @@ def test_shipped_results_round_trip(small_dir, tmp_path, monkeypatch):
     data = tmp_path / "data"
     shutil.copytree(small_dir, data)
     monkeypatch.setenv("AVPVIZ_DATA", str(data))
-    out = ship(models_=FAST)
+    out = ship(models=FAST)
     assert out == data / "results"
     assert (out / "REPORT.md").read_text().startswith("# What the paper's protocol hides")
     shipped = evaluate.shipped_results()

@@ -169,7 +169,7 @@ class TrainPanel(Panel):
         self.state.dataset.check_trainable()
         label = result_label(self.features.value, self.cv.value, self.include_armed.value)
         self._folds_done: dict[str, int] = {}
-        self.progress.max = 5 * len(keys)
+        self.progress.max = evaluate.N_SPLITS * len(keys)
         self.progress.value = 0
         self.button.disabled = self.recompute.disabled = True
         start = time.perf_counter()
@@ -179,6 +179,7 @@ class TrainPanel(Panel):
                 models=keys,
                 feature_set=self.features.value,
                 cv=self.cv.value,
+                n_splits=evaluate.N_SPLITS,
                 include_armed=self.include_armed.value,
                 progress=self._progress,
                 cache=not recompute,
