@@ -59,7 +59,6 @@ __all__ = [
     "fold_bands",
     "histograms",
     "margin_table",
-    "operating_point",
     "pr_points",
     "roc_points",
     "sweep",
@@ -276,15 +275,6 @@ class Sweep:
         """
         T = threshold_value(T)
         return int(np.searchsorted(self.thresholds, T, side="right")) - 1
-
-    def interval(self, T: float) -> tuple[float, float]:
-        """Half-open range ``[lo, hi)`` of thresholds with the same counts as ``T``.
-
-        ``lo`` is ``-inf`` below the lowest score and ``hi`` is ``inf`` from the highest.
-        """
-        i = self.index(T)
-        hi = float(self.thresholds[i + 1]) if i + 1 < len(self.thresholds) else math.inf
-        return float(self.thresholds[i]), hi
 
     def _rates_at(self, i: int, T: float) -> Rates:
         tp, fp, tn, fn = int(self.tp[i]), int(self.fp[i]), int(self.tn[i]), int(self.fn[i])
@@ -519,11 +509,6 @@ def det_points(sweep: Sweep, max_points: int = 500) -> dict[str, np.ndarray]:
         "fnr_z": yz[idx],
         "threshold": sweep.thresholds[order][idx],
     }
-
-
-def operating_point(sweep: Sweep, T: float) -> dict[str, Any]:
-    """The operating point at ``T`` as a plain dict (a chart's marker, a readout's numbers)."""
-    return sweep.at(T).as_dict()
 
 
 # --------------------------------------------------------------------------- folds, margins

@@ -85,9 +85,6 @@ def test_sweep_hand_example_strict_threshold():
     assert (r.tp, r.fp, r.tn, r.fn) == (2, 0, 2, 1)
     r = sw.at(0.39)
     assert (r.tp, r.fp, r.tn, r.fn) == (3, 1, 1, 0)
-    assert sw.interval(0.4) == (0.4, 0.8)
-    assert sw.interval(0.0) == (-math.inf, 0.1)
-    assert sw.interval(5.0) == (0.9, math.inf)
 
 
 @pytest.mark.parametrize("seed", [0, 5])
@@ -265,12 +262,6 @@ def test_pr_points_needs_attacks_and_max_points_checked():
         th.pr_points(th.sweep([0, 0], [0.1, 0.2]))
     with pytest.raises(AVPDataError, match=r"max_points must be >= 2"):
         th.roc_points(th.sweep(*_data(0)), max_points=1)
-
-
-def test_operating_point_is_rates_dict():
-    sw = th.sweep(*_data(0))
-    op = th.operating_point(sw, 0.5)
-    assert op == sw.at(0.5).as_dict()
 
 
 # --------------------------------------------------------------------------- folds

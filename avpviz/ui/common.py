@@ -177,15 +177,13 @@ def one_line(exc: BaseException) -> str:
 
 
 class Panel(W.VBox):
-    """A titled panel with an error line (class ``avp-error``).
+    """A panel with an error line (class ``avp-error``).
 
     Callbacks wrapped with :meth:`guard` never let an exception reach the
     page: the message goes to an error line (the panel's, or one placed next
     to the control), the traceback of an internal error to the log. The line
     is cleared as soon as the same callback succeeds.
     """
-
-    title = "Panel"
 
     def __init__(self, state, **kwargs):
         self.state = state

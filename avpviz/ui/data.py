@@ -56,8 +56,6 @@ class DataPanel(Panel):
     table), ``avp-fetch`` (download button), ``avp-error``.
     """
 
-    title = "1 · Data"
-
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
         self.in_use = W.HTML()

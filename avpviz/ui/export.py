@@ -182,8 +182,6 @@ class ExportPanel(Panel):
     ``avp-error``.
     """
 
-    title = "6 · Export"
-
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
         self.chooser = ModelChooser(state, "avp-export-model")

@@ -117,8 +117,6 @@ class ModelPanel(Panel):
     ``avp-matrices``, ``avp-range``, ``avp-error``.
     """
 
-    title = "2 · Behaviour model"
-
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
         self.convention = W.ToggleButtons(

@@ -43,8 +43,6 @@ class ReplayPanel(Panel):
     ``avp-kofn``, ``avp-events``, ``avp-error``.
     """
 
-    title = "5 · Replay"
-
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
         self.chooser = ModelChooser(state, "avp-replay-model")

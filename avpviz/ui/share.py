@@ -77,8 +77,6 @@ class ShareBar(Panel):
     ``avp-url-message`` (what a bad link value was replaced by).
     """
 
-    title = "Link"
-
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
         self.remove_class("avp-panel")  # not one of the numbered steps

@@ -51,8 +51,6 @@ class ThresholdPanel(Panel):
     ``avp-for-far``, ``avp-max-f1``, ``avp-error``.
     """
 
-    title = "4 · Threshold"
-
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
         self.view: ThresholdView | None = None

@@ -43,8 +43,6 @@ class TrainPanel(Panel):
     ``avp-error``.
     """
 
-    title = "3 · Train"
-
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
         options = [(f"{spec.name} ({key})", key) for key, spec in models.MODELS.items()]
