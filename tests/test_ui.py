@@ -476,3 +476,46 @@ def test_app_charts_skip_validation_but_their_specs_are_valid(trained):
     broken = {**panel._charts[0].spec, "layer": "not a list"}
     with pytest.raises(jsonschema.ValidationError, match="is not of type 'array'"):
         alt.LayerChart.validate(broken)
+
+
+def _pooled_sweep(state):
+    result = state.results[state.current[0]]
+    s = result.scores[state.current[1]]
+    ok = np.isfinite(s)
+    return th.sweep(result.y[ok], s[ok])
+
+
+@pytest.mark.parametrize("how", ["cost", "far", "f1"])
+def test_threshold_buttons_move_the_slider_to_the_library_choice(trained, how):
+    state, _train = trained
+    panel = ThresholdPanel(state)
+    panel.cost.value, panel.far.value = 3.0, 0.05
+    sw = _pooled_sweep(state)
+    want = {
+        "cost": lambda: th.threshold_min_cost(sw, 3.0),
+        "far": lambda: th.threshold_for_fpr(sw, 0.05),
+        "f1": lambda: th.threshold_max_f1(sw),
+    }[how]()
+    button = {"cost": panel.min_cost, "far": panel.for_far, "f1": panel.max_f1}[how]
+    panel.slider.value = 0.123 if abs(want.threshold - 0.123) > 1e-3 else 0.9
+    button.click()
+    assert panel.choice_error.value == ""
+    expected = min(max(want.threshold, 0.0), 1.0) if np.isfinite(want.threshold) else 0.0
+    assert panel.slider.value == pytest.approx(expected, abs=1e-6)
+    r = sw.at(panel.slider.value)
+    assert f"FP = {r.fp:,}" in panel.fpfn.value and f"FN = {r.fn:,}" in panel.fpfn.value
+
+
+def test_margin_table_shows_the_library_counts(trained):
+    state, _train = trained
+    panel = ThresholdPanel(state)
+    panel.margin.value = (0.25, 0.7)  # not one of the paper margins the table also lists
+    result = state.results[state.current[0]]
+    s = result.scores[state.current[1]]
+    ok = np.isfinite(s)
+    rows = th.margin_table(result.y[ok], s[ok], margins=[(0.25, 0.7)])
+    text = panel.margin_table.value
+    r = rows[0]
+    assert f"{r['normal_misclassified']:,} / {r['n_normal']:,}" in text
+    assert f"{r['attack_misclassified']:,} / {r['n_attack']:,}" in text
+    assert f"{r['fp_rate']:.4f}" in text
