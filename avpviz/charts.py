@@ -41,10 +41,8 @@ __all__ = [
     "WIDTH",
     "bands_from_fold_bands",
     "check_rows",
-    "det_chart",
     "downsample",
     "dynamics_chart",
-    "dynamics_panel",
     "metric_bars",
     "pr_chart",
     "rates_vs_threshold",
@@ -789,63 +787,6 @@ def operating_curves(
     return _titled(chart, title)
 
 
-_DET_TICKS = (0.001, 0.01, 0.05, 0.2, 0.5, 0.8, 0.95, 0.99, 0.999)
-
-
-def det_chart(
-    points: Mapping[str, Any],
-    threshold: float = 0.5,
-    title: str | None = None,
-    width: int = HEIGHT + 60,
-    height: int = HEIGHT + 60,
-) -> alt.LayerChart:
-    """Detection-error-tradeoff curve (FNR against FPR on probit axes), live operating point.
-
-    Vega-Lite has no probit scale, so the chart plots ``fpr_z = Phi^-1(fpr)`` and ``fnr_z``
-    (``avpviz.threshold.det_points``) on linear axes with ticks labelled in rates.
-
-    Parameters
-    ----------
-    points : dict
-        ``fpr``, ``fnr``, ``fpr_z``, ``fnr_z``, ``threshold`` arrays.
-    threshold : float
-        Initial value of the ``threshold`` param [-].
-
-    Returns
-    -------
-    alt.LayerChart
-    """
-    from scipy.special import ndtri
-
-    pts = _points(points, ("fpr_z", "fnr_z", "threshold", "fpr", "fnr"), "points")
-    threshold = _number(threshold, "threshold")
-    zs = [float(ndtri(p)) for p in _DET_TICKS]
-    # labelExpr: map each tick value back to its rate (values are exactly the zs above).
-    expr = "".join(
-        f"abs(datum.value - {z!r}) < 1e-9 ? '{p:g}' : " for z, p in zip(zs, _DET_TICKS, strict=True)
-    )
-    axis = alt.Axis(values=zs, labelExpr=expr + "''")
-    chart = _curve_chart(
-        pts,
-        "fpr_z",
-        "fnr_z",
-        "False-positive rate (probit scale) [-]",
-        "False-negative rate (probit scale) [-]",
-        threshold,
-        width,
-        height,
-        [],
-        x_axis=axis,
-        y_axis=axis,
-        label="'FPR ' + format(datum.fpr, '.3f') + ', FNR ' + format(datum.fnr, '.3f')",
-        corner="top-right",
-    )
-    return _titled(chart, title)
-
-
-# --------------------------------------------------------------------------- rates
-
-
 def bands_from_fold_bands(
     fb: Mapping[str, Any], metrics: Sequence[str] = ("fpr", "fnr")
 ) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, tuple[np.ndarray, np.ndarray]]]:
@@ -1068,30 +1009,6 @@ def dynamics_chart(
         .encode(x=x, y=alt.Y("residual:Q", title=f"Est. − meas. [{unit}]")),
     ).properties(**_size(width, max(height // 2, 10)))
     chart = alt.vconcat(main, lower, spacing=8).resolve_scale(x="shared")
-    return _titled(chart, title)
-
-
-def dynamics_panel(
-    frames: Mapping[str, pd.DataFrame],
-    residual: bool = True,
-    title: str | None = None,
-    width: int = WIDTH,
-    height: int = HEIGHT,
-    max_points: int = 1500,
-) -> alt.VConcatChart:
-    """Both signals stacked: ``frames`` maps ``"v_y"`` and/or ``"r"`` to a frame for
-    :func:`dynamics_chart`; colour legends are resolved per signal."""
-    if not frames:
-        raise AVPDataError("dynamics_panel needs at least one signal frame")
-    charts = [
-        dynamics_chart(
-            f, signal=s, residual=residual, width=width, height=height, max_points=max_points
-        )
-        for s, f in frames.items()
-    ]
-    chart = alt.vconcat(*charts, spacing=16).resolve_scale(
-        color="independent", strokeDash="independent"
-    )
     return _titled(chart, title)
 
 

@@ -55,7 +55,6 @@ __all__ = [
     "RATE_NAMES",
     "Rates",
     "Sweep",
-    "det_points",
     "fold_bands",
     "histograms",
     "margin_table",
@@ -479,36 +478,6 @@ def pr_points(sweep: Sweep, max_points: int = 500) -> dict[str, np.ndarray]:
     x, y = sweep.recall[order], sweep.precision[order]
     idx = _downsample(x, y, max_points)
     return {"recall": x[idx], "precision": y[idx], "threshold": sweep.thresholds[order][idx]}
-
-
-def _probit(p: np.ndarray, n: int) -> np.ndarray:
-    from scipy.special import ndtri  # scipy ships with scikit-learn
-
-    eps = 0.5 / n  # half a sample: keeps 0 and 1 finite, just beyond the observable range
-    return ndtri(np.clip(p, eps, 1 - eps))
-
-
-def det_points(sweep: Sweep, max_points: int = 500) -> dict[str, np.ndarray]:
-    """Detection-error-tradeoff points (fpr, fnr, threshold) plus probit coordinates.
-
-    ``fpr_z = Phi^-1(fpr)`` and ``fnr_z = Phi^-1(fnr)`` (standard normal quantiles; rates
-    clipped to ``[0.5/n_class, 1 - 0.5/n_class]`` so 0 and 1 stay finite) are the usual DET
-    axes, which Vega-Lite has no scale for. Ordered fpr ascending; downsampled evenly in the
-    probit plane to at most ``max_points``, endpoints kept.
-    """
-    _need_classes(sweep.n_pos, sweep.n_neg, "det_points")
-    max_points = _max_points(max_points)
-    order = np.arange(len(sweep.thresholds))[::-1]
-    fpr, fnr = sweep.fpr[order], sweep.fnr[order]
-    xz, yz = _probit(fpr, sweep.n_neg), _probit(fnr, sweep.n_pos)
-    idx = _downsample(xz, yz, max_points)
-    return {
-        "fpr": fpr[idx],
-        "fnr": fnr[idx],
-        "fpr_z": xz[idx],
-        "fnr_z": yz[idx],
-        "threshold": sweep.thresholds[order][idx],
-    }
 
 
 # --------------------------------------------------------------------------- folds, margins

@@ -75,7 +75,6 @@ def _threshold_charts(scored, sw, T):
         "histogram": C.score_histogram(TH.histograms(y, s), T, margin=(0.4, 0.6)),
         "roc": C.roc_chart(TH.roc_points(sw), T),
         "pr": C.pr_chart(TH.pr_points(sw), T, prevalence=y.mean()),
-        "det": C.det_chart(TH.det_points(sw), T),
         "rates": C.rates_vs_threshold(grid, rates, bands, T),
         "replay": C.replay_chart(t, score, None, [(40, 60)], T, cursor=50.0),
     }
@@ -86,7 +85,6 @@ def all_charts(scored, sw):
     """One chart of every kind (built once: building validates against the schema)."""
     charts = _threshold_charts(scored, sw, 0.5)
     charts["dynamics"] = C.dynamics_chart(_dyn_frame(), "v_y")
-    charts["dynamics_panel"] = C.dynamics_panel({"v_y": _dyn_frame(), "r": _dyn_frame(1)})
     charts["metric_bars"] = C.metric_bars(_summary())
     return charts
 
@@ -322,7 +320,6 @@ def _op_layer(spec):
     [
         (C.roc_chart, TH.roc_points, "fpr", "tpr"),
         (C.pr_chart, TH.pr_points, "recall", "precision"),
-        (C.det_chart, TH.det_points, "fpr_z", "fnr_z"),
     ],
 )
 @pytest.mark.parametrize("max_points", [50, 100_000])
@@ -538,7 +535,7 @@ def test_bad_input_raises_one_clear_error(build, match):
 
 
 @pytest.mark.parametrize(
-    "name", ["histogram", "roc", "pr", "det", "rates", "replay", "dynamics_panel", "metric_bars"]
+    "name", ["histogram", "roc", "pr", "rates", "replay", "dynamics", "metric_bars"]
 )
 def test_to_png_renders_each_chart_type(all_charts, tmp_path, name):
     chart = all_charts[name]

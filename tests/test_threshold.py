@@ -234,10 +234,6 @@ def test_curve_points_downsampled_with_endpoints(max_points):
     pr = th.pr_points(sw, max_points=max_points)
     assert len(pr["recall"]) <= max_points and not np.isnan(pr["precision"]).any()
     assert pr["recall"][-1] == 1.0 and (np.diff(pr["recall"]) >= 0).all()
-    det = th.det_points(sw, max_points=max_points)
-    assert len(det["fpr"]) <= max_points
-    assert det["fpr"][0] == 0.0 and det["fnr"][-1] == 0.0
-    assert np.isfinite(det["fpr_z"]).all() and np.isfinite(det["fnr_z"]).all()
     # Every point is a real operating point of the sweep.
     for T, x, yy in zip(roc["threshold"], roc["fpr"], roc["tpr"], strict=True):
         r = sw.at(T)
@@ -251,10 +247,9 @@ def test_roc_points_keep_corners_of_small_curve():
     np.testing.assert_array_equal(roc["tpr"], [0, 0.5, 0.5, 1, 1])
 
 
-@pytest.mark.parametrize("fn", [th.roc_points, th.det_points])
-def test_curves_need_both_classes(fn):
+def test_curves_need_both_classes():
     with pytest.raises(AVPDataError, match=r"needs at least one normal sample"):
-        fn(th.sweep([1, 1], [0.1, 0.2]))
+        th.roc_points(th.sweep([1, 1], [0.1, 0.2]))
 
 
 def test_pr_points_needs_attacks_and_max_points_checked():
