@@ -30,6 +30,7 @@ import altair as alt
 import numpy as np
 import pandas as pd
 
+from avpviz import _utils
 from avpviz.errors import AVPDataError
 
 __all__ = [
@@ -40,10 +41,8 @@ __all__ = [
     "WIDTH",
     "bands_from_fold_bands",
     "check_rows",
-    "det_chart",
     "downsample",
     "dynamics_chart",
-    "dynamics_panel",
     "metric_bars",
     "pr_chart",
     "rates_vs_threshold",
@@ -104,8 +103,7 @@ RATE_LABELS: dict[str, str] = {
 
 METRIC_LABELS: dict[str, str] = {
     **RATE_LABELS,
-    "f1": "F1 score",
-    "roc_auc": "ROC AUC",
+    **_utils.METRIC_LABELS,
     "auc": "ROC AUC",
     "average_precision": "Average precision",
 }
@@ -177,9 +175,7 @@ def _size(width: Any, height: Any) -> dict[str, int]:
 
 
 def _array(x: Any, name: str, n: int | None = None) -> np.ndarray:
-    arr = np.asarray(x)
-    if arr.ndim != 1:
-        raise AVPDataError(f"{name} must be one-dimensional; got shape {arr.shape}")
+    arr = _utils.as_1d(x, name)
     try:
         arr = arr.astype(np.float64)
     except (TypeError, ValueError):
@@ -209,7 +205,7 @@ def _titled(chart: Any, title: str | None) -> Any:
 
 def _threshold_rule(
     threshold: float, orient: str = "vertical", label: bool = True, label_x: int | None = None
-) -> alt.LayerChart | alt.Chart:
+) -> Any:
     """Rule (+ "T = ..." label) at the ``threshold`` param; the param is declared here."""
     T = _param("threshold", threshold)
     base = alt.Chart(pd.DataFrame({"a": [0]})).transform_calculate(th="threshold")
@@ -536,7 +532,7 @@ def _curve_chart(
     vert, horiz = corner.split("-")
     text = (
         op.transform_calculate(label=f"'T = ' + format(threshold, '.3f') + ': ' + {label}")
-        .mark_text(align=horiz, baseline=vert, fontSize=11)
+        .mark_text(align=horiz, baseline=vert, fontSize=11)  # type: ignore[arg-type]  # from corner
         .encode(
             x=alt.value(4 if horiz == "left" else width - 4),
             y=alt.value(4 if vert == "top" else height - 4),
@@ -545,7 +541,7 @@ def _curve_chart(
     )
     T = _param("threshold", threshold)
     chart = alt.layer(*extra, curve, marker.add_params(T), text)
-    return chart.properties(**_size(width, height))
+    return chart.properties(**_size(width, height))  # type: ignore[return-value]  # a LayerChart
 
 
 def roc_chart(
@@ -791,63 +787,6 @@ def operating_curves(
     return _titled(chart, title)
 
 
-_DET_TICKS = (0.001, 0.01, 0.05, 0.2, 0.5, 0.8, 0.95, 0.99, 0.999)
-
-
-def det_chart(
-    points: Mapping[str, Any],
-    threshold: float = 0.5,
-    title: str | None = None,
-    width: int = HEIGHT + 60,
-    height: int = HEIGHT + 60,
-) -> alt.LayerChart:
-    """Detection-error-tradeoff curve (FNR against FPR on probit axes), live operating point.
-
-    Vega-Lite has no probit scale, so the chart plots ``fpr_z = Phi^-1(fpr)`` and ``fnr_z``
-    (``avpviz.threshold.det_points``) on linear axes with ticks labelled in rates.
-
-    Parameters
-    ----------
-    points : dict
-        ``fpr``, ``fnr``, ``fpr_z``, ``fnr_z``, ``threshold`` arrays.
-    threshold : float
-        Initial value of the ``threshold`` param [-].
-
-    Returns
-    -------
-    alt.LayerChart
-    """
-    from scipy.special import ndtri
-
-    pts = _points(points, ("fpr_z", "fnr_z", "threshold", "fpr", "fnr"), "points")
-    threshold = _number(threshold, "threshold")
-    zs = [float(ndtri(p)) for p in _DET_TICKS]
-    # labelExpr: map each tick value back to its rate (values are exactly the zs above).
-    expr = "".join(
-        f"abs(datum.value - {z!r}) < 1e-9 ? '{p:g}' : " for z, p in zip(zs, _DET_TICKS, strict=True)
-    )
-    axis = alt.Axis(values=zs, labelExpr=expr + "''")
-    chart = _curve_chart(
-        pts,
-        "fpr_z",
-        "fnr_z",
-        "False-positive rate (probit scale) [-]",
-        "False-negative rate (probit scale) [-]",
-        threshold,
-        width,
-        height,
-        [],
-        x_axis=axis,
-        y_axis=axis,
-        label="'FPR ' + format(datum.fpr, '.3f') + ', FNR ' + format(datum.fnr, '.3f')",
-        corner="top-right",
-    )
-    return _titled(chart, title)
-
-
-# --------------------------------------------------------------------------- rates
-
-
 def bands_from_fold_bands(
     fb: Mapping[str, Any], metrics: Sequence[str] = ("fpr", "fnr")
 ) -> tuple[np.ndarray, dict[str, np.ndarray], dict[str, tuple[np.ndarray, np.ndarray]]]:
@@ -1073,30 +1012,6 @@ def dynamics_chart(
     return _titled(chart, title)
 
 
-def dynamics_panel(
-    frames: Mapping[str, pd.DataFrame],
-    residual: bool = True,
-    title: str | None = None,
-    width: int = WIDTH,
-    height: int = HEIGHT,
-    max_points: int = 1500,
-) -> alt.VConcatChart:
-    """Both signals stacked: ``frames`` maps ``"v_y"`` and/or ``"r"`` to a frame for
-    :func:`dynamics_chart`; colour legends are resolved per signal."""
-    if not frames:
-        raise AVPDataError("dynamics_panel needs at least one signal frame")
-    charts = [
-        dynamics_chart(
-            f, signal=s, residual=residual, width=width, height=height, max_points=max_points
-        )
-        for s, f in frames.items()
-    ]
-    chart = alt.vconcat(*charts, spacing=16).resolve_scale(
-        color="independent", strokeDash="independent"
-    )
-    return _titled(chart, title)
-
-
 # --------------------------------------------------------------------------- replay
 
 
@@ -1195,7 +1110,7 @@ def replay_chart(
             tooltip=[alt.Tooltip("t:Q", format=".2f"), alt.Tooltip("score:Q", format=".3f")],
         )
     )
-    tick = dict(thickness=1.5, size=10, orient="vertical")
+    tick: dict[str, Any] = dict(thickness=1.5, size=10, orient="vertical")
     if ad is None:
         ticks = base.transform_filter("datum.score > threshold")
     else:

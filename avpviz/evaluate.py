@@ -45,6 +45,7 @@ stored scores, so a cached and a fresh result agree exactly.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import os
@@ -62,8 +63,10 @@ from sklearn.metrics import average_precision_score, roc_auc_score
 from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 from threadpoolctl import threadpool_limits
 
+from avpviz import _utils
 from avpviz import models as _models
 from avpviz import results as _results
+from avpviz._utils import precision_recall_f1, run_ends, run_starts
 from avpviz.dataset import Dataset, segment_runs
 from avpviz.errors import AVPDataError
 from avpviz.features import FEATURE_SETS, WINDOWS, build_features
@@ -73,6 +76,7 @@ __all__ = [
     "CV_SCHEMES",
     "DETECTOR_THRESHOLD",
     "METRICS",
+    "N_SPLITS",
     "CVResult",
     "CV_DESCRIPTIONS",
     "DETECTOR_FEATURES",
@@ -86,6 +90,7 @@ __all__ = [
     "summarize",
     "fold_metrics",
     "make_splits",
+    "merge_results",
     "shipped_dir",
     "shipped_results",
     "table_iii",
@@ -119,17 +124,14 @@ CV_DESCRIPTIONS: dict[str, tuple[str, str]] = {
     ),
 }
 
-#: Metrics per fold, in table order.
-METRICS: tuple[str, ...] = ("precision", "recall", "f1", "accuracy", "roc_auc", "pr_auc")
+#: Folds of every scheme (the paper's 5-fold cross-validation).
+N_SPLITS = 5
 
-_METRIC_LABELS = {
-    "precision": "Precision",
-    "recall": "Recall",
-    "f1": "F1 Score",
-    "accuracy": "Accuracy",
-    "roc_auc": "ROC AUC",
-    "pr_auc": "PR AUC",
-}
+#: Metrics per fold, in table order.
+METRICS: tuple[str, ...] = _utils.METRICS
+
+# Table III keeps the paper's spelling "F1 Score" (the shipped REPORT.md prints it).
+_METRIC_LABELS = {**_utils.METRIC_LABELS, "f1": "F1 Score"}
 
 #: Alarm threshold of the supervised classifiers (class with the larger probability).
 CLASSIFIER_THRESHOLD = 0.5
@@ -151,22 +153,11 @@ _Q = 65535.0  # score grid
 # --------------------------------------------------------------------------- splits
 
 
-def _starts_ends(run: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    n = run.size
-    new = np.ones(n, dtype=bool)
-    new[1:] = run[1:] != run[:-1]
-    starts = np.maximum.accumulate(np.where(new, np.arange(n), 0))
-    last = np.ones(n, dtype=bool)
-    last[:-1] = run[1:] != run[:-1]
-    ends = np.minimum.accumulate(np.where(last, np.arange(n), n - 1)[::-1])[::-1]
-    return starts, ends
-
-
 def _near(mask: np.ndarray, run: np.ndarray, gap: int) -> np.ndarray:
     """Samples within ``gap`` samples of a ``mask`` sample of the same run (mask included)."""
     if gap <= 0:
         return mask.copy()
-    starts, ends = _starts_ends(run)
+    starts, ends = run_starts(run), run_ends(run)
     c = np.concatenate([[0], np.cumsum(mask)])
     i = np.arange(mask.size)
     lo = np.maximum(i - gap, starts)
@@ -200,7 +191,7 @@ def _codes(values: Any, n: int) -> np.ndarray:
 
 
 def run_groups(
-    y: Any, run: Any, subset: Any, n_splits: int = 5
+    y: Any, run: Any, subset: Any, n_splits: int = N_SPLITS
 ) -> tuple[np.ndarray, list[tuple[int, int, int]]]:
     """Groups of the "runs" scheme: whole runs, or contiguous chunks of too few runs.
 
@@ -288,7 +279,7 @@ def make_splits(
     y: Any,
     run: Any,
     scheme: str,
-    n_splits: int = 5,
+    n_splits: int = N_SPLITS,
     seed: int = 0,
     gap: int = 0,
     blocks_per_fold: int = 1,
@@ -416,10 +407,11 @@ def fold_metrics(
     fn = int(np.sum(~flag & (y == 1)))
     tn = int(np.sum(~flag & (y == 0)))
     both = 0 < y.sum() < y.size
+    precision, recall, f1 = precision_recall_f1(tp, fp, fn)
     return {
-        "precision": tp / (tp + fp) if tp + fp else math.nan,
-        "recall": tp / (tp + fn) if tp + fn else math.nan,
-        "f1": 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else math.nan,
+        "precision": precision,
+        "recall": recall,
+        "f1": f1,
         "accuracy": (tp + tn) / y.size if y.size else math.nan,
         "roc_auc": float(roc_auc_score(y, s)) if both else math.nan,
         "pr_auc": float(average_precision_score(y, s)) if both else math.nan,
@@ -504,7 +496,7 @@ class CVResult:
     predict_seconds: dict[str, float]
     notes: dict[str, str]
     thresholds: dict[str, float] = field(default_factory=dict)
-    n_splits: int = 5
+    n_splits: int = N_SPLITS
     include_armed: bool = True
     gap: int = 0
     fingerprint: str = ""
@@ -612,13 +604,38 @@ class CVResult:
             ) from None
 
 
+#: The per-model fields of a :class:`CVResult` (dicts keyed by model).
+_PER_MODEL_FIELDS: tuple[str, ...] = (
+    "scores",
+    "per_fold",
+    "summary",
+    "fit_seconds",
+    "predict_seconds",
+    "notes",
+    "thresholds",
+    "cached",
+    "entries",
+)
+
+
+def merge_results(old: CVResult, new: CVResult) -> CVResult:
+    """``old`` with the models of ``new`` added, or replaced where both have one.
+
+    The caller checks that both come from the same data and folds; the set-up
+    fields (scheme, folds, labels) are those of ``old``.
+    """
+    keys = list(dict.fromkeys([*old.models, *new.models]))
+    merged: dict[str, Any] = {n: {**getattr(old, n), **getattr(new, n)} for n in _PER_MODEL_FIELDS}
+    return dataclasses.replace(old, models=keys, **merged)
+
+
 # --------------------------------------------------------------------------- store
 
 # The store lives in avpviz.results; these names stay for callers of evaluate.
 default_cache_dir = _results.default_cache_dir
 shipped_dir = _results.shipped_dir
-_clean = _results.clean
-_unclean = _results.unclean
+_clean = _utils.json_clean
+_unclean = _utils.json_unclean
 _hash = _results.hash_key
 _fold_hash = _results.fold_hash
 _save_entry = _results.save_entry
@@ -757,7 +774,7 @@ def _run_model(
     # single-threaded ones fit their folds side by side in threads (numpy, libsvm,
     # liblinear and the SGD solvers release the GIL). Results do not depend on it.
     workers = 1 if key in _models.MULTITHREADED else jobs
-    done: list[tuple[np.ndarray, dict] | None] = [None] * n_splits
+    done: list[Any] = [None] * n_splits  # (scores, metrics) per fold, all set below
     # One BLAS thread: on a shared or 1-CPU machine idle BLAS threads spin-wait
     # (measured here: an MLP fit 30x slower with two BLAS threads under load).
     # Convergence warnings of capped iterations are expected and labelled in the note.
@@ -791,7 +808,7 @@ def cross_validate(
     feature_set: str = "paper",
     cv: str = "stratified",
     seed: int = 0,
-    n_splits: int = 5,
+    n_splits: int = N_SPLITS,
     include_armed: bool = True,
     progress: Callable[[str, int, int], Any] | None = None,
     cache: bool = True,
@@ -995,7 +1012,8 @@ def table_iii(result: CVResult, metrics: Iterable[str] = METRICS, std: bool = Tr
         if m not in METRICS:
             raise AVPDataError(f"unknown metric '{m}'; choose from {', '.join(METRICS)}", "table")
     keys = list(result.models)
-    marks, foot = {}, []
+    marks: dict = {}
+    foot: list[str] = []
     for k in keys:
         note = result.notes.get(k, "")
         if note:

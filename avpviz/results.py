@@ -23,15 +23,17 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
+from avpviz._utils import json_clean, json_unclean
+
 __all__ = [
     "SCORE_GRID",
+    "Entry",
     "default_cache_dir",
     "entry_name",
     "find_entry",
@@ -46,28 +48,6 @@ __all__ = [
 
 #: Scores are stored as integers ``round(s * SCORE_GRID)`` (16 bits); NaN as ``SCORE_GRID + 1``.
 SCORE_GRID = 65535.0
-
-
-def clean(obj):
-    """NaN/inf -> None, numpy scalars -> Python, recursively (JSON-safe)."""
-    if isinstance(obj, dict):
-        return {str(k): clean(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [clean(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
-def unclean(obj):
-    """None -> NaN inside metric dicts (inverse of :func:`clean` for numbers)."""
-    if isinstance(obj, dict):
-        return {k: unclean(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [unclean(v) for v in obj]
-    return math.nan if obj is None else obj
 
 
 def default_cache_dir() -> Path:
@@ -121,12 +101,20 @@ def save_entry(path: str | os.PathLike, scores: np.ndarray, fold: np.ndarray, in
     np.savez_compressed(
         tmp,
         scores=q.astype(np.uint32 if q.max(initial=0) > SCORE_GRID else np.uint16),
-        info=np.frombuffer(json.dumps(clean(info)).encode(), dtype=np.uint8),
+        info=np.frombuffer(json.dumps(json_clean(info)).encode(), dtype=np.uint8),
     )
     os.replace(tmp, path)
 
 
-def load_entry(path: str | os.PathLike) -> tuple[np.ndarray, str, dict] | None:
+class Entry(NamedTuple):
+    """One stored entry: scores [0, 1] (NaN where a row was not scored), fold hash, info."""
+
+    scores: np.ndarray
+    fold_hash: str
+    info: dict
+
+
+def load_entry(path: str | os.PathLike) -> Entry | None:
     """Scores, fold hash and info of a stored entry (None when missing or damaged)."""
     try:
         with np.load(Path(path)) as z:
@@ -136,7 +124,7 @@ def load_entry(path: str | os.PathLike) -> tuple[np.ndarray, str, dict] | None:
     except (OSError, ValueError, KeyError, json.JSONDecodeError):
         return None  # a damaged entry is recomputed
     scores = np.where(q > SCORE_GRID, np.nan, q / SCORE_GRID)
-    return scores, fh, unclean(info)
+    return Entry(scores, fh, json_unclean(info))
 
 
 def find_entry(
@@ -151,8 +139,8 @@ def find_entry(
     want = fold_hash(fold)
     for d in directories:
         hit = load_entry(Path(d) / name)
-        if hit is not None and hit[1] == want and hit[0].size == np.asarray(fold).size:
-            return hit[0], hit[2]
+        if hit is not None and hit.fold_hash == want and hit.scores.size == np.asarray(fold).size:
+            return hit.scores, hit.info
     return None
 
 
@@ -321,7 +309,7 @@ def write_shipped(
         "cache_version": CACHE_VERSION,
         "results": entries,
     }
-    (d / "manifest.json").write_text(json.dumps(clean(manifest), indent=1))
+    (d / "manifest.json").write_text(json.dumps(json_clean(manifest), indent=1))
     if report_markdown is not None:
         (d / "REPORT.md").write_text(report_markdown)
     for f in d.iterdir():  # entries of older data would only take space

@@ -14,6 +14,7 @@ import ipywidgets as W
 import numpy as np
 import pooch
 
+from avpviz import _utils
 from avpviz import threshold as th
 from avpviz.errors import AVPDataError
 
@@ -76,7 +77,7 @@ def _bundle_cache() -> Path:
     import vl_convert
 
     base = Path(os.environ.get("AVPVIZ_CACHE") or pooch.os_cache("avpviz"))
-    return base / f"jupyterchart-{alt.__version__}-{vl_convert.__version__}.js"
+    return base / f"jupyterchart-{alt.__version__}-{vl_convert.__version__}.js"  # type: ignore[attr-defined]
 
 
 def enable_offline() -> None:
@@ -176,15 +177,13 @@ def one_line(exc: BaseException) -> str:
 
 
 class Panel(W.VBox):
-    """A titled panel with an error line (class ``avp-error``).
+    """A panel with an error line (class ``avp-error``).
 
     Callbacks wrapped with :meth:`guard` never let an exception reach the
     page: the message goes to an error line (the panel's, or one placed next
     to the control), the traceback of an internal error to the log. The line
     is cleared as soon as the same callback succeeds.
     """
-
-    title = "Panel"
 
     def __init__(self, state, **kwargs):
         self.state = state
@@ -353,7 +352,7 @@ class ModelChooser(W.VBox):
         return getattr(self._state, self._trait)
 
     def refresh(self) -> None:
-        options = model_options(self._state.results)
+        options: list = model_options(self._state.results)
         if self._allow_none:  # "" not None: a Dropdown shows None as a blank box
             options = [("(none)", ""), *options]
         want = getattr(self._state, self._trait) or ""
@@ -392,15 +391,8 @@ def html_table(
 
 # --------------------------------------------------------------------------- views
 
-METRICS = ("precision", "recall", "f1", "accuracy", "roc_auc", "pr_auc")
-METRIC_NAMES = {
-    "precision": "Precision",
-    "recall": "Recall",
-    "f1": "F1 score",
-    "accuracy": "Accuracy",
-    "roc_auc": "ROC AUC",
-    "pr_auc": "PR AUC",
-}
+METRICS = _utils.METRICS
+METRIC_NAMES = _utils.METRIC_LABELS
 
 
 def metrics_table(result) -> str:

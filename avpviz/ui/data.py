@@ -56,8 +56,6 @@ class DataPanel(Panel):
     table), ``avp-fetch`` (download button), ``avp-error``.
     """
 
-    title = "1 · Data"
-
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
         self.in_use = W.HTML()
@@ -154,7 +152,7 @@ class DataPanel(Panel):
     def _on_file(self, name: str, data: bytes | None, refused: str | None) -> None:
         if refused:
             raise AVPDataError(refused)
-        self.load_bytes(name, data, self.upload_label.value)
+        self.load_bytes(name, data, self.upload_label.value)  # type: ignore[arg-type]  # set unless refused
 
     def fetch(self) -> None:
         """Download the real AVP files (internet needed) and load them."""

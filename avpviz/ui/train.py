@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import html
 import time
 
@@ -33,29 +32,7 @@ def merge_results(old, new):
     """``old`` with the models of ``new`` added or replaced (same data, folds and settings)."""
     if old is None or not np.array_equal(old.fold, new.fold) or old.y.shape != new.y.shape:
         return new
-    keys = list(dict.fromkeys([*old.models, *new.models]))
-
-    def both(name):
-        return {**getattr(old, name), **getattr(new, name)}
-
-    return dataclasses.replace(
-        old,
-        models=keys,
-        **{
-            name: both(name)
-            for name in (
-                "scores",
-                "per_fold",
-                "summary",
-                "fit_seconds",
-                "predict_seconds",
-                "notes",
-                "thresholds",
-                "cached",
-                "entries",
-            )
-        },
-    )
+    return evaluate.merge_results(old, new)
 
 
 class TrainPanel(Panel):
@@ -65,8 +42,6 @@ class TrainPanel(Panel):
     ``avp-train`` (button), ``avp-progress``, ``avp-metrics`` (table),
     ``avp-error``.
     """
-
-    title = "3 · Train"
 
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
@@ -192,7 +167,7 @@ class TrainPanel(Panel):
         self.state.dataset.check_trainable()
         label = result_label(self.features.value, self.cv.value, self.include_armed.value)
         self._folds_done: dict[str, int] = {}
-        self.progress.max = 5 * len(keys)
+        self.progress.max = evaluate.N_SPLITS * len(keys)
         self.progress.value = 0
         self.button.disabled = self.recompute.disabled = True
         start = time.perf_counter()
@@ -202,6 +177,7 @@ class TrainPanel(Panel):
                 models=keys,
                 feature_set=self.features.value,
                 cv=self.cv.value,
+                n_splits=evaluate.N_SPLITS,
                 include_armed=self.include_armed.value,
                 progress=self._progress,
                 cache=not recompute,
