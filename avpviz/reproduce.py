@@ -678,7 +678,7 @@ def normal_mix_table(
         other = bundled_dataset(d)
     for s in CV_SCHEMES:
         rows[("with-parked", s)] = evaluate.cross_validate(
-            other, models.PAPER_MODELS, "paper", s, seed=seed, cache=cache, progress=progress
+            other, _models.PAPER_MODELS, "paper", s, seed=seed, cache=cache, progress=progress
         )
     return "\n".join(
         [
@@ -691,7 +691,7 @@ def normal_mix_table(
             "data; `with-parked` adds parked, disarmed normal runs, simulated here with the same "
             f"seed ({simulate.DEFAULT_SEED}).",
             "",
-            _grid_table(rows, "f1", first="normal mix / CV", keys=list(models.PAPER_MODELS)),
+            _grid_table(rows, "f1", first="normal mix / CV", keys=list(_models.PAPER_MODELS)),
         ]
     )
 
