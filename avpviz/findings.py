@@ -179,6 +179,13 @@ def _cell(grid, fs, scheme):
     return grid.get((fs, scheme))
 
 
+def _clf_cell(grid, fs, scheme):
+    """A grid cell that holds classifiers (a cell of normal-only detectors alone is skipped:
+    sentences about "the classifiers" must not average detectors or an empty list)."""
+    r = grid.get((fs, scheme))
+    return r if r is not None and _supervised(r) else None
+
+
 # --------------------------------------------------------------------------- findings
 
 
@@ -204,7 +211,7 @@ def neighbour_leak(grid, data) -> Finding | None:
 
 def scheme_f1(grid, data, feature_set: str = "paper") -> Finding | None:
     """Mean F1 of the classifiers and of the best one under each scheme present."""
-    cells = [(s, _cell(grid, feature_set, s)) for s in ("stratified", "runs", "blocked")]
+    cells = [(s, _clf_cell(grid, feature_set, s)) for s in ("stratified", "runs", "blocked")]
     cells = [(s, r) for s, r in cells if r is not None]
     if len(cells) < 2:
         return None
@@ -265,7 +272,7 @@ def blocked_spread(grid, data, feature_set: str = "paper") -> Finding | None:
 
 def stratified_gain(grid, data, feature_set: str = "paper") -> Finding | None:
     """Which classifiers score higher under stratified CV than with runs held out."""
-    a, r = _cell(grid, feature_set, "stratified"), _cell(grid, feature_set, "runs")
+    a, r = _clf_cell(grid, feature_set, "stratified"), _clf_cell(grid, feature_set, "runs")
     if a is None or r is None:
         return None
     keys = [k for k in _supervised(a) if k in r.summary]
@@ -296,7 +303,7 @@ def stratified_gain(grid, data, feature_set: str = "paper") -> Finding | None:
 
 def trivial_baseline(grid, data) -> Finding | None:
     """F1 of flagging everything (2p / (1 + p)) and how many classifiers do no better."""
-    cells = [(fs, r) for (fs, s), r in sorted(grid.items()) if s == "runs"]
+    cells = [(fs, r) for (fs, s), r in sorted(grid.items()) if s == "runs" and _supervised(r)]
     if not cells:
         return None
     p = float(np.mean(cells[0][1].y == 1))
@@ -319,7 +326,7 @@ def trivial_baseline(grid, data) -> Finding | None:
 
 def physics_vs_paper(grid, data, scheme: str = "runs") -> Finding | None:
     """Mean and best F1 with the physics features against the paper's columns."""
-    p, q = _cell(grid, "paper", scheme), _cell(grid, "physics", scheme)
+    p, q = _clf_cell(grid, "paper", scheme), _clf_cell(grid, "physics", scheme)
     if p is None or q is None:
         return None
     mp, mq = _mean_f1(p), _mean_f1(q)
@@ -442,7 +449,14 @@ def armdisarm(grid, data) -> Finding | None:
         f"ArmDisarm is 0 on {a0:.0%} of attack rows and {n0:.0%} of normal rows: the rule "
         f"'disarmed means attack' alone has precision {prec:.2f} and recall {a0:.2f}"
         + (
-            ", a figure that rests on the simulator's parked normal runs, which the paper never lists."
+            (
+                ", a figure that rests on the simulator's normal mix, in which no normal run parks "
+                "disarmed (the paper lists no parked normal scenario; whether the real normal file "
+                "has one is not known)."
+                if n0 == 0
+                else ", a figure that rests on the simulator's parked normal runs, which the paper "
+                "never lists."
+            )
             if kind == "simulator"
             else "."
         ),

@@ -138,6 +138,33 @@ def test_armdisarm_is_a_simulator_assumption_on_simulated_data():
     assert f.source == "simulator" and "parked normal runs" in f.text
     real = findings.armdisarm({}, _dataset(False))
     assert real.source == "data" and real.source_text.startswith("data as loaded: real subsets")
+    # no normal row disarmed (the bundled mix): the sentence says the mix has no parked normal run
+    ds = _dataset(True)
+    normal = ds["sim-normal"].frame.assign(armed=1)
+    ds = ds.remove("sim-normal").add(make_subset(normal, "sim-normal", 0, {"origin": "simulated"}))
+    f = findings.armdisarm({}, ds)
+    assert "0% of normal rows" in f.text and "precision 1.00" in f.text
+    assert "no normal run parks disarmed" in f.text and "parked normal runs" not in f.text
+
+
+def test_classifier_findings_skip_a_cell_of_detectors_only():
+    # reproduce trains the normal-only detectors on the physics features as a cell of their own
+    clf = {"lr": [0.6, 0.6], "nb": [0.8, 0.8]}
+    det = _result("runs", "physics", {"ocsvm": [0.7, 0.7]}, models=("ocsvm",))
+    grid = {
+        ("paper", "stratified"): _result("stratified", "paper", clf),
+        ("paper", "runs"): _result("runs", "paper", clf),
+        ("physics", "stratified"): _result(
+            "stratified", "physics", {"ocsvm": [0.7, 0.7]}, models=("ocsvm",)
+        ),  # fmt: skip
+        ("physics", "runs"): det,
+    }
+    assert findings.scheme_f1(grid, None, "physics") is None
+    assert findings.physics_vs_paper(grid, None, "runs") is None
+    assert findings.stratified_gain(grid, None, "physics") is None
+    f = findings.trivial_baseline(grid, None)
+    assert "with the physics features" not in f.text and "1 of 2 with the paper features" in f.text
+    assert all("nan" not in x.text for x in findings.protocol_findings(grid, None))
 
 
 def test_neighbour_leak_counts_test_rows_with_a_training_neighbour():
