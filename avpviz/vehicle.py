@@ -524,6 +524,15 @@ def _column(x: object, name: str, n: int) -> np.ndarray:
     return arr
 
 
+def _series(t: object, **columns: object) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Time ``t`` [s] as a 1-D float array and each column as one of its length (in order)."""
+    t = _float_array(t, "t")
+    if t.ndim != 1:
+        raise AVPDataError(f"t must be a 1-D array, got shape {t.shape}")
+    n = t.shape[0]
+    return t, [_column(x, name, n) for name, x in columns.items()]
+
+
 def one_step_ahead(
     t: np.ndarray,
     v_x: np.ndarray | float,
@@ -610,14 +619,8 @@ def one_step_ahead(
     if not (math.isfinite(v_min) and v_min >= V_X_SINGULAR):
         raise AVPDataError(f"v_min must be finite and at least {V_X_SINGULAR} m/s, got {v_min!r}")
 
-    t = _float_array(t, "t")
-    if t.ndim != 1:
-        raise AVPDataError(f"t must be a 1-D array, got shape {t.shape}")
+    t, (v_x, v_y, r, delta) = _series(t, v_x=v_x, v_y=v_y, r=r, delta=delta)
     n = t.shape[0]
-    v_x = _column(v_x, "v_x", n)
-    v_y = _column(v_y, "v_y", n)
-    r = _column(r, "r", n)
-    delta = _column(delta, "delta", n)
 
     vy_hat = np.full(n, np.nan)
     r_hat = np.full(n, np.nan)
@@ -739,12 +742,8 @@ def free_run(  # noqa: C901, PLR0915  argument checks plus the per-run loop of t
         raise AVPDataError(f"delay must be a number [s], got {delay!r}") from None
     if not (math.isfinite(delay) and delay >= 0):
         raise AVPDataError(f"delay must be finite and at least 0 s, got {delay!r}")
-    t = _float_array(t, "t")
-    if t.ndim != 1:
-        raise AVPDataError(f"t must be a 1-D array, got shape {t.shape}")
+    t, (v_x, delta) = _series(t, v_x=v_x, delta=delta)
     n = t.shape[0]
-    v_x = _column(v_x, "v_x", n)
-    delta = _column(delta, "delta", n)
     run = np.zeros(n, dtype=np.int64) if run is None else np.asarray(run)
     if run.shape != (n,):
         raise AVPDataError(f"run must be a 1-D array of length {n} (as t), got shape {run.shape}")
