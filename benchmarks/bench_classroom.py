@@ -42,7 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_app import ALL_DRAWN_JS, percentile, slider_latency
-from browser import launch, serve
+from browser import launch, serve, server_pid
 
 BAD_MARKERS = (
     "There was an error when executing cell",
@@ -100,19 +100,6 @@ def kernels_of(server_pid: int) -> dict[int, dict]:
             continue
         out[pid] = {"cpu_s": cpu, "rss_mb": rss}
     return out
-
-
-def server_pid_for(url: str) -> int:
-    port = url.rstrip("/").rsplit(":", 1)[1].encode()
-    for proc in Path("/proc").iterdir():
-        if proc.name.isdigit():
-            try:
-                cmd = (proc / "cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if b"avpviz.cli" in cmd and port in cmd:
-                return int(proc.name)
-    raise LookupError(url)
 
 
 def rush(url: str, n: int, timeout: float) -> list[dict]:
@@ -189,7 +176,7 @@ def cold_pages(loads: int, timeout: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         for name, nb in (("app", None), ("one_cell", one_cell_notebook(Path(tmp) / "one.ipynb"))):
             with serve(notebook=nb, args=("--pool", "0")) as url:
-                pid = server_pid_for(url)
+                pid = server_pid(url)
                 times, cpus = [], []
                 for _ in range(loads):
                     time.sleep(2)
@@ -255,7 +242,7 @@ def main(argv=None) -> int:
     rows = []
     for n in args.n:
         with serve(args=("--pool", str(args.pool))) as url:
-            pid = server_pid_for(url)
+            pid = server_pid(url)
             time.sleep(15 if args.pool else 2)  # let the pool fill, as before a lesson
             before = kernels_of(pid)
             pages = rush(url, n, args.timeout)

@@ -103,3 +103,27 @@ def launch(playwright):
     if path:
         return playwright.chromium.launch(executable_path=path, args=CHROMIUM_FLAGS)
     return playwright.chromium.launch(args=CHROMIUM_FLAGS)
+
+
+def launch_or_skip(playwright):
+    """:func:`launch`, or skip the calling test module when no browser can start here."""
+    import pytest
+
+    try:
+        return launch(playwright)
+    except Exception as exc:  # no browser on this machine
+        pytest.skip(f"no Chromium for playwright ({chromium_path() or 'not installed'}): {exc}")
+
+
+def server_pid(url: str) -> int:
+    """The ``avpviz app`` process serving ``url`` (its process group holds Voila and kernels)."""
+    port = url.rstrip("/").rsplit(":", 1)[1]
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                cmd = (proc / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"avpviz.cli" in cmd and b"app" in cmd and port.encode() in cmd:
+                return int(proc.name)
+    raise LookupError(url)

@@ -12,7 +12,7 @@ import pytest
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
-from browser import ARTIFACTS, chromium_path, launch, serve  # noqa: E402
+from browser import ARTIFACTS, launch_or_skip, serve  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -23,10 +23,7 @@ TIMEOUT = 120_000  # ms; a cold kernel on a busy 2-core machine
 def page():
     ARTIFACTS.mkdir(exist_ok=True)
     with playwright_sync.sync_playwright() as pw:
-        try:
-            browser = launch(pw)
-        except Exception as exc:  # no browser on this machine
-            pytest.skip(f"no Chromium for playwright ({chromium_path() or 'not installed'}): {exc}")
+        browser = launch_or_skip(pw)
         with serve() as url:
             # Tall enough that a whole panel fits: Voila scrolls an inner container.
             page = browser.new_page(viewport={"width": 1280, "height": 2400})

@@ -21,7 +21,7 @@ import pytest
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
-from browser import ARTIFACTS, chromium_path, launch, serve  # noqa: E402
+from browser import ARTIFACTS, launch_or_skip, serve, server_pid  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -65,26 +65,9 @@ def notebook(tmp_path_factory) -> Path:
 def browser():
     ARTIFACTS.mkdir(exist_ok=True)
     with playwright_sync.sync_playwright() as pw:
-        try:
-            b = launch(pw)
-        except Exception as exc:  # no browser on this machine
-            pytest.skip(f"no Chromium for playwright ({chromium_path() or 'not installed'}): {exc}")
+        b = launch_or_skip(pw)
         yield b
         b.close()
-
-
-def _server_pid(url: str) -> int:
-    """The ``avpviz app`` process serving ``url`` (its process group holds Voila and kernels)."""
-    port = url.rstrip("/").rsplit(":", 1)[1]
-    for proc in Path("/proc").iterdir():
-        if proc.name.isdigit():
-            try:
-                cmd = (proc / "cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if b"avpviz.cli" in cmd and b"app" in cmd and port.encode() in cmd:
-                return int(proc.name)
-    raise LookupError(url)
 
 
 def _ppid(pid: int) -> int:
@@ -142,7 +125,7 @@ def test_killed_kernel_is_announced_within_2_s(browser, notebook):
         _slider_echoes(page, 2)
         time.sleep(1.0)  # a healthy page stays quiet
         assert page.locator(".avp-disconnected").count() == 0
-        (kernel,) = _kernel_pids(_server_pid(url), _kernel_id(page))
+        (kernel,) = _kernel_pids(server_pid(url), _kernel_id(page))
         os.kill(kernel, signal.SIGKILL)  # as the kernel OOM killer would
         t0 = time.monotonic()
         page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_MS + 500)
@@ -170,7 +153,7 @@ def test_killed_kernel_is_announced_within_2_s(browser, notebook):
 def test_stopped_server_is_announced_within_2_s(browser, notebook):
     with serve(notebook, args=("--pool", "0")) as url:
         page = _open(browser, url)
-        os.killpg(_server_pid(url), signal.SIGTERM)
+        os.killpg(server_pid(url), signal.SIGTERM)
         t0 = time.monotonic()
         page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_MS + 500)
         elapsed = time.monotonic() - t0
@@ -197,7 +180,7 @@ def test_kernel_limit_answers_server_full_and_security_checks_hold(browser, note
         status, headers, body = _get(url)
         assert status == 503 and headers["Retry-After"] == "15"
         assert 'class="avp-server-full"' in body
-        assert len(_kernel_pids(_server_pid(url))) == 2  # the refused request started none
+        assert len(_kernel_pids(server_pid(url))) == 2  # the refused request started none
         full = browser.new_page()
         full.goto(url)
         assert "The server is full" in full.locator(".avp-server-full").inner_text()
@@ -332,7 +315,7 @@ def test_closing_a_tab_ends_its_kernel_at_once(browser, notebook):
     """Voila's shutdown beacon is accepted: the kernel bound frees without waiting for culling."""
     with serve(notebook, args=("--pool", "0")) as url:
         page = _open(browser, url)
-        server, kernel_id = _server_pid(url), _kernel_id(page)
+        server, kernel_id = server_pid(url), _kernel_id(page)
         assert len(_kernel_pids(server, kernel_id)) == 1
         page.goto("about:blank")  # leaving the page, as a tab closing does
         deadline = time.monotonic() + 10
