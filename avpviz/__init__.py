@@ -3,7 +3,7 @@
 The library behind the Voila app ``app.ipynb``. Modules, in import order
 (each imports only from those before it)::
 
-    vehicle, schema -> dataset, simulate, fetch -> features -> models, evaluate
+    vehicle, schema, catalog -> dataset, simulate, fetch -> features -> models, evaluate
     -> threshold -> charts -> ui
 """
 

@@ -59,17 +59,20 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from sklearn.metrics import average_precision_score, roc_auc_score
-from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold
 from threadpoolctl import threadpool_limits
 
 from avpviz import _utils
-from avpviz import models as _models
+from avpviz import catalog as _catalog
 from avpviz import results as _results
+from avpviz._imports import lazy_module
 from avpviz._utils import precision_recall_f1, run_ends, run_starts
 from avpviz.dataset import Dataset, segment_runs
 from avpviz.errors import AVPDataError
 from avpviz.features import FEATURE_SETS, WINDOWS, build_features
+
+# scikit-learn (through avpviz.models) is imported when a model is first trained, not with
+# this module: the app's page reads results and schemes long before (see avpviz.catalog).
+_models = lazy_module("avpviz.models")
 
 __all__ = [
     "CACHE_VERSION",
@@ -340,6 +343,8 @@ def make_splits(
         raise AVPDataError(f"gap must be 0 or more samples, got {gap}", "cv")
     if blocks_per_fold < 1:
         raise AVPDataError(f"blocks_per_fold must be at least 1, got {blocks_per_fold}", "cv")
+    from sklearn.model_selection import StratifiedGroupKFold, StratifiedKFold  # at first use
+
     classes = _check_classes(y, n_splits)
     n = y.size
     if scheme == "stratified":
@@ -399,6 +404,8 @@ def fold_metrics(
     ``f1 = 2 TP / (2 TP + FP + FN)``, ``accuracy = (TP + TN) / n``, ROC AUC and PR
     AUC (average precision) of the scores (NaN when the fold has one class).
     """
+    from sklearn.metrics import average_precision_score, roc_auc_score  # at first use: see catalog
+
     y = np.asarray(y).astype(int)
     s = np.asarray(scores, dtype=float)
     flag = s > threshold
@@ -540,7 +547,9 @@ class CVResult:
             "n_attack": int(np.sum(self.y == 1)),
             "feature_names": list(self.feature_names),
             "models": list(self.models),
-            "model_names": {m: _models.MODELS[m].name for m in self.models if m in _models.MODELS},
+            "model_names": {
+                m: _catalog.MODELS[m].name for m in self.models if m in _catalog.MODELS
+            },
             "notes": dict(self.notes),
             "thresholds": dict(self.thresholds),
             "summary": self.summary,
@@ -804,7 +813,7 @@ def _run_model(
 
 def cross_validate(
     data: Dataset | pd.DataFrame,
-    models: Iterable[str] = _models.PAPER_MODELS,
+    models: Iterable[str] = _catalog.PAPER_MODELS,
     feature_set: str = "paper",
     cv: str = "stratified",
     seed: int = 0,
@@ -1057,7 +1066,7 @@ def table_iii(result: CVResult, metrics: Iterable[str] = METRICS, std: bool = Tr
             + " | ".join(c.rjust(w) for c, w in zip(row, widths, strict=True))
         )
     lines.append("* best in the row (mean over folds ± std).")
-    det = [k.upper() for k in keys if _models.MODELS.get(k) and _models.MODELS[k].normal_only]
+    det = [k.upper() for k in keys if _catalog.MODELS.get(k) and _catalog.MODELS[k].normal_only]
     if det:
         lines.append(
             f"Normal-only detectors ({', '.join(det)}) alarm at score > {DETECTOR_THRESHOLD:g} "

@@ -34,7 +34,6 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
-from sklearn.metrics import confusion_matrix_at_thresholds
 
 from avpviz._utils import (
     as_1d,
@@ -347,6 +346,10 @@ def sweep(labels: Any, scores: Any) -> Sweep:
     y, s = labels_scores(labels, scores)
     n_pos = int(y.sum())
     n_neg = len(y) - n_pos
+    # Imported at the first sweep, not with the module: sklearn.metrics brings scipy.stats
+    # (about 1 s of CPU and 70 MB), which the app's page needs only once a panel sweeps.
+    from sklearn.metrics import confusion_matrix_at_thresholds
+
     # pos_label=1 so a single-class input is still counted (sklearn cannot infer it then).
     _tns, fps, _fns, tps, thr = confusion_matrix_at_thresholds(y, s, pos_label=1)
     # sklearn: descending scores, counts of score >= thr. Ours: ascending, counts of score > T.

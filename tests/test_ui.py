@@ -196,7 +196,8 @@ def test_paper_checks_widget_lists_each_check():
 
 def test_threshold_panel_shows_the_paper_beside_avpviz(small_state):
     panel = ThresholdPanel(small_state)
-    shown = [c for c in panel.children if "avp-paper" in getattr(c, "_dom_classes", ())]
+    assert panel.paper in panel.children
+    shown = [c for c in panel.paper.children if "avp-paper" in getattr(c, "_dom_classes", ())]
     assert len(shown) == 1 and "Table IV" in shown[0].value
 
 
@@ -538,3 +539,121 @@ def test_margin_table_shows_the_library_counts(trained):
     assert f"{r['normal_misclassified']:,} / {r['n_normal']:,}" in text
     assert f"{r['attack_misclassified']:,} / {r['n_attack']:,}" in text
     assert f"{r['fp_rate']:.4f}" in text
+
+
+# --------------------------------------------------------------------------- start-up
+
+
+def test_the_page_start_imports_no_sklearn_scipy_xgboost_or_altair():
+    """The start-up contract: app.ipynb's code cells, run as Voila runs them, in a fresh
+    interpreter, import none of the heavy libraries; those wait for training, the first
+    sweep (the Threshold panel shown) or the first chart."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    nb = json.loads((REPO / "app.ipynb").read_text())
+    cells = ["".join(c["source"]) for c in nb["cells"] if c["cell_type"] == "code"]
+    heavy = ["sklearn", "scipy", "xgboost", "altair", "avpviz.models", "avpviz.charts"]
+    script = (
+        "import json, sys\n"
+        f"for cell in json.loads({json.dumps(json.dumps(cells))}):\n"
+        "    exec(cell, globals())\n"
+        # a lazy module object is in sys.modules before it loads: count loaded ones only
+        "loaded = [m for m in json.loads(sys.argv[1]) if m in sys.modules\n"
+        "          and type(sys.modules[m]).__name__ != '_LazyModule']\n"
+        "print(json.dumps({'loaded': loaded, 'results': len(state.results)}))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script, json.dumps(heavy)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "QUERY_STRING": ""},
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    assert got["results"] > 0  # the shipped results were loaded: the check is not vacuous
+    assert got["loaded"] == []
+
+
+def _notebook_panels(state):
+    from avpviz.ui import ModelPanel, ReplayPanel
+
+    return {
+        "model": ModelPanel(state, lazy=True),
+        "train": TrainPanel(state, lazy=True),
+        "threshold": ThresholdPanel(state, lazy=True),
+        "replay": ReplayPanel(state, lazy=True),
+    }
+
+
+def test_lazy_panels_draw_when_shown_from_the_state_as_it_is_then(trained):
+    state, _ = trained
+    panels = _notebook_panels(state)
+    for name, p in panels.items():
+        assert p.gate is not None and p.gate in p.children, name
+        assert p.gate.layout.display is None, name  # the placeholder is visible
+    th_panel = panels["threshold"]
+    assert th_panel.view is None and th_panel._charts == [] and th_panel.fpfn.value == ""
+    assert panels["model"].chart_box.children == () and panels["replay"]._chart is None
+    # the state moves before the panels are shown (as a link does: T, margin, model)
+    state.current = ("paper/stratified", "lr")
+    state.threshold = 0.3
+    state.margin = (0.3, 0.6)
+    assert th_panel.slider.value == 0.3 and th_panel.margin.value == (0.3, 0.6)
+    for p in panels.values():
+        p.gate._on_message(p.gate, {"kind": "show"}, [])  # what the browser sends
+        assert p.gate.layout.display == "none"
+    assert th_panel.view.key == "lr"
+    r = th_panel.view.sweep.at(0.3)
+    assert f"FP = {r.fp:,}" in th_panel.fpfn.value and "T = 0.300" in th_panel.fpfn.value
+    # the charts are built with T and the margin in their spec (a param set before the
+    # browser draws a chart is lost, so the spec must hold them)
+    hist = th_panel._charts[0]
+    assert hist.params.threshold == 0.3
+    assert (hist.params.margin_lo, hist.params.margin_hi) == (0.3, 0.6)
+    assert th_panel.paper.children  # the paper's checks come with the charts
+    assert len(panels["model"].chart_box.children) == 2
+    assert panels["replay"]._chart is not None and panels["replay"]._chart.params.threshold == 0.3
+    assert "avp-chart" in panels["train"].chart_box.children[0]._dom_classes
+    # a second request (the button after the observer) draws nothing twice
+    charts_before = list(th_panel._charts)
+    th_panel.gate._on_message(th_panel.gate, {"kind": "show"}, [])
+    assert th_panel._charts == charts_before
+
+
+def test_lazy_panel_ignores_other_messages_and_shows_build_errors_in_words(trained):
+    state, _ = trained
+    panel = ThresholdPanel(state, lazy=True)
+    for junk in ({"kind": "draw"}, {"kind": ["show"]}, ["show"], "show", None):
+        panel.gate._on_message(panel.gate, junk, [])
+    assert panel.view is None and panel.gate.layout.display is None
+
+    def broken(*_a, **_k):
+        raise RuntimeError("/secret/path exploded")
+
+    panel.show_model = broken
+    panel.gate._on_message(panel.gate, {"kind": "show"}, [])
+    assert "Something went wrong inside the app (RuntimeError)" in panel.error.value
+    assert "/secret/path" not in panel.error.value and "Traceback" not in panel.error.value
+    assert panel.gate.layout.display is None  # still offered: the next request tries again
+    del panel.show_model
+    panel.gate._on_message(panel.gate, {"kind": "show"}, [])
+    assert panel.view is not None and panel.error.value == ""  # drawn, the message cleared
+    assert panel.gate.layout.display == "none"
+
+
+def test_lazy_threshold_choice_buttons_draw_the_panel_first(trained):
+    state, _ = trained
+    panel = ThresholdPanel(state, lazy=True)
+    panel.max_f1.click()
+    assert panel.view is not None
+    assert "maximum F1" in panel.choice.value and panel.choice_error.value == ""
+    assert panel.slider.value == pytest.approx(
+        min(max(th.threshold_max_f1(panel.view.sweep).threshold, 0.0), 1.0)
+    )

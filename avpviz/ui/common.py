@@ -10,6 +10,7 @@ import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import anywidget
 import ipywidgets as W
 import numpy as np
 import pooch
@@ -176,23 +177,131 @@ def one_line(exc: BaseException) -> str:
     )
 
 
+# The placeholder of a lazy panel. It asks the kernel to draw the panel once it comes
+# within one screen of the visible area (IntersectionObserver, rootMargin 100 %), so the
+# drawing starts before the reader gets there. Voila scrolls an inner container, and a
+# root margin applies to the root only: the root is the nearest scrolling ancestor.
+# The button is the fallback when no observer fires (or none exists).
+_LAZY_JS = """
+function scrollRoot(el) {
+  for (let p = el.parentElement; p && p !== document.body; p = p.parentElement) {
+    if (/(auto|scroll)/.test(getComputedStyle(p).overflowY)) return p;
+  }
+  return null;
+}
+function render({ model, el }) {
+  el.classList.add("avp-lazy");
+  el.style.cssText = "padding: 12px 16px; margin: 6px 0; border: 1px dashed #bbb; " +
+    "background: #fafafa; color: #555; min-height: 48px;";
+  const text = document.createElement("div");
+  text.className = "avp-lazy-text";
+  text.textContent = "Drawing this panel\u2026";
+  const button = document.createElement("button");
+  button.className = "avp-lazy-show jupyter-button widget-button";
+  button.textContent = "Show this panel";
+  button.style.display = "none";
+  button.style.marginTop = "6px";
+  el.append(text, button);
+  let asked = false;
+  const ask = () => { asked = true; model.send({ kind: "show" }); };
+  button.addEventListener("click", ask);
+  let observer = null;
+  let timer = null;
+  const watch = () => {
+    if (!el.isConnected) { timer = setTimeout(watch, 50); return; }
+    if (typeof IntersectionObserver !== "function") { ask(); return; }
+    observer = new IntersectionObserver((entries) => {
+      if (!asked && entries.some((e) => e.isIntersecting)) { observer.disconnect(); ask(); }
+    }, { root: scrollRoot(el), rootMargin: "100% 0px" });
+    observer.observe(el);
+  };
+  watch();
+  const fallback = setTimeout(() => { button.style.display = ""; }, 3000);
+  return () => { clearTimeout(timer); clearTimeout(fallback); if (observer) observer.disconnect(); };
+}
+export default { render };
+"""
+
+
+class LazyGate(anywidget.AnyWidget):
+    """Placeholder of a lazy panel (class ``avp-lazy``): 'Drawing this panel...'.
+
+    The browser sends ``{"kind": "show"}`` when the placeholder comes within
+    one screen of view, or when its 'Show this panel' button (class
+    ``avp-lazy-show``, shown after 3 s) is pressed; ``on_show`` is then called
+    (every time: the panel's :meth:`Panel.reveal` draws once).
+    """
+
+    _esm = _LAZY_JS
+
+    def __init__(self, on_show: Callable[[], object], **kwargs):
+        super().__init__(**kwargs)
+        self._on_show = on_show
+        self.on_msg(self._on_message)
+
+    def _on_message(self, _widget, content, _buffers) -> None:
+        # Anything else a client sends is ignored: a page must not be able to break it.
+        if isinstance(content, dict) and content.get("kind") == "show":
+            self._on_show()
+
+
 class Panel(W.VBox):
-    """A panel with an error line (class ``avp-error``).
+    """A panel with an error line (class ``avp-error``), drawn now or when first shown.
 
     Callbacks wrapped with :meth:`guard` never let an exception reach the
     page: the message goes to an error line (the panel's, or one placed next
     to the control), the traceback of an internal error to the log. The line
     is cleared as soon as the same callback succeeds.
+
+    With ``lazy=True`` the panel's controls are built at once and follow the
+    state as usual, but its heavy part (charts, sweeps: :meth:`_draw`) waits
+    until the browser shows the panel: a :class:`LazyGate` placeholder stands
+    where the charts go, and :meth:`reveal` draws them from the state as it is
+    then. Without a browser (tests, scripts) call :meth:`reveal`.
     """
 
-    def __init__(self, state, **kwargs):
+    def __init__(self, state, lazy: bool = False, **kwargs):
         self.state = state
         self.error = error_line()
         self.status = W.HTML("")
         self.status.add_class("avp-status")
         self._quiet = False
+        self._lazy = bool(lazy)
+        #: True once the heavy part is drawn; the redraw methods do nothing before.
+        self._drawn = False
+        self.gate = LazyGate(self.guard(self.reveal)) if self._lazy else None
         super().__init__(**kwargs)
         self.add_class("avp-panel")
+
+    def _gate(self) -> list:
+        """The placeholder, as a list of children ([] for a panel drawn at once)."""
+        return [self.gate] if self.gate is not None else []
+
+    def _finish(self) -> None:
+        """End of a subclass's ``__init__``: draw now, unless lazy."""
+        if not self._lazy:
+            self.reveal()
+
+    def _draw(self) -> None:
+        """Draw the heavy part from the current state (what a lazy panel defers)."""
+
+    def reveal(self) -> Panel:
+        """Draw the heavy part now if it is not drawn yet; returns the panel.
+
+        Errors propagate (through :meth:`guard` when the browser asked), and the
+        panel stays undrawn so the next request tries again.
+        """
+        if self._drawn:
+            return self
+        self._drawn = True
+        try:
+            self._draw()
+        except BaseException:
+            self._drawn = False
+            raise
+        if self.gate is not None:
+            self.gate.layout.display = "none"
+        return self
 
     @contextlib.contextmanager
     def _quietly(self):
@@ -278,9 +387,9 @@ def pretty_label(label: str) -> str:
 
 def model_name(key: str) -> str:
     """Display name of a model key (the key itself when unknown)."""
-    from avpviz import models
+    from avpviz.catalog import MODELS  # not avpviz.models: no scikit-learn before training
 
-    return models.MODELS[key].name if key in models.MODELS else key
+    return MODELS[key].name if key in MODELS else key
 
 
 def model_options(results: dict) -> list[tuple[str, tuple[str, str]]]:

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 import traitlets as T
 
-from avpviz import charts
+from avpviz._imports import lazy_module
 from avpviz.errors import AVPDataError
 from avpviz.ui.common import (
     STYLE,
@@ -32,6 +32,9 @@ from avpviz.ui.common import (
     model_name,
     pretty_label,
 )
+
+# Altair is imported when the first chart is drawn (a lazy panel: when it is shown).
+charts = lazy_module("avpviz.charts")
 
 
 def metrics_frame(result) -> pd.DataFrame:

@@ -9,9 +9,13 @@ import ipywidgets as W
 import numpy as np
 import pandas as pd
 
-from avpviz import charts, vehicle
+from avpviz import vehicle
+from avpviz._imports import lazy_module
 from avpviz.errors import AVPDataError
 from avpviz.ui.common import STYLE, Panel, chart_widget, html_table
+
+# Altair is imported when the first chart is drawn (a lazy panel: when it is shown).
+charts = lazy_module("avpviz.charts")
 
 #: One-step estimation methods offered, label -> vehicle.one_step_ahead method.
 METHODS = {
@@ -135,6 +139,9 @@ class ModelPanel(Panel):
 
     CSS classes: ``avp-convention`` (paper/textbook), ``avp-params``,
     ``avp-matrices``, ``avp-range``, ``avp-error``.
+
+    Lazy (``lazy=True``): the estimates, free runs and their charts are drawn
+    when the panel is first shown.
     """
 
     def __init__(self, state, **kwargs):
@@ -224,6 +231,7 @@ class ModelPanel(Panel):
             self.range,
             self.residual,
             self.spikes,
+            *self._gate(),
             self.chart_box,
             W.HTML(
                 "<b>Free run</b>: the model integrated on its own from the first measured "
@@ -235,6 +243,10 @@ class ModelPanel(Panel):
         ]
         self.show_matrices()
         self._on_dataset()
+        self._finish()
+
+    def _draw(self) -> None:
+        self.show_estimates()
 
     # ------------------------------------------------------------------ parameters
 
@@ -335,6 +347,8 @@ class ModelPanel(Panel):
                 self._range_of = self.subset.value
 
     def show_estimates(self) -> None:
+        if not self._drawn:
+            return  # a lazy panel not shown yet
         if not self.subset.value:
             self.chart_box.children = []
             self.residual.value = "No data loaded."

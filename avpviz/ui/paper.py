@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import ipywidgets as W
 
-from avpviz import findings
 from avpviz.ui.common import html_table
 
 
@@ -27,7 +26,10 @@ def paper_checks_widget(checks: list[dict] | None = None) -> W.HTML:
     ipywidgets.HTML
         CSS class ``avp-paper``.
     """
-    checks = findings.paper_checks() if checks is None else checks
+    if checks is None:
+        from avpviz import findings  # imports avpviz.models (scikit-learn): only when shown
+
+        checks = findings.paper_checks()
     rows = [[c["claim"], c["check"]] for c in checks]
     out = W.HTML(
         "<b>The paper beside avpviz</b>"

@@ -8,10 +8,13 @@ import html
 import ipywidgets as W
 import numpy as np
 
-from avpviz import charts
 from avpviz import threshold as th
+from avpviz._imports import lazy_module
 from avpviz.errors import AVPDataError
 from avpviz.ui.common import STYLE, ModelChooser, Panel, chart_widget, error_line, html_table
+
+# Altair is imported when the first chart is drawn (a lazy panel: when it is shown).
+charts = lazy_module("avpviz.charts")
 
 #: Pause [s] after the last threshold change before the replay chart follows it.
 DEBOUNCE_S = 0.3
@@ -41,6 +44,9 @@ class ReplayPanel(Panel):
 
     CSS classes: ``avp-replay-model``, ``avp-run``, ``avp-play``,
     ``avp-kofn``, ``avp-events``, ``avp-error``.
+
+    Lazy (``lazy=True``): the run's chart and event table are drawn when the
+    panel is first shown.
     """
 
     def __init__(self, state, **kwargs):
@@ -92,10 +98,15 @@ class ReplayPanel(Panel):
             kofn,
             self.kofn_error,
             self.error,
+            *self._gate(),
             self.chart_box,
             self.events,
         ]
         self._on_model()
+        self._finish()
+
+    def _draw(self) -> None:
+        self.show_run()
 
     def _scores_now(self):
         choice = self.state.current
@@ -134,6 +145,8 @@ class ReplayPanel(Panel):
         self.show_run()
 
     def show_run(self) -> None:
+        if not self._drawn:
+            return  # a lazy panel not shown yet
         if not self.model.value or self.run.value is None:
             return
         label, key = self.model.value

@@ -138,7 +138,8 @@ class AppState(T.HasTraits):
         Unknown keys are ignored; a bad or unknown value keeps the default and
         adds a message naming it.
         """
-        from avpviz import evaluate, features, models
+        from avpviz import catalog as models  # the registry, without scikit-learn
+        from avpviz import evaluate, features
         from avpviz.ui.common import result_label
 
         q = urllib.parse.parse_qs((query or "").lstrip("?"), keep_blank_values=True)

@@ -7,8 +7,8 @@ import math
 
 import ipywidgets as W
 
-from avpviz import charts
 from avpviz import threshold as th
+from avpviz._imports import lazy_module
 from avpviz.errors import AVPDataError
 from avpviz.ui.common import (
     STYLE,
@@ -24,7 +24,6 @@ from avpviz.ui.common import (
     model_name,
     operating_xy,
 )
-from avpviz.ui.paper import paper_checks_widget
 
 
 def _fmt_t(t: float) -> str:
@@ -41,6 +40,9 @@ HELP = (
     "<i>below all scores</i> means every sample is flagged.</div>"
 )
 
+# Altair is imported when the first chart is drawn (a lazy panel: when it is shown).
+charts = lazy_module("avpviz.charts")
+
 
 class ThresholdPanel(Panel):
     """Tune the detection threshold T on out-of-fold attack probabilities.
@@ -50,6 +52,9 @@ class ThresholdPanel(Panel):
     ``avp-confusion`` (2 x 2 matrix), ``avp-margin`` (range slider),
     ``avp-margin-table``, ``avp-cost``, ``avp-min-cost``, ``avp-target-far``,
     ``avp-for-far``, ``avp-max-f1``, ``avp-error``.
+
+    Lazy (``lazy=True``): the sweep, the readout, the charts and the paper's
+    checks are drawn when the panel is first shown (:meth:`Panel.reveal`).
     """
 
     def __init__(self, state, **kwargs):
@@ -122,6 +127,7 @@ class ThresholdPanel(Panel):
         self._charts = []
         self._built = None
         self._scores = [None, None]
+        self.paper = W.Box()  # the paper's checks, drawn with the charts
 
         self.chooser.dropdown.observe(self.guard(lambda _c: self.show_model()), names="value")
         self.compare.dropdown.observe(self.guard(lambda _c: self.show_model()), names="value")
@@ -141,6 +147,7 @@ class ThresholdPanel(Panel):
             self.compare,
             self.slider,
             self.error,
+            *self._gate(),
             W.HBox([self.fpfn, self.confusion], layout=W.Layout(flex_flow="row wrap")),
             self.note,
             W.HTML(HELP),
@@ -166,14 +173,23 @@ class ThresholdPanel(Panel):
             ),
             self.margin,
             self.margin_table,
-            paper_checks_widget(),
+            self.paper,
         ]
+        self._finish()
+
+    def _draw(self) -> None:
+        # imports avpviz.findings (and with it scikit-learn): only once the panel is shown
+        from avpviz.ui.paper import paper_checks_widget
+
+        self.paper.children = [paper_checks_widget()]
         self.show_model()
 
     # ------------------------------------------------------------------ model
 
     def show_model(self) -> None:
         """Build the view and charts of the current (and compared) model."""
+        if not self._drawn:
+            return  # a lazy panel not shown yet: reveal() draws from the state then
         current, other = self.state.current, self.state.compare
         results = self.state.results
         self._scores = self._shown_scores()
@@ -317,6 +333,7 @@ class ThresholdPanel(Panel):
         )
 
     def choose(self, how: str) -> None:
+        self.reveal()
         if self.view is None:
             raise AVPDataError("train a model first (panel 3)")
         s = self.view.sweep

@@ -8,7 +8,7 @@ import time
 import ipywidgets as W
 import numpy as np
 
-from avpviz import evaluate, features, models
+from avpviz import catalog, evaluate, features
 from avpviz.ui.common import (  # noqa: F401  (METRICS, result_label: the panel's API too)
     METRICS,
     STYLE,
@@ -41,11 +41,14 @@ class TrainPanel(Panel):
     CSS classes: ``avp-models`` (model choice), ``avp-features``, ``avp-cv``,
     ``avp-train`` (button), ``avp-progress``, ``avp-metrics`` (table),
     ``avp-error``.
+
+    Lazy (``lazy=True``): the metrics table and chart are drawn when the panel
+    is first shown.
     """
 
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
-        options = [(f"{spec.name} ({key})", key) for key, spec in models.MODELS.items()]
+        options = [(f"{spec.name} ({key})", key) for key, spec in catalog.MODELS.items()]
         self.models = W.SelectMultiple(
             options=options,
             value=("nb",),
@@ -118,11 +121,16 @@ class TrainPanel(Panel):
             self.error,
             self.run_summary,
             self.result_select,
+            *self._gate(),
             self.metrics,
             self.chart_box,
         ]
         self._describe()
         self._on_results()
+        self._finish()
+
+    def _draw(self) -> None:
+        self.show()
 
     def _describe(self) -> None:
         label, cv_help = evaluate.CV_DESCRIPTIONS[self.cv.value]
@@ -134,12 +142,12 @@ class TrainPanel(Panel):
     def _detector_features(self, change) -> None:
         """Only normal-only detectors chosen: default to the features they are meant for."""
         keys = list(change["new"])
-        if keys and all(models.MODELS[k].normal_only for k in keys):
+        if keys and all(catalog.MODELS[k].normal_only for k in keys):
             self.features.value = evaluate.DETECTOR_FEATURES
 
     def _progress(self, model: str, fold: int, n_folds: int) -> None:
         """Progress callback of cross_validate: ``fold`` folds of ``model`` are done."""
-        name = models.MODELS[model].name if model in models.MODELS else model
+        name = catalog.MODELS[model].name if model in catalog.MODELS else model
         self._folds_done[model] = min(int(fold), n_folds)
         self.progress.value = sum(self._folds_done.values())
         state = "done" if fold >= n_folds else f"fold {min(fold + 1, n_folds)} of {n_folds}"
@@ -230,6 +238,8 @@ class TrainPanel(Panel):
         return result_label(last.feature_set, last.scheme, last.include_armed)
 
     def show(self) -> None:
+        if not self._drawn:
+            return  # a lazy panel not shown yet
         label = self.result_select.value
         result = self.last if label == RUN else self.state.results.get(label)
         if result is None:
