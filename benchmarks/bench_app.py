@@ -32,7 +32,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from browser import launch, serve
+from browser import launch, reveal_panels, serve
 
 WATCH_JS = """
 (names) => {
@@ -83,22 +83,13 @@ def percentile(values, q):
     return values[lo] + (values[hi] - values[lo]) * (k - lo)
 
 
-ALL_DRAWN_JS = """
-() => {
-  const charts = document.querySelectorAll('.avp-chart').length;
-  return document.querySelector('.avp-export') !== null && charts >= 8
-    && document.querySelectorAll('.avp-chart svg.marks').length === charts;
-}
-"""
-
-
 def page_load(browser, url, app: bool) -> float:
     """Seconds from the request to the page ready: the app fully drawn, or the one button."""
     page = browser.new_page()
     t0 = time.perf_counter()
     page.goto(url, timeout=180_000)
     if app:
-        page.wait_for_function(ALL_DRAWN_JS, timeout=180_000, polling=50)
+        reveal_panels(page, timeout=180_000, polling=50)
     else:
         page.wait_for_selector(".widget-button", timeout=180_000)
     elapsed = time.perf_counter() - t0
@@ -195,7 +186,7 @@ def quick(browser, args, env) -> None:
         # and the markers move): the default, RF, scores nearly every row 0 or 1 on the
         # bundled data, where a step moves the rule only.
         page.goto(url + SLIDER_QUERY, timeout=180_000)
-        page.wait_for_function(ALL_DRAWN_JS, timeout=180_000, polling=50)
+        reveal_panels(page, timeout=180_000, polling=50)
         page.wait_for_function(
             "document.querySelector('.avp-fpfn').innerText.includes('T = 0.400')"
         )
@@ -266,7 +257,7 @@ def main():
             time.sleep(gap)
             page = browser.new_page(viewport={"width": 1280, "height": 900})
             page.goto(url + SLIDER_QUERY, timeout=180_000)
-            page.wait_for_function(ALL_DRAWN_JS, timeout=180_000, polling=50)
+            reveal_panels(page, timeout=180_000, polling=50)
             # right after the load the pool refills (5 s of notebook run on the other core)
             lat_refill = slider_latency(page, args.moves)
             time.sleep(gap)

@@ -41,8 +41,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_app import ALL_DRAWN_JS, percentile, slider_latency
-from browser import launch, serve, server_pid
+from bench_app import percentile, slider_latency
+from browser import launch, reveal_panels, serve, server_pid
 
 BAD_MARKERS = (
     "There was an error when executing cell",
@@ -151,6 +151,7 @@ def slider_with_others(args) -> dict:
             page.goto(url, timeout=180_000)
             page.wait_for_selector(".avp-threshold", timeout=180_000)
             page.wait_for_function("window.avpPageComplete === true", timeout=180_000)
+            reveal_panels(page, timeout=180_000)
             time.sleep(2)
             lat = slider_latency(page, args.slider_moves)
             disconnected = page.locator(".avp-disconnected").count()
@@ -211,7 +212,7 @@ def browsers_together(k: int, timeout: float) -> dict:
         drawn, missing, banners = [], 0, 0
         for page in pages:
             try:
-                page.wait_for_function(ALL_DRAWN_JS, timeout=timeout * 1000, polling=200)
+                reveal_panels(page, timeout=timeout * 1000, polling=200)
                 drawn.append(time.perf_counter() - t0)
             except Exception:  # not drawn in time: half-drawn or never
                 missing += 1

@@ -127,3 +127,60 @@ def server_pid(url: str) -> int:
             if b"avpviz.cli" in cmd and b"app" in cmd and port.encode() in cmd:
                 return int(proc.name)
     raise LookupError(url)
+
+
+#: The page is ready: every panel present, no lazy panel's placeholder (``avp-lazy``,
+#: see :class:`avpviz.ui.common.LazyGate`) left on screen, every chart's SVG drawn.
+ALL_DRAWN_JS = """
+() => {
+  const charts = document.querySelectorAll('.avp-chart').length;
+  const waiting = [...document.querySelectorAll('.avp-lazy')].some(
+    (el) => el.getClientRects().length > 0);
+  return document.querySelector('.avp-export') !== null && !waiting && charts >= 8
+    && document.querySelectorAll('.avp-chart svg.marks').length === charts;
+}
+"""
+
+# One poll of reveal_panels: bring the first placeholder still on screen into view (its
+# IntersectionObserver then asks the kernel to draw the panel; drawn, it is hidden), and
+# say whether everything is drawn. A placeholder is scrolled to once, not on every poll.
+_REVEAL_JS = (
+    """
+() => {
+  const gate = [...document.querySelectorAll('.avp-lazy')].find(
+    (el) => el.getClientRects().length > 0);
+  if (gate) {
+    if (window.__avpRevealing !== gate) {
+      window.__avpRevealing = gate;
+      gate.scrollIntoView({ block: 'center' });
+    }
+    return false;
+  }
+  return ("""
+    + ALL_DRAWN_JS.strip()
+    + """)();
+}
+"""
+)
+
+
+def reveal_panels(page, timeout: float = 180_000, polling: float = 50) -> None:
+    """Scroll each lazy panel's placeholder into view in turn; wait until all is drawn.
+
+    Page-ready for the tests and benchmarks: the app's panels draw their
+    charts when shown, so "ready" means everything drawn after revealing.
+    Scrolls back to the top of the page at the end.
+
+    Parameters
+    ----------
+    page : playwright Page
+    timeout : float
+        [ms] for the whole page.
+    polling : float
+        [ms] between checks.
+    """
+    page.wait_for_function(_REVEAL_JS, timeout=timeout, polling=polling)
+    page.evaluate(
+        "() => { const top = document.querySelector('.avp-sharebar, .avp-panel');"
+        " if (top) top.scrollIntoView({ block: 'start' }); }"
+    )

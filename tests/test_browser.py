@@ -12,7 +12,7 @@ import pytest
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
-from browser import ARTIFACTS, launch_or_skip, serve  # noqa: E402
+from browser import ARTIFACTS, launch_or_skip, reveal_panels, serve  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -30,6 +30,7 @@ def page():
             page.set_default_timeout(TIMEOUT)
             page.goto(url, timeout=TIMEOUT)
             page.wait_for_selector(".avp-export", timeout=TIMEOUT)
+            reveal_panels(page, timeout=TIMEOUT)
             yield page
         browser.close()
 
@@ -284,6 +285,7 @@ def test_10_copied_link_opens_the_same_state(page):
     other.set_default_timeout(TIMEOUT)
     other.goto(link, timeout=TIMEOUT)
     other.wait_for_selector(".avp-export", timeout=TIMEOUT)
+    reveal_panels(other, timeout=TIMEOUT)
     other.wait_for_function(
         "document.querySelector('.avp-fpfn').innerText.includes('T = 0.300')", timeout=TIMEOUT
     )
@@ -336,3 +338,51 @@ def test_11_downloads_are_links_fetched_on_click(page, tmp_path):
     page_text = html_path.read_text()
     assert "Naive Bayes" in page_text and "<svg" in page_text
     shot(page, "11-export", panel=5)
+
+
+def test_12_panels_are_drawn_when_scrolled_near_with_a_button_fallback(page):
+    browser, url = page.context.browser, page.url.split("?")[0]
+    small = browser.new_page(viewport={"width": 1280, "height": 800})
+    small.set_default_timeout(TIMEOUT)
+    small.goto(url, timeout=TIMEOUT)
+    small.wait_for_selector(".avp-export", timeout=TIMEOUT)
+    replay = _panel(small, ".avp-run")
+    gate = replay.locator(".avp-lazy")
+    gate.wait_for(state="attached")
+    small.wait_for_timeout(1500)  # time enough for a draw the page did not ask for
+    # far below the first screen: the controls are there, the chart is not drawn yet
+    assert replay.locator(".avp-run").count() == 1
+    assert replay.locator(".avp-chart").count() == 0
+    assert "Drawing this panel" in gate.inner_text()
+    gate.scroll_into_view_if_needed()  # the reader gets there: drawn without a click
+    replay.locator(".avp-chart svg.marks").wait_for()
+    gate.wait_for(state="hidden")
+    assert replay.locator(".avp-events").inner_text().strip()
+    small.close()
+
+    # A browser whose observer never fires: the placeholder offers a button.
+    stuck = browser.new_page(viewport={"width": 1280, "height": 800})
+    stuck.set_default_timeout(TIMEOUT)
+    stuck.add_init_script(
+        "window.IntersectionObserver = class { observe() {} unobserve() {} disconnect() {} };"
+    )
+    stuck.goto(url, timeout=TIMEOUT)
+    stuck.wait_for_selector(".avp-export", timeout=TIMEOUT)
+    threshold = _panel(stuck, ".avp-threshold")
+    button = threshold.locator(".avp-lazy-show")
+    button.wait_for(state="visible")
+    assert "Drawing this panel" in threshold.locator(".avp-lazy").inner_text()
+    threshold.locator(".avp-lazy").screenshot(path=str(ARTIFACTS / "12-placeholder.png"))
+    assert threshold.locator(".avp-chart").count() == 0
+    button.click()
+    threshold.locator(".avp-hist-chart svg.marks").wait_for()
+    stuck.wait_for_function("document.querySelector('.avp-fpfn').innerText.includes('T = ')")
+    stuck.wait_for_function(  # histogram, rates, ROC, PR
+        "document.querySelectorAll('.avp-chart-grid .avp-chart svg.marks').length === 4"
+    )
+    # tall enough for the whole panel (Voila scrolls an inner container)
+    stuck.set_viewport_size({"width": 1280, "height": 2400})
+    stuck.wait_for_timeout(500)  # the page settles before the screenshot
+    assert "Traceback" not in stuck.content()
+    threshold.screenshot(path=str(ARTIFACTS / "12-drawn-by-button.png"))
+    stuck.close()
