@@ -657,3 +657,25 @@ def test_lazy_threshold_choice_buttons_draw_the_panel_first(trained):
     assert panel.slider.value == pytest.approx(
         min(max(th.threshold_max_f1(panel.view.sweep).threshold, 0.0), 1.0)
     )
+
+
+def test_memory_is_handed_back_after_training_even_when_it_fails(small_state, monkeypatch):
+    import sys
+
+    import avpviz.ui.train as train_module
+    from avpviz.ui.common import release_memory
+
+    if sys.platform.startswith("linux"):
+        assert release_memory() is True  # glibc's malloc_trim ran
+    calls = []
+    monkeypatch.setattr(train_module, "release_memory", lambda: calls.append(1) or True)
+    panel = TrainPanel(small_state)
+    panel.models.value = ("nb",)
+
+    def broken(*_a, **_k):
+        raise RuntimeError("fold exploded")
+
+    monkeypatch.setattr(train_module.evaluate, "cross_validate", broken)
+    panel.button.click()  # guarded: the message in words
+    assert "Something went wrong inside the app (RuntimeError)" in panel.error.value
+    assert calls == [1] and panel.button.disabled is False

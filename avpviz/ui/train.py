@@ -18,6 +18,7 @@ from avpviz.ui.common import (  # noqa: F401  (METRICS, result_label: the panel'
     metrics_table,
     model_name,
     pretty_label,
+    release_memory,
     result_label,
 )
 
@@ -193,6 +194,7 @@ class TrainPanel(Panel):
             )
         finally:
             self.button.disabled = self.recompute.disabled = False
+            release_memory()  # the kernel stays open for the lesson: keep its memory small
         seconds = time.perf_counter() - start
         self.progress.value = self.progress.max
         self.progress_text.value = f"done in {seconds:.1f} s"
