@@ -170,6 +170,14 @@ class TrainPanel(Panel):
 
     def train(self, recompute: bool = False) -> None:
         """Cross-validate the chosen models; ``recompute`` ignores shipped and cached results."""
+        try:
+            self._train(recompute)
+        finally:
+            # After the panels have redrawn (their old views and charts freed too): the
+            # kernel stays open for the whole lesson, holding what it does not hand back.
+            release_memory()
+
+    def _train(self, recompute: bool) -> None:
         keys = list(self.models.value)
         if not keys:
             raise models_error()
@@ -194,7 +202,6 @@ class TrainPanel(Panel):
             )
         finally:
             self.button.disabled = self.recompute.disabled = False
-            release_memory()  # the kernel stays open for the lesson: keep its memory small
         seconds = time.perf_counter() - start
         self.progress.value = self.progress.max
         self.progress_text.value = f"done in {seconds:.1f} s"
