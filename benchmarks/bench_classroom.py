@@ -21,7 +21,10 @@ with ``--others`` pages open beside it (requested over HTTP: kernels alive, no
 browser drawing them, as a class whose students have the page open and idle),
 and the threshold slider's latency over the moves (the readout text and the
 histogram rule both updated; bench_app.py's measure). With ``--browsers K``: K
-headless Chromium pages opened at once, each waited for until fully drawn.
+headless Chromium pages opened at once, each waited for until fully drawn (every
+lazy panel scrolled into view: ``tests/browser.py``'s ``reveal_panels``). With
+``--first-screen``: one real page's kernel CPU and RSS when its first screen is
+drawn, and after every panel was shown.
 
 The machine's two cores are shared with other work: wall times are pessimistic.
 """
@@ -197,6 +200,54 @@ def cold_pages(loads: int, timeout: float) -> dict:
     return out
 
 
+def _settled(pid: int, kernel: int, quiet: float = 1.5, timeout: float = 120.0) -> dict:
+    """The kernel's CPU and RSS once its CPU time stops growing for ``quiet`` seconds."""
+    last, since, deadline = None, time.monotonic(), time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        now = kernels_of(pid).get(kernel)
+        if now is None:
+            break
+        if last is None or now["cpu_s"] != last["cpu_s"]:
+            last, since = now, time.monotonic()
+        elif time.monotonic() - since >= quiet:
+            return now
+        time.sleep(0.25)
+    return last or {"cpu_s": None, "rss_mb": None}
+
+
+def first_screen(timeout: float) -> dict:
+    """One headless Chromium page (1280 x 720, a cold kernel: ``--pool 0``): the page
+    kernel's CPU and RSS once the first screen is drawn (lazy panels more than a screen
+    below it still waiting), and once every panel was scrolled into view and drawn."""
+    from playwright.sync_api import sync_playwright
+
+    with serve(args=("--pool", "0")) as url, sync_playwright() as pw:
+        pid = server_pid(url)
+        browser = launch(pw)
+        page = browser.new_page(viewport={"width": 1280, "height": 720})
+        before = kernels_of(pid)
+        t0 = time.perf_counter()
+        page.goto(url, timeout=timeout * 1000)
+        page.wait_for_selector(".avp-export", timeout=timeout * 1000)
+        kernel = next(k for k in kernels_of(pid) if k not in before)
+        first = _settled(pid, kernel)
+        first_s = time.perf_counter() - t0
+        waiting = page.locator(".avp-lazy:visible").count()
+        reveal_panels(page, timeout=timeout * 1000)
+        drawn = _settled(pid, kernel)
+        drawn_s = time.perf_counter() - t0
+        browser.close()
+    return {
+        "first_screen_s": first_s,
+        "first_screen_cpu_s": first["cpu_s"],
+        "first_screen_rss_mb": first["rss_mb"],
+        "panels_waiting": waiting,
+        "all_drawn_s": drawn_s,
+        "all_drawn_cpu_s": drawn["cpu_s"],
+        "all_drawn_rss_mb": drawn["rss_mb"],
+    }
+
+
 def browsers_together(k: int, timeout: float) -> dict:
     """``k`` headless Chromium pages opened at once: seconds until each is fully drawn
     (every panel and chart, bench_app.py's test), pages not drawn in time, banners shown."""
@@ -237,6 +288,9 @@ def main(argv=None) -> int:
     parser.add_argument("--slider-moves", type=int, default=40)
     parser.add_argument("--cold", type=int, default=3, help="sequential cold loads of each")
     parser.add_argument("--browsers", type=int, default=0, help="real pages opened together")
+    parser.add_argument(
+        "--first-screen", action="store_true", help="one real page: kernel CPU, first screen"
+    )
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
 
@@ -257,6 +311,9 @@ def main(argv=None) -> int:
     if args.cold > 0:
         result["cold"] = cold_pages(args.cold, args.timeout)
         print(json.dumps(result["cold"]), flush=True)
+    if args.first_screen:
+        result["first_screen"] = first_screen(args.timeout)
+        print(json.dumps(result["first_screen"]), flush=True)
     if args.browsers > 0:
         result["browsers"] = browsers_together(args.browsers, args.timeout)
         print(json.dumps(result["browsers"]), flush=True)

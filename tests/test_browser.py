@@ -357,6 +357,8 @@ def test_12_panels_are_drawn_when_scrolled_near_with_a_button_fallback(page):
     gate.scroll_into_view_if_needed()  # the reader gets there: drawn without a click
     replay.locator(".avp-chart svg.marks").wait_for()
     gate.wait_for(state="hidden")
+    assert gate.get_attribute("data-asked") == "near"  # the observer asked, not a click
+    assert gate.get_attribute("data-root") == "rendered_cells"  # Voila's scrolling container
     assert replay.locator(".avp-events").inner_text().strip()
     small.close()
 
@@ -376,6 +378,7 @@ def test_12_panels_are_drawn_when_scrolled_near_with_a_button_fallback(page):
     assert threshold.locator(".avp-chart").count() == 0
     button.click()
     threshold.locator(".avp-hist-chart svg.marks").wait_for()
+    assert threshold.locator(".avp-lazy").get_attribute("data-asked") == "button"
     stuck.wait_for_function("document.querySelector('.avp-fpfn').innerText.includes('T = ')")
     stuck.wait_for_function(  # histogram, rates, ROC, PR
         "document.querySelectorAll('.avp-chart-grid .avp-chart svg.marks').length === 4"

@@ -205,14 +205,18 @@ def one_line(exc: BaseException) -> str:
 # The placeholder of a lazy panel. It asks the kernel to draw the panel once it comes
 # within one screen of the visible area (IntersectionObserver, rootMargin 100 %), so the
 # drawing starts before the reader gets there. Voila scrolls an inner container, and a
-# root margin applies to the root only: the root is the nearest scrolling ancestor.
+# root margin applies to the root only: the root is that container.
 # The button is the fallback when no observer fires (or none exists).
 _LAZY_JS = """
 function scrollRoot(el) {
+  // The outermost scrolling ancestor no taller than the window (Voila: #rendered_cells);
+  // widget boxes have overflow: auto too, but they grow with their content.
+  let root = null;
   for (let p = el.parentElement; p && p !== document.body; p = p.parentElement) {
-    if (/(auto|scroll)/.test(getComputedStyle(p).overflowY)) return p;
+    const s = getComputedStyle(p);
+    if (/(auto|scroll)/.test(s.overflowY) && p.clientHeight <= window.innerHeight + 1) root = p;
   }
-  return null;
+  return root;
 }
 function render({ model, el }) {
   el.classList.add("avp-lazy");
@@ -228,16 +232,18 @@ function render({ model, el }) {
   button.style.marginTop = "6px";
   el.append(text, button);
   let asked = false;
-  const ask = () => { asked = true; model.send({ kind: "show" }); };
-  button.addEventListener("click", ask);
+  const ask = (why) => { asked = true; el.dataset.asked = why; model.send({ kind: "show" }); };
+  button.addEventListener("click", () => ask("button"));
   let observer = null;
   let timer = null;
   const watch = () => {
     if (!el.isConnected) { timer = setTimeout(watch, 50); return; }
-    if (typeof IntersectionObserver !== "function") { ask(); return; }
+    if (typeof IntersectionObserver !== "function") { ask("no observer"); return; }
+    const root = scrollRoot(el);
+    el.dataset.root = root ? (root.id || root.className || root.tagName) : "viewport";
     observer = new IntersectionObserver((entries) => {
-      if (!asked && entries.some((e) => e.isIntersecting)) { observer.disconnect(); ask(); }
-    }, { root: scrollRoot(el), rootMargin: "100% 0px" });
+      if (!asked && entries.some((e) => e.isIntersecting)) { observer.disconnect(); ask("near"); }
+    }, { root, rootMargin: "100% 0px" });
     observer.observe(el);
   };
   watch();
@@ -254,7 +260,9 @@ class LazyGate(anywidget.AnyWidget):
     The browser sends ``{"kind": "show"}`` when the placeholder comes within
     one screen of view, or when its 'Show this panel' button (class
     ``avp-lazy-show``, shown after 3 s) is pressed; ``on_show`` is then called
-    (every time: the panel's :meth:`Panel.reveal` draws once).
+    (every time: the panel's :meth:`Panel.reveal` draws once). The element's
+    ``data-asked`` says what asked (``near``, ``button``, ``no observer``) and
+    ``data-root`` which scrolling container the observer watches.
     """
 
     _esm = _LAZY_JS
