@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from avpviz import models
+from avpviz import catalog as models  # the registry: no scikit-learn import
 from avpviz.dataset import Dataset
 from avpviz.errors import AVPDataError
 
