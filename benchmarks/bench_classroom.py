@@ -44,7 +44,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_app import percentile, slider_latency
+from bench_app import SLIDER_QUERY, percentile, slider_latency
 from browser import launch, reveal_panels, serve, server_pid
 
 BAD_MARKERS = (
@@ -151,10 +151,15 @@ def slider_with_others(args) -> dict:
         with sync_playwright() as pw:
             browser = launch(pw)
             page = browser.new_page(viewport={"width": 1280, "height": 2400})
-            page.goto(url, timeout=180_000)
+            # bench_app's operating point: a model whose counts change at every step (the
+            # default model scores nearly every row 0 or 1, so its matrix never moves)
+            page.goto(url + SLIDER_QUERY, timeout=180_000)
             page.wait_for_selector(".avp-threshold", timeout=180_000)
             page.wait_for_function("window.avpPageComplete === true", timeout=180_000)
             reveal_panels(page, timeout=180_000)
+            page.wait_for_function(
+                "document.querySelector('.avp-fpfn').innerText.includes('T = 0.400')"
+            )
             time.sleep(2)
             lat = slider_latency(page, args.slider_moves)
             disconnected = page.locator(".avp-disconnected").count()
