@@ -679,3 +679,15 @@ def test_memory_is_handed_back_after_training_even_when_it_fails(small_state, mo
     panel.button.click()  # guarded: the message in words
     assert "Something went wrong inside the app (RuntimeError)" in panel.error.value
     assert calls == [1] and panel.button.disabled is False
+
+
+def test_a_lazy_train_panel_shows_its_run_even_when_trained_before_drawn(
+    small_state, tmp_path, monkeypatch
+):
+    monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path / "cache"))
+    panel = TrainPanel(small_state, lazy=True)
+    assert panel.metrics.value == "" and panel.gate.layout.display is None
+    panel.models.value = ("nb",)
+    panel.button.click()
+    assert panel.error.value == ""
+    assert "Naive Bayes" in panel.metrics.value and panel.gate.layout.display == "none"

@@ -178,7 +178,7 @@ class ThresholdPanel(Panel):
         self._finish()
 
     def _draw(self) -> None:
-        # imports avpviz.findings (and with it scikit-learn): only once the panel is shown
+        # avpviz.findings and the checks' arithmetic: work for a panel on screen only
         from avpviz.ui.paper import paper_checks_widget
 
         self.paper.children = [paper_checks_widget()]

@@ -170,6 +170,7 @@ class TrainPanel(Panel):
 
     def train(self, recompute: bool = False) -> None:
         """Cross-validate the chosen models; ``recompute`` ignores shipped and cached results."""
+        self.reveal()  # a lazy panel trained before it was drawn shows its table all the same
         try:
             self._train(recompute)
         finally:
