@@ -15,7 +15,6 @@ from avpviz.ui.common import (
     ModelChooser,
     Panel,
     ThresholdView,
-    chart_widget,
     confusion_html,
     error_line,
     fpfn_note,
@@ -24,6 +23,7 @@ from avpviz.ui.common import (
     model_name,
     operating_xy,
 )
+from avpviz.ui.live import ParamBus, live_chart
 from avpviz.ui.paper import paper_checks_widget
 
 
@@ -120,6 +120,8 @@ class ThresholdPanel(Panel):
         self.charts = W.Box()
         self.charts.add_class("avp-chart-grid")
         self._charts = []
+        # All four charts' params travel in one message per move (see avpviz.ui.live).
+        self.bus = ParamBus()
         self._built = None
         self._scores = [None, None]
 
@@ -183,6 +185,7 @@ class ThresholdPanel(Panel):
             self.confusion.value = self.note.value = ""
             self.charts.children = []
             self._charts = []
+            self.bus.attach([])
             return
         label, key = current
         self.view = ThresholdView(results[label], key)
@@ -222,7 +225,8 @@ class ThresholdPanel(Panel):
             ),
         ]
         css = ("avp-hist-chart", "avp-rates-chart", "avp-roc-chart", "avp-pr-chart")
-        self._charts = [chart_widget(c, name) for c, name in zip(built, css, strict=True)]
+        self._charts = [live_chart(c, name) for c, name in zip(built, css, strict=True)]
+        self.bus.attach(self._charts)
         self._built = (T, tuple(self.margin.value))
         self.charts.children = self._charts
         self.update(T)
@@ -253,8 +257,19 @@ class ThresholdPanel(Panel):
             self.slider.value = change["new"]  # a link or another panel set T
 
     def update(self, T: float) -> None:
-        """Move the operating point: one O(log n) lookup per model, text, matrix, params."""
-        self.state.threshold = T
+        """Move the operating point: one O(log n) lookup per model, text, matrix, params.
+
+        The charts' params go in one :class:`~avpviz.ui.live.ParamBus` message, so the
+        browser redraws the four charts in one task.
+        """
+        try:
+            self._move(T)
+        finally:
+            # After the readout and charts: what follows T elsewhere (the share link, the
+            # replay) is not what the student is looking at while dragging.
+            self.state.threshold = T
+
+    def _move(self, T: float) -> None:
         if self.view is None:
             return
         r = self.view.sweep.at(T)
@@ -269,14 +284,12 @@ class ThresholdPanel(Panel):
         if self.view2 is not None:
             ops.append(operating_xy(self.view2.sweep.at(T)))
         hist, rates, roc, pr = self._charts
-        hist.params.threshold = T
-        rates.params.threshold = T
+        moved: dict = {hist: {"threshold": T}, rates: {"threshold": T}}
         for chart, kind in ((roc, "roc"), (pr, "pr")):
-            with chart.hold_sync():
-                chart.params.threshold = T
-                for i, op in enumerate(ops):
-                    setattr(chart.params, f"op{i}_x", op[kind][0])
-                    setattr(chart.params, f"op{i}_y", op[kind][1])
+            moved[chart] = {"threshold": T}
+            for i, op in enumerate(ops):
+                moved[chart][f"op{i}_x"], moved[chart][f"op{i}_y"] = op[kind]
+        self.bus.set(moved)
 
     # ------------------------------------------------------------------ margins and choices
 
@@ -286,9 +299,8 @@ class ThresholdPanel(Panel):
             self.margin.value = (lo, hi)
         if self.view is None:
             return
-        for chart in self._charts[:1]:
-            chart.params.margin_lo = lo
-            chart.params.margin_hi = hi
+        if self._charts:
+            self.bus.set({self._charts[0]: {"margin_lo": lo, "margin_hi": hi}})
         rows = self.view.margin_rows(lo, hi)
         table = [
             [

@@ -1,0 +1,158 @@
+"""Charts whose params move together: one widget message per slider move, not one per chart.
+
+Moving the threshold changes params of four charts (the histogram's rule, the rates
+chart's rule, the ROC and PR operating points). Set through each ``alt.JupyterChart``
+that is four comm messages, which the browser handles as four tasks, with a page
+repaint (5-9 ms here) free to run between any two: measured on the threshold slider,
+the last chart drew 10-40 ms after the first (benchmarks/README.md, bench_app).
+
+Here one :class:`ParamBus` widget carries every live chart's params in one trait; its
+front end sets the signals of all the charts' Vega views in the same task, so they
+redraw together, before one repaint. The charts' kernel-side params are kept equal
+to what is drawn (tests and the export read them) without sending them a second
+time: :meth:`ParamBus.set` updates them under ipywidgets' property lock.
+
+A chart view drawn later (a panel shown again) takes the bus's latest values at once,
+not the values its spec was built with.
+"""
+
+from __future__ import annotations
+
+import functools
+import uuid
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import anywidget
+import traitlets
+
+from avpviz.ui import common
+
+# One registry per page, shared by the bus and every chart module (each widget's
+# ``_esm`` is its own module): chart key -> set of holders of a params callback.
+_REGISTRY_JS = """
+const bus = () => (globalThis.__avpvizBus ??= { charts: new Map(), latest: {}, timings: [] });
+"""
+
+BUS_JS = (
+    _REGISTRY_JS
+    + """
+export default {
+  initialize({ model }) {
+    const b = bus();
+    const apply = async () => {
+      const values = model.get("values") ?? {};
+      const t0 = performance.now();
+      const runs = [];
+      for (const [key, params] of Object.entries(values)) {
+        b.latest[key] = params;
+        for (const h of b.charts.get(key) ?? []) if (h.cb) runs.push(h.cb(params));
+      }
+      await Promise.all(runs);
+      // In-page cost of one move's chart updates [ms], read by benchmarks/bench_app.py.
+      b.timings.push(performance.now() - t0);
+      if (b.timings.length > 1000) b.timings.shift();
+    };
+    model.on("change:values", apply);
+    apply();
+  },
+};
+"""
+)
+
+# The chart shim: Altair's render, given a model that hands its params callback to the
+# bus and does not echo params to the kernel (nothing here sets them from the page).
+_CHART_JS = """
+export default {
+  async render(ctx) {
+    const mod = await slot();
+    const b = bus();
+    const m = ctx.model;
+    const key = m.get("bus_key");
+    const holder = { cb: null };
+    const model = {
+      get: (k) => m.get(k),
+      set: (k, v, o) => (k === "_params" ? undefined : m.set(k, v, o)),
+      save_changes: () => m.save_changes(),
+      on: (ev, cb, c) => {
+        if (ev === "change:_params") holder.cb = cb;
+        return m.on(ev, cb, c);
+      },
+      off: (...a) => m.off(...a),
+      send: (...a) => m.send(...a),
+      get widget_manager() { return m.widget_manager; },
+    };
+    await mod.default.render({ ...ctx, model });
+    if (!b.charts.has(key)) b.charts.set(key, new Set());
+    b.charts.get(key).add(holder);
+    if (holder.cb && b.latest[key]) await holder.cb(b.latest[key]);
+    return () => b.charts.get(key)?.delete(holder);
+  },
+};
+"""
+
+_live_cls: Any = None
+
+
+def live_chart_class():
+    """The shared-bundle chart class of :mod:`avpviz.ui.common`, wired to a :class:`ParamBus`."""
+    global _live_cls
+    if _live_cls is None:
+        base = common.shared_bundle_chart_class()
+
+        class LiveChart(base):
+            _esm = common._SLOT_JS + _REGISTRY_JS + _CHART_JS
+            bus_key = traitlets.Unicode("").tag(sync=True)
+
+        _live_cls = LiveChart
+    return _live_cls
+
+
+def live_chart(chart, css: str | None = None):
+    """As :func:`avpviz.ui.common.chart_widget`, for a chart moved by a :class:`ParamBus`."""
+    cls = live_chart_class()
+    actions = {"export": True, "source": False, "compiled": False, "editor": False}
+    # As in chart_widget: the builders are validated by the tests, the app skips it.
+    object.__setattr__(chart, "to_dict", functools.partial(chart.to_dict, validate=False))
+    widget = cls(
+        chart, embed_options={"renderer": "svg", "actions": actions}, bus_key=uuid.uuid4().hex
+    )
+    widget.add_class("avp-chart")
+    if css:
+        widget.add_class(css)
+    return widget
+
+
+class ParamBus(anywidget.AnyWidget):
+    """One trait, ``values`` (chart key -> that chart's params), for a set of live charts.
+
+    Use :meth:`set` for every param change of the charts in :attr:`charts`; setting
+    ``chart.params.x`` directly still works but sends its own message.
+    """
+
+    _esm = BUS_JS
+    values = traitlets.Dict().tag(sync=True)
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.charts: list[Any] = []
+
+    def attach(self, charts: Sequence[Any]) -> None:
+        """The charts this bus moves from now on (a rebuilt panel's new charts)."""
+        self.charts = list(charts)
+
+    def set(self, updates: Mapping[Any, Mapping[str, float]]) -> None:
+        """Set params of several attached charts [units of each param]: one message in all.
+
+        Parameters
+        ----------
+        updates : dict
+            Chart widget (one of :attr:`charts`) -> {param name: value}.
+        """
+        for chart, params in updates.items():
+            new = {**chart._params, **params}
+            # The kernel-side params follow (chart.params.x reads the drawn value); the
+            # property lock stops ipywidgets sending them: the bus carries them.
+            with chart._lock_property(_params=new):
+                chart._params = new
+        self.values = {c.bus_key: dict(c._params) for c in self.charts}
