@@ -878,7 +878,10 @@ def rates_vs_threshold(
             symbolType="stroke", symbolStrokeWidth=3, symbolOpacity=1, orient="bottom"
         ),
     )
-    x = alt.X("T:Q", title=x_title)
+    # A fixed domain (the grid, and T's initial value): left to Vega, the domain would
+    # take in the rule's T, so every move of T would re-scale and redraw every line.
+    x_domain = [min(float(g.min()), threshold), max(float(g.max()), threshold)]
+    x = alt.X("T:Q", title=x_title, scale=alt.Scale(domain=x_domain, clamp=True))
     base = _chart(data, "rates_vs_threshold")
     layers: list[Any] = []
     if bands:

@@ -3,11 +3,12 @@
 Run: ``python benchmarks/bench_app.py [--moves 50] [--json OUT]``. Needs Chromium
 (see tests/browser.py). Prints a table and, with --json, writes the figures.
 
-- threshold moved -> ``avp-fpfn`` text, the ``avp-confusion`` matrix, the
-  histogram's threshold rule and the ROC chart's operating point updated:
-  in-page timestamps (``performance.now()`` at the key press, and when
-  MutationObservers have seen all four change), over N arrow-key moves of the
-  slider;
+- threshold moved -> ``avp-fpfn`` text, the ``avp-confusion`` matrix and the
+  four threshold charts (histogram and rates rules, ROC and PR operating points)
+  updated: in-page timestamps (``performance.now()`` at the key press, and when
+  MutationObservers have seen all six change), over N arrow-key moves of the
+  slider; beside it (``--quick``) the in-page time of the charts' update alone,
+  from the one ParamBus message to the four charts redrawn;
 - page requested -> all panels rendered (every panel's last widget present and
   every chart's SVG drawn), against a one-cell notebook served the same way in
   the same run. ``avpviz app`` keeps one preheated kernel (Voila's pool), so it
@@ -23,6 +24,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import shutil
 import statistics
 import sys
@@ -41,7 +44,9 @@ WATCH_JS = """
     text: document.querySelector('.avp-fpfn'),
     matrix: document.querySelector('.avp-confusion-box'),
     hist: document.querySelector('.avp-hist-chart svg') || document.querySelector('.vega-embed svg'),
+    rates: document.querySelector('.avp-rates-chart svg'),
     roc: document.querySelector('.avp-roc-chart svg'),
+    pr: document.querySelector('.avp-pr-chart svg'),
   };
   const watched = Object.fromEntries(names.map(k => [k, all[k]]));
   // a second call replaces the first one's observers and key listener
@@ -115,7 +120,15 @@ def loads(browser, url, app: bool, n: int, gap: float) -> list[float]:
     return out
 
 
-def slider_latency(page, moves: int, watch=("text", "matrix", "hist", "roc")) -> list[float]:
+#: Everything a move changes: the readout, the matrix and the four charts of the panel.
+ALL_WATCHED = ("text", "matrix", "hist", "rates", "roc", "pr")
+
+#: In-page time of each move's chart updates [ms], from the moment the page has the
+#: one ParamBus message to all four charts redrawn (avpviz/ui/live.py records it).
+BUS_TIMINGS_JS = "() => (globalThis.__avpvizBus || {timings: []}).timings.slice()"
+
+
+def slider_latency(page, moves: int, watch=ALL_WATCHED) -> list[float]:
     page.evaluate(WATCH_JS, list(watch))
     handle = page.locator(".avp-threshold .ui-slider-handle, .avp-threshold .noUi-handle").first
     handle.focus()
@@ -200,17 +213,25 @@ def quick(browser, args, env) -> None:
             "document.querySelector('.avp-fpfn').innerText.includes('T = 0.400')"
         )
         time.sleep(gap)  # past the pool's refill
+        load_before = os.getloadavg()
+        before = len(page.evaluate(BUS_TIMINGS_JS))
         lat = slider_latency(page, args.moves)
+        charts = page.evaluate(BUS_TIMINGS_JS)[before:] or [math.nan]
         # what earlier runs measured: the readout and the histogram's rule only
         lat_old = slider_latency(page, args.moves, ("text", "hist"))
+        load_after = os.getloadavg()
         page.close(run_before_unload=True)
     med = statistics.median
     figures = {
         "slider_ms_median": med(lat),
         "slider_ms_p95": percentile(lat, 0.95),
         "slider_moves": len(lat),
+        "slider_charts_in_page_ms_median": med(charts),
+        "slider_charts_in_page_ms_p95": percentile(charts, 0.95),
         "slider_text_hist_ms_median": med(lat_old),
         "slider_text_hist_ms_p95": percentile(lat_old, 0.95),
+        "load_average_1min_before_slider": load_before[0],
+        "load_average_1min_after_slider": load_after[0],
         "load_s_app_warm_pool_median": med(warm),
         "load_s_baseline_warm_pool_median": med(base),
         "load_s_over_baseline_warm_pool": med(warm) - med(base),

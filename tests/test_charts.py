@@ -199,6 +199,89 @@ def test_replay_cursor_defaults_to_run_start_and_drives_a_rule():
     )
 
 
+#: The params a slider move sets (avpviz.ui.threshold), one compared model included.
+LIVE_PARAMS = ("threshold", "margin_lo", "margin_hi", "op0_x", "op0_y", "op1_x", "op1_y")
+
+
+def _panel_charts(scored, sw, T):
+    """The four charts of the threshold panel, built as the panel builds them, at T."""
+    y, s, folds = scored
+    fb = TH.fold_bands(y, s, folds)
+    pooled = sw.at_many(fb["threshold"])
+    r = sw.at(T)
+    precision = r.precision if r.precision == r.precision else -1.0
+    return {
+        "histogram": C.score_histogram(TH.histograms(y, s), T, margin=(0.4, 0.6), log_y=True),
+        "rates": C.rates_vs_threshold(
+            fb["threshold"],
+            {k: pooled[k] for k in ("fpr", "fnr")},
+            {k: (fb[k][0], fb[k][2]) for k in ("fpr", "fnr")},
+            threshold=T,
+        ),
+        "roc": C.operating_curves("roc", {"m": TH.roc_points(sw)}, [(r.fpr, r.tpr)], T),
+        "pr": C.operating_curves("pr", {"m": TH.pr_points(sw)}, [(r.recall, precision)], T),
+    }
+
+
+def _live_datasets(vega: dict) -> set[str]:
+    """Names of the compiled Vega datasets computed from a live param (or from one that is)."""
+    data = {d["name"]: d for d in vega.get("data", [])}
+    live: set[str] = set()
+
+    def depends(name: str) -> bool:
+        d = data.get(name, {})
+        text = json.dumps(d.get("transform", []))
+        if name in live or any(re.search(rf"\b{p}\b", text) for p in LIVE_PARAMS):
+            return True
+        return "source" in d and depends(d["source"])
+
+    live.update(n for n in data if depends(n))
+    return live
+
+
+@pytest.mark.parametrize("name", ["histogram", "rates", "roc", "pr"])
+def test_no_scale_of_the_panel_charts_follows_the_threshold(scored, sw, name):
+    """A move of T redraws the rule, its label and the markers, never a scale or a curve.
+
+    A scale whose domain took in a param-driven dataset (the rates chart's x did: its rule
+    at T was part of the data extent) is re-evaluated on every move, and with it every
+    mark drawn on that scale.
+    """
+    import vl_convert as vlc
+
+    vega = vlc.vegalite_to_vega(_panel_charts(scored, sw, 0.3)[name].to_dict())
+    live = _live_datasets(vega)
+    assert live, "the chart has no threshold-driven layer"
+    for scale in vega["scales"]:
+        refs = json.dumps(scale.get("domain"))
+        assert not [n for n in live if f'"data": "{n}"' in refs], (name, scale["name"])
+
+
+@pytest.mark.parametrize("name", ["histogram", "rates", "roc", "pr"])
+def test_moving_the_threshold_changes_only_the_threshold_marks(scored, sw, name):
+    """Rendered at two T (vl-convert, no browser): only T's own marks differ."""
+    import xml.etree.ElementTree as ET
+
+    def leaf_marks(T):
+        svg = C.to_svg(_panel_charts(scored, sw, T)[name])
+        root = ET.fromstring(svg)
+        return [
+            (g.get("class"), ET.tostring(g))
+            for g in root.iter("{http://www.w3.org/2000/svg}g")
+            if "role-" in (g.get("class") or "") and not g.findall("{*}g")
+        ]
+
+    a, b = leaf_marks(0.3), leaf_marks(0.6)
+    assert [c for c, _ in a] == [c for c, _ in b]
+    changed = {ca for (ca, xa), (_, xb) in zip(a, b, strict=True) if xa != xb}
+    # the rule and its label (text), the operating point (symbol) and its label
+    assert changed, name
+    assert all(
+        "role-mark" in c and c.split()[0] in {"mark-rule", "mark-text", "mark-symbol"}
+        for c in changed
+    ), (name, changed)
+
+
 def test_composed_charts_share_one_threshold_param(all_charts):
     charts = all_charts
     spec = alt.hconcat(charts["histogram"], charts["roc"]).to_dict()
