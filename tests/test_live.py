@@ -33,23 +33,33 @@ def sent(monkeypatch):
     return out
 
 
-def test_one_move_sends_one_chart_message_and_the_params_follow(panel, sent):
+def test_one_move_is_one_message_with_the_readout_matrix_and_params(panel, sent):
+    moving = {panel.fpfn, panel.confusion, panel.note, *panel._charts}
     for T in (0.0, 0.437, 1.0):
         sent.clear()
         panel.slider.value = T
         by_widget = [w for w, _ in sent]
         assert by_widget.count(panel.bus) == 1, T
-        assert not any(w in panel._charts for w in by_widget), "a chart sent its own message"
-        # what the page is told to draw is what the kernel-side charts hold
+        assert not moving & set(by_widget), "a moved widget sent its own message"
+        # what the page is told to draw is what the kernel-side widgets hold
         for chart in panel._charts:
             assert panel.bus.values[chart.bus_key] == chart._params
             assert chart.params.threshold == T
-        op = operating_xy(panel.view.sweep.at(T))
+        for widget in (panel.fpfn, panel.confusion):
+            assert panel.bus.widgets[widget.model_id] == {"value": widget.value}
+        r = panel.view.sweep.at(T)
+        assert f"TP = {r.tp:,}" in panel.fpfn.value and f"<b>{r.tn:,}</b>" in panel.confusion.value
+        op = operating_xy(r)
         roc, pr = panel._charts[2], panel._charts[3]
         assert (roc.params.op0_x, roc.params.op0_y) == op["roc"]
         assert (pr.params.op0_x, pr.params.op0_y) == op["pr"]
-    # the readout and the matrix still go as their own widgets' values
-    assert {w for w, keys in sent if keys == ["value"]} >= {panel.fpfn, panel.confusion}
+    # T = 1 flags nothing: the note appeared, in the same message
+    assert "flags nothing" in panel.bus.widgets[panel.note.model_id]["value"]
+    assert panel.bus.widgets[panel.note.model_id] == {"value": panel.note.value}
+    panel.slider.value = 0.5
+    assert panel.note.value == ""
+    panel.slider.value = 0.501  # the note unchanged: not sent again
+    assert panel.note.model_id not in panel.bus.widgets
 
 
 def test_margin_goes_through_the_bus_and_keeps_the_threshold(panel, sent):

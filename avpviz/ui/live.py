@@ -12,6 +12,9 @@ redraw together, before one repaint. The charts' kernel-side params are kept equ
 to what is drawn (tests and the export read them) without sending them a second
 time: :meth:`ParamBus.set` updates them under ipywidgets' property lock.
 
+The same message can carry other widgets' traits (the panel's readout and confusion
+matrix): the page sets them on those widgets' models in the same task.
+
 A chart view drawn later (a panel shown again) takes the bus's latest values at once,
 not the values its spec was built with.
 """
@@ -53,7 +56,24 @@ export default {
       b.timings.push(performance.now() - t0);
       if (b.timings.length > 1000) b.timings.shift();
     };
+    // Other widgets' traits moved with the charts (the readout, the matrix): set on
+    // their models here, in the same task, as their own update messages would.
+    const models = new Map();
+    const applyWidgets = async () => {
+      const widgets = model.get("widgets") ?? {};
+      await Promise.all(Object.entries(widgets).map(async ([id, traits]) => {
+        if (!models.has(id)) models.set(id, model.widget_manager.get_model(id));
+        try {
+          (await models.get(id)).set(traits);
+        } catch (error) {
+          models.delete(id);
+          console.warn("avpviz: widget", id, "not moved", error);
+        }
+      }));
+    };
+    model.on("change:widgets", applyWidgets);
     model.on("change:values", apply);
+    applyWidgets();
     apply();
   },
 };
@@ -132,6 +152,8 @@ class ParamBus(anywidget.AnyWidget):
 
     _esm = BUS_JS
     values = traitlets.Dict().tag(sync=True)
+    #: Other widgets' traits moved in the same message: model id -> {trait: value}.
+    widgets = traitlets.Dict().tag(sync=True)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -141,18 +163,32 @@ class ParamBus(anywidget.AnyWidget):
         """The charts this bus moves from now on (a rebuilt panel's new charts)."""
         self.charts = list(charts)
 
-    def set(self, updates: Mapping[Any, Mapping[str, float]]) -> None:
-        """Set params of several attached charts [units of each param]: one message in all.
+    def set(
+        self,
+        updates: Mapping[Any, Mapping[str, float]],
+        widgets: Mapping[Any, Mapping[str, Any]] | None = None,
+    ) -> None:
+        """Set params of several attached charts, and traits of other widgets: one message.
 
         Parameters
         ----------
         updates : dict
-            Chart widget (one of :attr:`charts`) -> {param name: value}.
+            Chart widget (one of :attr:`charts`) -> {param name: value [its unit]}.
+        widgets : dict, optional
+            Any widget -> {trait name: JSON value} (e.g. an ``HTML`` widget's ``value``).
         """
+        # Kernel-side values follow (chart.params.x, widget.value read what is drawn);
+        # the property lock stops ipywidgets sending them one by one: the bus carries them.
         for chart, params in updates.items():
             new = {**chart._params, **params}
-            # The kernel-side params follow (chart.params.x reads the drawn value); the
-            # property lock stops ipywidgets sending them: the bus carries them.
             with chart._lock_property(_params=new):
                 chart._params = new
-        self.values = {c.bus_key: dict(c._params) for c in self.charts}
+        moved = {}
+        for widget, traits in (widgets or {}).items():
+            with widget._lock_property(**traits):
+                for name, value in traits.items():
+                    setattr(widget, name, value)
+            moved[widget.model_id] = dict(traits)
+        with self.hold_sync():
+            self.widgets = moved
+            self.values = {c.bus_key: dict(c._params) for c in self.charts}

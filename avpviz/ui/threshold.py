@@ -259,8 +259,9 @@ class ThresholdPanel(Panel):
     def update(self, T: float) -> None:
         """Move the operating point: one O(log n) lookup per model, text, matrix, params.
 
-        The charts' params go in one :class:`~avpviz.ui.live.ParamBus` message, so the
-        browser redraws the four charts in one task.
+        The readout, the matrix and the four charts' params go in one
+        :class:`~avpviz.ui.live.ParamBus` message, so the browser updates them all in
+        one task (one repaint, not one per widget).
         """
         try:
             self._move(T)
@@ -273,12 +274,17 @@ class ThresholdPanel(Panel):
         if self.view is None:
             return
         r = self.view.sweep.at(T)
-        self.fpfn.value = f'<pre class="avp-readout">{html.escape(fpfn_text(r))}</pre>'
-        self.confusion.value = confusion_html(r)
-        self.note.value = (
-            f'<div class="avp-warn">{html.escape(fpfn_note(r))}</div>' if fpfn_note(r) else ""
-        )
+        note = fpfn_note(r)
+        text = {
+            self.fpfn: {"value": f'<pre class="avp-readout">{html.escape(fpfn_text(r))}</pre>'},
+            self.confusion: {"value": confusion_html(r)},
+            self.note: {
+                "value": f'<div class="avp-warn">{html.escape(note)}</div>' if note else ""
+            },
+        }
         if not self._charts:
+            for widget, traits in text.items():
+                widget.value = traits["value"]
             return
         ops = [operating_xy(r)]
         if self.view2 is not None:
@@ -289,7 +295,10 @@ class ThresholdPanel(Panel):
             moved[chart] = {"threshold": T}
             for i, op in enumerate(ops):
                 moved[chart][f"op{i}_x"], moved[chart][f"op{i}_y"] = op[kind]
-        self.bus.set(moved)
+        # Only the note's changes travel: it is empty at most T.
+        if text[self.note]["value"] == self.note.value:
+            del text[self.note]
+        self.bus.set(moved, widgets=text)
 
     # ------------------------------------------------------------------ margins and choices
 
