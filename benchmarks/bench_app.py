@@ -7,8 +7,8 @@ Run: ``python benchmarks/bench_app.py [--moves 50] [--json OUT]``. Needs Chromiu
   four threshold charts (histogram and rates rules, ROC and PR operating points)
   updated: in-page timestamps (``performance.now()`` at the key press, and when
   MutationObservers have seen all six change), over N arrow-key moves of the
-  slider; beside it (``--quick``) the in-page time of the charts' update alone,
-  from the one ParamBus message to the four charts redrawn;
+  slider; beside it (``--quick``) the in-page time of the update alone, from the
+  one ParamBus message to all six updated (no kernel, no network in it);
 - page requested -> all panels rendered (every panel's last widget present and
   every chart's SVG drawn), against a one-cell notebook served the same way in
   the same run. ``avpviz app`` keeps one preheated kernel (Voila's pool), so it
@@ -123,8 +123,9 @@ def loads(browser, url, app: bool, n: int, gap: float) -> list[float]:
 #: Everything a move changes: the readout, the matrix and the four charts of the panel.
 ALL_WATCHED = ("text", "matrix", "hist", "rates", "roc", "pr")
 
-#: In-page time of each move's chart updates [ms], from the moment the page has the
-#: one ParamBus message to all four charts redrawn (avpviz/ui/live.py records it).
+#: In-page time of each move's update [ms], from the moment the page has the one
+#: ParamBus message to the readout, the matrix and the four charts redrawn
+#: (avpviz/ui/live.py records it).
 BUS_TIMINGS_JS = "() => (globalThis.__avpvizBus || {timings: []}).timings.slice()"
 
 
@@ -226,8 +227,8 @@ def quick(browser, args, env) -> None:
         "slider_ms_median": med(lat),
         "slider_ms_p95": percentile(lat, 0.95),
         "slider_moves": len(lat),
-        "slider_charts_in_page_ms_median": med(charts),
-        "slider_charts_in_page_ms_p95": percentile(charts, 0.95),
+        "slider_in_page_update_ms_median": med(charts),
+        "slider_in_page_update_ms_p95": percentile(charts, 0.95),
         "slider_text_hist_ms_median": med(lat_old),
         "slider_text_hist_ms_p95": percentile(lat_old, 0.95),
         "load_average_1min_before_slider": load_before[0],

@@ -21,6 +21,7 @@ not the values its spec was built with.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import uuid
 from collections.abc import Mapping, Sequence
@@ -114,6 +115,16 @@ export default {
 _live_cls: Any = None
 
 
+def _quietly(widget, **state):
+    """ipywidgets' lock: setting these JSON values does not send them to the page.
+
+    Should a later ipywidgets drop this private helper, the values are sent as usual
+    (one message per widget again: slower, never wrong).
+    """
+    lock = getattr(widget, "_lock_property", None)
+    return lock(**state) if lock is not None else contextlib.nullcontext()
+
+
 def live_chart_class():
     """The shared-bundle chart class of :mod:`avpviz.ui.common`, wired to a :class:`ParamBus`."""
     global _live_cls
@@ -181,11 +192,11 @@ class ParamBus(anywidget.AnyWidget):
         # the property lock stops ipywidgets sending them one by one: the bus carries them.
         for chart, params in updates.items():
             new = {**chart._params, **params}
-            with chart._lock_property(_params=new):
+            with _quietly(chart, _params=new):
                 chart._params = new
         moved = {}
         for widget, traits in (widgets or {}).items():
-            with widget._lock_property(**traits):
+            with _quietly(widget, **traits):
                 for name, value in traits.items():
                     setattr(widget, name, value)
             moved[widget.model_id] = dict(traits)
