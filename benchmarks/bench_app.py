@@ -88,12 +88,35 @@ def percentile(values, q):
     return values[lo] + (values[hi] - values[lo]) * (k - lo)
 
 
-def page_load(browser, url, app: bool) -> float:
-    """Seconds from the request to the page ready: the app fully drawn, or the one button."""
+#: The first screen is drawn: the Data panel is there and nothing inside the window
+#: waits (no lazy placeholder, every chart in view has its SVG). Panels below the window
+#: draw when scrolled near (avpviz.ui.common.LazyGate).
+FIRST_SCREEN_JS = """
+() => {
+  const inView = (el) => {
+    const r = el.getBoundingClientRect();
+    return r.height > 0 && r.bottom > 0 && r.top < window.innerHeight;
+  };
+  if (!document.querySelector('.avp-audit')) return false;
+  if ([...document.querySelectorAll('.avp-lazy')].some(inView)) return false;
+  return [...document.querySelectorAll('.avp-chart')].filter(inView).every(
+    (el) => el.querySelector('svg.marks') !== null);
+}
+"""
+
+
+def page_load(browser, url, app: bool, first_screen: bool = False) -> float:
+    """Seconds from the request to the page ready: the app fully drawn, or the one button.
+
+    With ``first_screen``, the app counts as ready when its first screen is drawn
+    (:data:`FIRST_SCREEN_JS`), the lazy panels below it not yet shown.
+    """
     page = browser.new_page()
     t0 = time.perf_counter()
     page.goto(url, timeout=180_000)
-    if app:
+    if app and first_screen:
+        page.wait_for_function(FIRST_SCREEN_JS, timeout=180_000, polling=50)
+    elif app:
         reveal_panels(page, timeout=180_000, polling=50)
     else:
         page.wait_for_selector(".widget-button", timeout=180_000)
@@ -102,12 +125,12 @@ def page_load(browser, url, app: bool) -> float:
     return elapsed
 
 
-def loads(browser, url, app: bool, n: int, gap: float) -> list[float]:
+def loads(browser, url, app: bool, n: int, gap: float, first_screen: bool = False) -> list[float]:
     """``n`` page loads, each ``gap`` seconds after the previous one closed."""
     out = []
     for _ in range(n):
         time.sleep(gap)
-        out.append(page_load(browser, url, app))
+        out.append(page_load(browser, url, app, first_screen))
     return out
 
 
@@ -194,6 +217,7 @@ def quick(browser, args, env) -> None:
     with serve(env=env) as url:
         page_load(browser, url, True)  # the first page: the pool is still filling
         warm = loads(browser, url, True, n, gap)
+        warm_first = loads(browser, url, True, n, gap, first_screen=True)
         time.sleep(gap)
         page = browser.new_page(viewport={"width": 1280, "height": 900})
         # A model whose scores spread over T, so every step changes the counts (the matrix
@@ -227,10 +251,12 @@ def quick(browser, args, env) -> None:
         "load_s_app_warm_pool_median": med(warm),
         "load_s_baseline_warm_pool_median": med(base),
         "load_s_over_baseline_warm_pool": med(warm) - med(base),
+        "load_s_app_first_screen_warm_pool_median": med(warm_first),
+        "load_s_first_screen_over_baseline_warm_pool": med(warm_first) - med(base),
     }
     for k, v in figures.items():
         print(f"{k:36} {v:10.2f}")
-    print("loads [s]:", {"warm": warm, "baseline": base})
+    print("loads [s]:", {"warm": warm, "warm_first_screen": warm_first, "baseline": base})
     if args.json:
         args.json.write_text(json.dumps(figures, indent=2))
 
