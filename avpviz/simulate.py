@@ -32,11 +32,14 @@ its normal subset's scenario mix is an assumption (:data:`NORMAL_MIXES`).
   0 outside it; signals held between updates in the 600 Hz log.
 - **Released-data conventions.** ``LateralSpeed = |v_x tan(delta)|``,
   ``YawAngle = atan(v_x tan(delta))``, ``YawRate = 602.41 diff(YawAngle)``
-  across the whole file, first row 0, as in the real files.
+  across the whole file, first row 0, written with 9 significant digits
+  (the other columns with 6), as in the real files.
 - **Attack.** Laser blinding of the depth camera: log-normal blinded and
   clear stretches (frames read 0 or empty, or short while clear), whose
   strength wanders; on a driving car (``attack1``: cruise, obstacle braking,
-  following) the beam slips off the lens as the car moves. ``attack2`` is a
+  following) the beam slips off the lens as the car moves, and on a car at
+  rest the aim holds (most clear stretches are skipped), so a blinded car
+  stays stopped and lurches forward on the rare valid frame. ``attack2`` is a
   parked, disarmed car (``ArmDisarm`` 0, :class:`ParkedConfig`), like the
   paper's subset 3.
 
@@ -84,7 +87,7 @@ __all__ = [
 ]
 
 #: Version of the simulator; changes whenever the same seed gives other rows.
-SIM_VERSION = "2.0"
+SIM_VERSION = "2.1"
 
 #: Seed of the bundled dataset in ``data/``.
 DEFAULT_SEED = 2023
@@ -154,7 +157,9 @@ class LaserConfig:
     onset : (float, float)
         Range of the onset after a run starts [s].
     clean_runs : float
-        Share of runs with no attack [-].
+        Share of runs with no attack [-] (*measured*: one real run of five,
+        the shortest, 5 % of the rows; 0.1 of the runs keeps the unattacked
+        share of rows near that).
     blinded_median, clear_median : float
         Median durations of blinded and clear stretches [s].
     blinded_sigma, clear_sigma : float
@@ -169,20 +174,31 @@ class LaserConfig:
     slip : float
         Rate per m/s of speed at which the beam slips off the lens of a
         moving car, ending the blinded stretch [1/m] (*measured*: dropouts
-        of the real car at speed last 28 ms (median), at rest far longer).
+        of the real car last 30-60 ms (median) at any speed, but the long
+        ones, up to 1 s, happen below 0.8 m/s).
+    rest_hold : float
+        Chance that a clear stretch that begins while the car is at rest is
+        skipped, the aim holding on a still car [-] (*measured*: 1 % of the
+        real rows at rest read a valid distance, 41 % of the moving ones).
+    start_blinded : float
+        Chance that the attack starts with a blinded stretch [-] (*measured*:
+        1 of the 4 attacked real runs starts reading 0; the others start on a
+        valid reading).
     """
 
-    onset: tuple[float, float] = (0.0, 0.5)
-    clean_runs: float = 0.2
-    blinded_median: float = 0.09
+    onset: tuple[float, float] = (0.1, 0.6)
+    clean_runs: float = 0.1
+    blinded_median: float = 0.06
     blinded_sigma: float = 2.0
     clear_median: float = 0.02
-    clear_sigma: float = 1.6
+    clear_sigma: float = 1.4
     empty_share: float = 0.0005
     spurious_share: float = 0.7
-    swing: float = 0.8
+    swing: float = 1.2
     swing_time: float = 2.0
-    slip: float = 20.0
+    slip: float = 2.0
+    rest_hold: float = 0.6
+    start_blinded: float = 0.2
 
     def __post_init__(self) -> None:
         _pair(self.onset, "laser.onset")
@@ -194,7 +210,7 @@ class LaserConfig:
         for name in ("blinded_sigma", "clear_sigma", "swing", "slip"):
             if not getattr(self, name) >= 0:
                 raise AVPDataError(f"laser {name} must be >= 0, got {getattr(self, name)!r}")
-        for name in ("empty_share", "spurious_share", "clean_runs"):
+        for name in ("empty_share", "spurious_share", "clean_runs", "rest_hold", "start_blinded"):
             if not 0 <= getattr(self, name) <= 1:
                 raise AVPDataError(f"laser {name} must lie in [0, 1], got {getattr(self, name)!r}")
 
@@ -281,7 +297,9 @@ class ParkedConfig:
         (*measured*: 5th percentile of valid readings 1.28 m).
     blinded_median, clear_median : float
         Median durations of blinded (0/empty) and clear stretches [s]
-        (*measured*: 0.11 and 0.12 s).
+        (*measured*: 0.11 and 0.12 s; the blinded median is set to 0.12 s
+        so that the 0 share comes out at the real 37 % on average over
+        seeds, since the 0/empty flicker inside a stretch shortens it).
     stretch_sigma : float
         Log-normal spread of those durations [-] (*measured*: 10th-90th
         percentile 0.03-0.57 s).
@@ -314,10 +332,10 @@ class ParkedConfig:
     camera_period: float = 0.010
     camera_hold: float = 0.05
     spurious_share: float = 0.15
-    blinded_median: float = 0.11
+    blinded_median: float = 0.12
     clear_median: float = 0.12
     stretch_sigma: float = 1.3
-    swing: float = 0.3
+    swing: float = 0.15
     swing_time: float = 8.0
     zero_run: float = 3.5
     empty_run: float = 1.2
@@ -414,6 +432,16 @@ class DriveConfig:
         The same when the throttle opposes the motion [m/s^2] (*measured*:
         a blinded real car at 0.6-1.5 m/s, throttle about -0.3 v, slows at
         about 13 m/s^2).
+    brake_deadband : float
+        Dead band of the controller's reverse (braking) output [-]: a
+        throttle of ``-u`` brakes with ``brake_gain (u - brake_deadband)``
+        (*measured*: a blinded real car rolling at 0.4 m/s, throttle about
+        -0.1, slows at only 1-2 m/s^2, one at 1.4 m/s with -0.35 at ~14).
+    reset_speed : float
+        The integrator resets when the speed command drops only while the
+        logged speed exceeds this [m/s] (*measured*: a stopped real car holds
+        a small negative throttle, -0.026 to -0.005, on 98 % of its rows at
+        rest; a blink of the camera at rest does not zero it).
     motor_lag : float
         Motor time constant ``tau`` [s].
     drag : float
@@ -426,11 +454,13 @@ class DriveConfig:
     kp, ki : float
         PI gains of the throttle, [1/(m/s)] and [1/m] (*measured*: a fit
         ``throttle = 0.27 (v_des - v) + 0.17 v_des - 0.017`` holds on the real
-        log with an error of 0.027).
+        log with an error of 0.027; ``ki`` 0.15 puts the throttle a stopped
+        car holds at -0.03 to -0.005, as on the real log).
     feedforward : float
-        Throttle per unit desired speed [1/(m/s)] (*measured*: 0.17). The integrator resets when the speed command drops to 0 and
-        then integrates the braking, so a stopped car holds a small negative
-        throttle, different at each stop, as in the real log.
+        Throttle per unit desired speed [1/(m/s)] (*measured*: 0.17). The
+        integrator resets when the speed command drops to 0 on a moving car
+        and then integrates the braking, so a stopped car holds a small
+        negative throttle, different at each stop, as in the real log.
     throttle_range : (float, float)
         Throttle clip [-] (*measured*: -0.54 to 0.77).
     integral_limit : float
@@ -444,8 +474,15 @@ class DriveConfig:
         Slow-down in curves, ``v_des = v_cmd (1 - g |delta_cmd|^p)`` [-]
         (*measured* fit: g = 1.414, p = 1.5; 0.5 at the 0.5 rad clip).
     cruise_speeds : tuple of float
-        Set speeds a run picks from, equally likely [m/s] (real: 1.75 in
-        every attack run; the normal runs drive 'at different velocities').
+        Set speeds a normal run picks from, equally likely [m/s] (the
+        normal runs drive 'at different velocities': an assumption).
+    attack_speeds : tuple of float
+        The same for moving-attack runs [m/s] (*measured*: the command
+        reaches 1.75 in every real attack run).
+    start_moving : float
+        Share of the runs cut from a drive that start rolling, at 20-60 % of
+        the set speed [-] (*measured*: 2 of 5 real runs start at 0.34 and
+        0.76 m/s).
     twitch_rate : float
         Rate of stiction twitches of a car at rest and armed [1/s].
     twitch_speed : (float, float)
@@ -460,17 +497,23 @@ class DriveConfig:
     stop_rebound : (float, float)
         Range of the logged speed's rebound below 0 when the car stops [m/s]
         (*measured*: 1st percentile -0.03 m/s).
+    rebound_share : float
+        Share of stops with that rebound; after the others the logged speed
+        decays to the floor from above [-] (*measured*: 10 % of the real rows
+        at rest read below -1.5e-4 m/s, the median is the +1.86e-13 floor).
     """
 
     kinematic_below: float = 0.3
     motor_gain: float = 8.5
     brake_gain: float = 40.0
+    brake_deadband: float = 0.08
+    reset_speed: float = 0.05
     motor_lag: float = 0.03
     drag: float = 0.6
     rolling: float = 0.64
     breakaway: float = 0.9
     kp: float = 0.28
-    ki: float = 0.3
+    ki: float = 0.15
     feedforward: float = 0.114
     throttle_range: tuple[float, float] = (-0.55, 0.8)
     integral_limit: float = 0.2
@@ -480,6 +523,8 @@ class DriveConfig:
     corner_gain: float = 1.414
     corner_power: float = 1.5
     cruise_speeds: tuple[float, ...] = (1.0, 1.25, 1.5, 1.75, 1.75, 1.75, 1.75, 1.75)
+    attack_speeds: tuple[float, ...] = (1.75,)
+    start_moving: float = 0.5
     twitch_rate: float = 0.05
     twitch_speed: tuple[float, float] = (0.03, 0.3)
     encoder_noise: float = 0.003
@@ -487,13 +532,20 @@ class DriveConfig:
     encoder_tau: float = 0.056
     encoder_floor: float = 1.86e-13
     stop_rebound: tuple[float, float] = (0.0, 0.06)
+    rebound_share: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("twitch_speed", "stop_rebound"):
             _pair(getattr(self, name), name)
         _positive(self, ("kinematic_below", "motor_gain", "motor_lag", "breakaway",
                          "integral_limit", "ramp_rate", "encoder_tau"))  # fmt: skip
-        _unit(self, ("ramp_share",), closed=True)
+        _unit(self, ("ramp_share", "start_moving", "rebound_share"), closed=True)
+        if not 0 <= self.brake_deadband < self.throttle_range[1]:
+            raise AVPDataError(
+                f"SimConfig.brake_deadband must lie in [0, max throttle), got {self.brake_deadband!r}"
+            )
+        if not self.attack_speeds or min(self.attack_speeds) <= 0:
+            raise AVPDataError("SimConfig.attack_speeds must be positive [m/s]")
         if not self.throttle_range[0] < 0 < self.throttle_range[1]:
             raise AVPDataError(
                 f"SimConfig.throttle_range must be (negative, positive), got {self.throttle_range!r}"
@@ -514,7 +566,8 @@ class SteeringConfig:
         The testbed's closed track as segments (length [m], steering that
         follows it [rad]); runs start at a random place on it. The default's
         steering distribution matches the real log's (median 0.17 rad,
-        5th-95th percentile -0.13 to 0.26 rad).
+        5th-95th percentile -0.13 to 0.26 rad): a blinded real car travels
+        0.1-2 m in a run, so each run sits on one or two segments.
     steer_tau : float
         Time constant of the steering's approach to the curvature [s].
     steer_noise, steer_memory : float
@@ -523,7 +576,8 @@ class SteeringConfig:
         median 0.007 rad; the level wanders by a few 0.01 rad).
     steer_jump_prob, steer_jump : float
         Probability [-] and size (standard deviation) [rad] of single-update
-        corrections (real steps: 99th percentile 0.12 rad).
+        corrections (real steps: 99th percentile 0.12 rad; 0.2 rad lets a few
+        reach the 0.5 rad clip, as on both real files).
     steer_limit : float
         Steering clip [rad] (*measured*: 0.5).
     servo_rate, servo_lag : float
@@ -532,13 +586,14 @@ class SteeringConfig:
 
     steer_period: float = 0.0084
     track: tuple[tuple[float, float], ...] = (
-        (2.0, 0.02), (1.5, 0.26), (1.0, 0.18), (1.5, -0.2), (2.0, 0.22), (1.0, 0.28), (1.5, 0.10),
+        (1.5, 0.19), (1.0, 0.0), (1.5, 0.2), (0.8, -0.18), (1.5, 0.17), (1.0, 0.10), (1.5, 0.24),
+        (1.0, 0.21),
     )  # fmt: skip
     steer_tau: float = 0.25
     steer_noise: float = 0.01
     steer_memory: float = 0.97
     steer_jump_prob: float = 0.03
-    steer_jump: float = 0.15
+    steer_jump: float = 0.2
     steer_limit: float = 0.5
     servo_rate: float = 6.0
     servo_lag: float = 0.02
@@ -591,7 +646,8 @@ class SceneConfig:
     Parameters
     ----------
     view : (float, float)
-        Range of the depth of a newly seen object [m].
+        Range of the depth of a newly seen object [m] (*measured*: 95 % of
+        the real valid readings lie below 1.92 m).
     view_empty : float
         Probability that a new view has nothing in range [-].
     view_rate_cruise, view_rate_obstacle : float
@@ -605,7 +661,7 @@ class SceneConfig:
         Range of the lead object's speed in following runs [m/s].
     """
 
-    view: tuple[float, float] = (1.0, 2.2)
+    view: tuple[float, float] = (1.0, 2.0)
     view_empty: float = 0.15
     view_rate_cruise: float = 3.0
     view_rate_obstacle: float = 0.15
@@ -742,7 +798,7 @@ def _blinded_frames(
     blind = np.zeros(n_cam, dtype=bool)
     stretches = _alternating(
         rng, n_cam * period, (laser.blinded_median, laser.clear_median),
-        (laser.blinded_sigma, laser.clear_sigma), period, bool(rng.random() < 0.8),
+        (laser.blinded_sigma, laser.clear_sigma), period, bool(rng.random() < laser.start_blinded),
         laser.swing, laser.swing_time,
     )  # fmt: skip
     for a, b in stretches:
@@ -819,7 +875,7 @@ def _simulate_run(  # noqa: C901, PLR0915  one run drawn from one rng in a fixed
     )
     n_grid = len(table[0])
 
-    v_set = float(rng.choice(cfg.drive.cruise_speeds))
+    v_set = float(rng.choice(cfg.drive.cruise_speeds if laser is None else cfg.drive.attack_speeds))
     # How often the view changes with travel [1/m]: the track turns, or not.
     view_per_m = {
         "cruise": cfg.scene.view_rate_cruise,
@@ -834,6 +890,7 @@ def _simulate_run(  # noqa: C901, PLR0915  one run drawn from one rng in a fixed
     )  # fmt: skip
     empty_share = laser.empty_share if laser is not None else 0.0
     spurious_share = laser.spurious_share if laser is not None else 0.0
+    rest_hold = laser.rest_hold if laser is not None else 0.0
 
     view_lo, view_hi = cfg.scene.view
     view_empty = cfg.scene.view_empty
@@ -869,10 +926,12 @@ def _simulate_run(  # noqa: C901, PLR0915  one run drawn from one rng in a fixed
     )
     corner_gain, corner_power = cfg.drive.corner_gain, cfg.drive.corner_power
     drag, rolling, breakaway = cfg.drive.drag, cfg.drive.rolling, cfg.drive.breakaway
+    brake_dead, reset_speed = cfg.drive.brake_deadband, cfg.drive.reset_speed
     twitch_rate, (tw_lo, tw_hi) = cfg.drive.twitch_rate, cfg.drive.twitch_speed
     enc_a, enc_b = cfg.drive.encoder_noise, cfg.drive.encoder_noise_rel
     enc_tau, enc_floor = cfg.drive.encoder_tau, cfg.drive.encoder_floor
     rb_lo, rb_hi = cfg.drive.stop_rebound
+    rb_share = cfg.drive.rebound_share
     servo_rate, servo_lag = cfg.steering.servo_rate, cfg.steering.servo_lag
     lead_lo, lead_hi = cfg.scene.lead_speed
     dwell_lo, dwell_hi = cfg.scene.dwell
@@ -893,6 +952,10 @@ def _simulate_run(  # noqa: C901, PLR0915  one run drawn from one rng in a fixed
     # Some runs start with the drive (ramp from its start), the others are
     # cut from a drive whose ramp already reached the set speed.
     ramp = cfg.drive.ramp_start if rng.random() < cfg.drive.ramp_share else v_set
+    if ramp == v_set and rng.random() < cfg.drive.start_moving:
+        # cut from a drive in motion: the car already rolls (true, logged and motor states agree)
+        v = v_meas = v_set * rng.uniform(0.2, 0.6)
+        acc = drag * v + rolling
     v_cmd = v_des = thr = 0.0
     base = seg_steer[bisect.bisect_right(seg_ends, s0) % len(seg_steer)]
     delta_cmd = min(steer_limit, max(-steer_limit, base))
@@ -902,7 +965,7 @@ def _simulate_run(  # noqa: C901, PLR0915  one run drawn from one rng in a fixed
     gate = False
     next_cam = next_steer = 0.0
     i_cam = i_steer = 0
-    slipped = False
+    slipped = held = False
 
     o_vdes, o_vx, o_d, o_delta, o_vcmd, o_thr, o_laser, o_vy, o_r = ([0.0] * n for _ in range(9))
 
@@ -948,6 +1011,12 @@ def _simulate_run(  # noqa: C901, PLR0915  one run drawn from one rng in a fixed
                     b = blind[i_cam]
                     if b and not (i_cam and blind[i_cam - 1]):
                         slipped = False
+                    if b:
+                        held = False
+                    elif i_cam and blind[i_cam - 1]:
+                        # a clear stretch begins: on a car at rest the aim holds
+                        held = v == 0.0 and cu[1] < rest_hold
+                    b = b or held
                     if b and not slipped and cu[1] < slip * (v if v > 0 else -v):
                         slipped = True
                     if b and not slipped:
@@ -978,8 +1047,8 @@ def _simulate_run(  # noqa: C901, PLR0915  one run drawn from one rng in a fixed
         if gate:
             v_cmd = ramp
         else:
-            if v_cmd > 0.0:
-                integ = 0.0  # the controller resets when the command drops ...
+            if v_cmd > 0.0 and v_meas > reset_speed:
+                integ = 0.0  # the controller resets when the command drops on a moving car ...
             v_cmd = 0.0  # ... then integrates the braking: a stop holds a small negative throttle
         v_des = v_cmd * (
             1.0 - corner_gain * (delta_cmd if delta_cmd > 0 else -delta_cmd) ** corner_power
@@ -998,7 +1067,12 @@ def _simulate_run(  # noqa: C901, PLR0915  one run drawn from one rng in a fixed
                 integ = -i_max / ki
         # --- motor, friction, stiction
         # The speed controller brakes harder than it drives (measured: ~15 vs ~8.5 m/s^2).
-        acc += ((brake_gain if thr * v < 0.0 else gain) * thr - acc) * (h / lag if h < lag else 1.0)
+        if thr * v < 0.0:  # braking: the speed controller's reverse output has a dead band
+            mag = (thr if thr > 0.0 else -thr) - brake_dead
+            drive = brake_gain * (mag if thr > 0.0 else -mag) if mag > 0.0 else 0.0
+        else:
+            drive = gain * thr
+        acc += (drive - acc) * (h / lag if h < lag else 1.0)
         if v == 0.0:
             if acc > breakaway or acc < -breakaway:
                 v = (acc - math.copysign(rolling, acc)) * h
@@ -1009,8 +1083,9 @@ def _simulate_run(  # noqa: C901, PLR0915  one run drawn from one rng in a fixed
             if v_new * v <= 0.0:
                 v_new = 0.0  # braked to a stop: the drive lets go, friction holds
                 acc = 0.0
-                # the encoder's estimate rebounds past 0, then decays (real log)
-                v_meas = -(rb_lo + (rb_hi - rb_lo) * uk[2])
+                if uk[1] < rb_share:
+                    # the encoder's estimate rebounds past 0, then decays (real log)
+                    v_meas = -(rb_lo + (rb_hi - rb_lo) * uk[2])
             v = v_new
         x += v * h
         # --- servo and lateral dynamics (true states)
@@ -1360,11 +1435,18 @@ def _format(values: np.ndarray, fmt: str) -> list[str]:
     return cells
 
 
+#: Columns the real files write with 9 significant digits (the derived lateral states).
+_NINE_DIGITS = frozenset({"v_y", "psi", "r"})
+
+
 def to_csv_bytes(frame: pd.DataFrame) -> bytes:
     """The CSV text of a simulated frame: real header + extras, CRLF, fixed formats.
 
-    Timestamps with 4 decimals, flags as integers, other values with 6
-    significant digits (like the real files); empty cells for NaN.
+    Timestamps with 4 decimals, flags as integers, ``LateralSpeed``,
+    ``YawAngle`` and ``YawRate`` with 9 significant digits and other values
+    with 6 (as in the real files, whose yaw rate therefore matches
+    ``602.41 diff(YawAngle)`` of the written yaw angle on every row); empty
+    cells for NaN.
     """
     headers = list(schema.REAL_HEADER) + [str(c.real_header) for c in schema.SIM_COLUMNS]
     cells = []
@@ -1374,6 +1456,8 @@ def to_csv_bytes(frame: pd.DataFrame) -> bytes:
             cells.append(list(map(str, values.astype(np.int64).tolist())))
         elif name == "t":
             cells.append(_format(values.astype(float), "{:.4f}"))
+        elif name in _NINE_DIGITS:
+            cells.append(_format(values.astype(float), "{:.9g}"))
         else:
             cells.append(_format(values.astype(float), "{:.6g}"))
     lines = [",".join(headers)]

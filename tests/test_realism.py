@@ -305,8 +305,20 @@ def test_compare_cli_bad_input(files, tmp_path, capsys):
 
 def test_bundled_parked_attack_passes_against_its_real_file():
     # The parked scenario meets the target (DATA.md); the moving one
-    # does not yet (two-sample AUC 0.64-0.86 over seeds), so it has no such test.
+    # does not (49-56 of 60 metrics over seeds 0-4), see the next test.
     real = _real("attack2")
     sim = read_log(REPO_DATA / simulate.FILE_NAMES["attack2"])
     rows = realism.compare(sim, real)
     assert realism.passed(rows), [r["metric"] for r in rows if not r["ok"]]
+
+
+def test_bundled_moving_attack_two_sample_auc_is_within_target():
+    # What DATA.md states for the bundled moving attack: the forest's AUC is at
+    # most AUC_MAX (0.618), while several metrics are not within tolerance.
+    real = _real("attack1")
+    sim = read_log(REPO_DATA / simulate.FILE_NAMES["attack1"])
+    rows = realism.compare(sim, real)
+    assert rows[-1]["sim"] <= realism.AUC_MAX
+    assert not realism.passed(rows)
+    missed = {r["metric"] for r in rows if not r["ok"]}
+    assert "0/empty stretch (median)" in missed

@@ -215,6 +215,58 @@ def test_attack_blinds_the_camera():
     assert no_reading[on].mean() > no_reading[~on].mean() + 0.3
 
 
+def test_a_blinded_car_at_rest_stays_blinded():
+    # The aim holds on a still car (LaserConfig.rest_hold): under attack, a valid
+    # reading is far rarer at rest than while moving (real file: 1 % against 41 %).
+    frame = simulate.simulate_subset("attack1", 16119, seed=3)
+    on = frame["laser"] == 1
+    rest = on & (frame["v_x"].abs() < 0.01)
+    moving = on & (frame["v_x"].abs() > 0.05)
+    valid = frame["d_obs"] > 0
+    assert rest.sum() > 1000 and moving.sum() > 1000
+    assert valid[rest].mean() < 0.5 * valid[moving].mean()
+    held = simulate.SimConfig(laser=simulate.LaserConfig(rest_hold=0.0))
+    free = simulate.simulate_subset("attack1", 16119, seed=3, config=held)
+    rest_free = (free["laser"] == 1) & (free["v_x"].abs() < 0.01)
+    assert (free["d_obs"] > 0)[rest_free].mean() > valid[rest].mean()
+
+
+def test_a_stopped_car_holds_a_negative_throttle():
+    # The integrator resets only when the command drops on a moving car
+    # (DriveConfig.reset_speed), so a blink of the camera at rest does not zero
+    # the small negative throttle a stop leaves (real: < -0.005 on 98 % of rows at rest).
+    frame = simulate.simulate_subset("attack1", 16119, seed=3)
+    rest = frame["v_x"].abs() < 0.01
+    assert (frame["throttle"][rest] < -1e-3).mean() > 0.6
+
+
+def test_moving_attack_runs_drive_at_the_measured_set_speed():
+    frame = simulate.simulate_subset("attack1", 16119, seed=3)
+    assert frame["v_cmd"].max() == pytest.approx(1.75)
+    assert frame["v_cmd"].max() <= max(simulate.DriveConfig().attack_speeds)
+
+
+def test_written_yaw_rate_is_the_step_of_the_written_yaw_angle(tmp_path):
+    # As in the real files: LateralSpeed, YawAngle and YawRate carry 9 significant
+    # digits, so r = 602.41 diff(psi) holds on the written rows, and the audit
+    # reads the lateral states as computed.
+    from avpviz.dataset import derived_findings
+
+    paths = simulate.write_dataset(tmp_path, seed=7, rows={"normal": 6000, "attack1": 5000})
+    for kind in ("normal", "attack1"):
+        frame = read_log(paths[kind])
+        steps = vehicle.yaw_rate_steps(frame["psi"], frame["r"])
+        assert steps["share"] == 1.0
+        assert derived_findings(frame)["computed"]
+    sim = simulate.simulate_subset("attack1", 5000, seed=7)
+    cells = gzip.decompress(paths["attack1"].read_bytes()).split(b"\r\n")[1000].decode().split(",")
+    assert cells[schema.REAL_HEADER.index("YawAngle (rad)")] == f"{sim['psi'][999] + 0.0:.9g}"
+    assert cells[schema.REAL_HEADER.index("YawRate (rad/s)")] == f"{sim['r'][999] + 0.0:.9g}"
+    assert (
+        cells[schema.REAL_HEADER.index("LongitudinalSpeed (m/s)")] == f"{sim['v_x'][999] + 0.0:.6g}"
+    )
+
+
 def test_parked_attack_is_one_continuous_log(small):
     # like the real AVP-Abnormal-Dataset-2.csv: no gaps, steps of 1.6 or 1.7 ms only
     frame = small["attack2"]
@@ -351,6 +403,11 @@ def test_data_card_names_the_seed_and_version():
         (lambda: simulate.ParkedConfig(steer_skip=1.0), r"steer_skip must lie in \[0, 1\)"),
         (lambda: simulate.ParkedConfig(background=0.0), "background must be positive"),
         (lambda: simulate.ParkedConfig(dt_choices=(0.001,)), "must have the same length"),
+        (lambda: simulate.LaserConfig(rest_hold=1.5), r"rest_hold must lie in \[0, 1\]"),
+        (lambda: simulate.LaserConfig(start_blinded=-0.1), r"start_blinded must lie in \[0, 1\]"),
+        (lambda: simulate.DriveConfig(brake_deadband=0.9), "brake_deadband must lie in"),
+        (lambda: simulate.DriveConfig(attack_speeds=()), "attack_speeds must be positive"),
+        (lambda: simulate.DriveConfig(rebound_share=2.0), r"rebound_share must lie in \[0, 1\]"),
     ],
 )
 def test_bad_arguments_raise(call, message):
