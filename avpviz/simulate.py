@@ -1429,10 +1429,12 @@ def _rows(rows: dict[str, int] | None) -> dict[str, int]:
 
 
 def _format(values: np.ndarray, fmt: str) -> list[str]:
-    cells = list(map(fmt.format, (values + 0.0).tolist()))  # + 0.0 turns -0.0 into 0.0
-    for i in np.flatnonzero(np.isnan(values)).tolist():
-        cells[i] = ""  # empty cell, as in the real files
-    return cells
+    # Held signals repeat most rows, so each distinct value is formatted once.
+    unique, inverse = np.unique(values + 0.0, return_inverse=True)  # + 0.0 turns -0.0 into 0.0
+    texts = [
+        "" if x != x else fmt.format(x) for x in unique.tolist()
+    ]  # NaN: empty, as in the real files
+    return [texts[i] for i in inverse.ravel().tolist()]
 
 
 #: Columns the real files write with 9 significant digits (the derived lateral states).
