@@ -436,11 +436,11 @@ class DriveConfig:
         Dead band of the controller's reverse (braking) output [-]: a
         throttle of ``-u`` brakes with ``brake_gain (u - brake_deadband)``
         (*measured*: a blinded real car rolling at 0.4 m/s, throttle about
-        -0.1, slows at only 1-2 m/s^2, one at 1.4 m/s with -0.35 at ~14).
+        -0.1, slows at only 1-3 m/s^2, one at 1.4 m/s with -0.35 at 10-15).
     reset_speed : float
         The integrator resets when the speed command drops only while the
         logged speed exceeds this [m/s] (*measured*: a stopped real car holds
-        a small negative throttle, -0.026 to -0.005, on 98 % of its rows at
+        a small negative throttle, below -0.001 on 96 % of its rows at
         rest; a blink of the camera at rest does not zero it).
     motor_lag : float
         Motor time constant ``tau`` [s].
@@ -478,7 +478,7 @@ class DriveConfig:
         normal runs drive 'at different velocities': an assumption).
     attack_speeds : tuple of float
         The same for moving-attack runs [m/s] (*measured*: the command
-        reaches 1.75 in every real attack run).
+        reaches 1.74-1.75 m/s in every real attack run).
     start_moving : float
         Share of the runs cut from a drive that start rolling, at 20-60 % of
         the set speed [-] (*measured*: 2 of 5 real runs start at 0.34 and

@@ -234,7 +234,7 @@ def test_a_blinded_car_at_rest_stays_blinded():
 def test_a_stopped_car_holds_a_negative_throttle():
     # The integrator resets only when the command drops on a moving car
     # (DriveConfig.reset_speed), so a blink of the camera at rest does not zero
-    # the small negative throttle a stop leaves (real: < -0.005 on 98 % of rows at rest).
+    # the small negative throttle a stop leaves (real: below -0.001 on 96 % of rows at rest).
     frame = simulate.simulate_subset("attack1", 16119, seed=3)
     rest = frame["v_x"].abs() < 0.01
     assert (frame["throttle"][rest] < -1e-3).mean() > 0.6
