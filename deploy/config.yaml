@@ -12,13 +12,15 @@ singleuser:
   # output waits, avpviz.serve extension: TCP_NODELAY and culling of orphaned kernels).
   defaultUrl: /voila/render/app.ipynb
   cmd: jupyterhub-singleuser
-  # Memory per student, from benchmarks/README.md (this machine, 2026-12-15): an idle app
-  # kernel about 300 MB, after training all seven classifiers about 460 MB, the Jupyter
+  # Memory per student, from benchmarks/README.md (this machine, 2026-12-17): an app kernel
+  # about 190 MB when the page opens, about 300 MB with every panel drawn, after training
+  # all seven classifiers about 375 MB, the Jupyter
   # server about 100 MB; a reload starts a second kernel until the first is culled (2 min).
   memory:
     guarantee: 512M
     limit: 1G
-  # Opening the page costs its kernel about 3 s of CPU; after that a student is idle most
+  # Opening the page costs its kernel about 2 s of CPU (2.4 s more as the other panels are
+  # drawn on scrolling); after that a student is idle most
   # of the time, and training all seven takes 1 CPU for about a minute.
   cpu:
     guarantee: 0.1
