@@ -691,3 +691,22 @@ def test_a_lazy_train_panel_shows_its_run_even_when_trained_before_drawn(
     panel.button.click()
     assert panel.error.value == ""
     assert "Naive Bayes" in panel.metrics.value and panel.gate.layout.display == "none"
+
+
+def test_audit_says_when_a_file_cannot_tell_computed_from_sensed():
+    # The audit table's last column: 'computed' on a driving log whose lateral states
+    # follow the identities, 'not simply computed' when they are sensed (noise added),
+    # 'cannot tell' for a car that never moves (all 0: the identities hold trivially),
+    # the same verdict as the command line's audit text.
+    from avpviz.ui.data import derived_verdict
+
+    driving = synthetic_log(2000, seed=3)
+    sensed = driving.copy()
+    sensed["v_y"] = sensed["v_y"] + np.random.default_rng(0).normal(0, 0.01, len(sensed))
+    parked = driving.copy()
+    for col in ("v_x", "v", "v_y", "psi", "r"):
+        parked[col] = 0.0
+    verdicts = [derived_verdict(dataset.derived_findings(f)) for f in (driving, sensed, parked)]
+    assert verdicts == ["computed", "not simply computed", "cannot tell (never moves)"]
+    text = dataset.format_audit(dataset.audit(parked, "parked"))
+    assert "cannot tell computed from sensed" in text

@@ -12,6 +12,19 @@ from avpviz.ui.common import STYLE, Panel, html_table
 from avpviz.ui.upload import UPLOAD_LIMIT, Uploader
 
 
+def derived_verdict(derived: dict) -> str:
+    """The audit table's last cell: are the lateral states computed from speed and steering?
+
+    A car that never moves (every ``|v_x tan(delta)|`` 0) satisfies the identities
+    trivially, so such a file cannot tell; :func:`avpviz.dataset.format_audit` says the same.
+    """
+    if derived["computed"]:
+        return "computed"
+    if derived.get("moving_rows", 1) == 0:
+        return "cannot tell (never moves)"
+    return "not simply computed"
+
+
 def audit_rows(dataset: ds.Dataset) -> list[list]:
     """One audit row per subset (what the panel's table shows)."""
     rows = []
@@ -29,7 +42,7 @@ def audit_rows(dataset: ds.Dataset) -> list[list]:
                 f"{a['median_rate_hz']:.0f}",
                 a["runs"],
                 f"{empty_d / max(a['rows'], 1):.0%}",
-                "computed" if d["computed"] else "not simply computed",
+                derived_verdict(d),
             ]
         )
     return rows
@@ -217,5 +230,7 @@ class DataPanel(Panel):
             html_table(audit_rows(dataset), AUDIT_HEADER)
             + "<small>'computed': lateral speed, yaw angle and yaw rate follow "
             "|v_x tan δ|, atan(v_x tan δ) and k·diff(ψ) on ≥ 99 % of rows, i.e. they are "
-            "derived from speed and steering, not sensed (true of the released AVP files).</small>"
+            "derived from speed and steering, not sensed (true of the released AVP files); "
+            "'cannot tell': the car never moves, all three are 0 and the identities hold "
+            "trivially.</small>"
         )
