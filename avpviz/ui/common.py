@@ -146,18 +146,21 @@ def shared_bundle_chart_class():
     return _chart_cls
 
 
-def chart_widget(chart, css: str | None = None):
+def chart_widget(chart, css: str | None = None, cls=None, **traits):
     """An ``alt.JupyterChart`` for ``chart``, with the Vega bundle served offline, once.
 
     SVG rendering keeps text crisp and lets tests and benchmarks observe updates.
+    ``cls`` (a subclass of :func:`shared_bundle_chart_class`) and ``traits`` are for
+    charts with more wiring (:func:`avpviz.ui.live.live_chart`).
     """
-    cls = shared_bundle_chart_class()  # offline: classroom networks may block CDNs
+    if cls is None:
+        cls = shared_bundle_chart_class()  # offline: classroom networks may block CDNs
     # The embed menu's export actions make every chart savable as SVG or PNG.
     actions = {"export": True, "source": False, "compiled": False, "editor": False}
     # JupyterChart serialises with schema validation: about a third of a panel's start-up.
     # The builders in avpviz.charts are validated by the tests, so the app skips it.
     object.__setattr__(chart, "to_dict", functools.partial(chart.to_dict, validate=False))
-    widget = cls(chart, embed_options={"renderer": "svg", "actions": actions})
+    widget = cls(chart, embed_options={"renderer": "svg", "actions": actions}, **traits)
     widget.add_class("avp-chart")
     if css:
         widget.add_class(css)

@@ -22,7 +22,6 @@ not the values its spec was built with.
 from __future__ import annotations
 
 import contextlib
-import functools
 import uuid
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -141,17 +140,7 @@ def live_chart_class():
 
 def live_chart(chart, css: str | None = None):
     """As :func:`avpviz.ui.common.chart_widget`, for a chart moved by a :class:`ParamBus`."""
-    cls = live_chart_class()
-    actions = {"export": True, "source": False, "compiled": False, "editor": False}
-    # As in chart_widget: the builders are validated by the tests, the app skips it.
-    object.__setattr__(chart, "to_dict", functools.partial(chart.to_dict, validate=False))
-    widget = cls(
-        chart, embed_options={"renderer": "svg", "actions": actions}, bus_key=uuid.uuid4().hex
-    )
-    widget.add_class("avp-chart")
-    if css:
-        widget.add_class(css)
-    return widget
+    return common.chart_widget(chart, css, cls=live_chart_class(), bus_key=uuid.uuid4().hex)
 
 
 class ParamBus(anywidget.AnyWidget):

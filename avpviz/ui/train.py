@@ -148,7 +148,7 @@ class TrainPanel(Panel):
 
     def _progress(self, model: str, fold: int, n_folds: int) -> None:
         """Progress callback of cross_validate: ``fold`` folds of ``model`` are done."""
-        name = catalog.MODELS[model].name if model in catalog.MODELS else model
+        name = model_name(model)
         self._folds_done[model] = min(int(fold), n_folds)
         self.progress.value = sum(self._folds_done.values())
         state = "done" if fold >= n_folds else f"fold {min(fold + 1, n_folds)} of {n_folds}"
