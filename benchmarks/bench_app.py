@@ -35,7 +35,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from browser import launch, reveal_panels, serve
+from browser import FIRST_SCREEN_JS, launch, reveal_panels, serve
 
 WATCH_JS = """
 (names) => {
@@ -86,23 +86,6 @@ def percentile(values, q):
     k = (len(values) - 1) * q
     lo, hi = int(k), min(int(k) + 1, len(values) - 1)
     return values[lo] + (values[hi] - values[lo]) * (k - lo)
-
-
-#: The first screen is drawn: the Data panel is there and nothing inside the window
-#: waits (no lazy placeholder, every chart in view has its SVG). Panels below the window
-#: draw when scrolled near (avpviz.ui.common.LazyGate).
-FIRST_SCREEN_JS = """
-() => {
-  const inView = (el) => {
-    const r = el.getBoundingClientRect();
-    return r.height > 0 && r.bottom > 0 && r.top < window.innerHeight;
-  };
-  if (!document.querySelector('.avp-audit')) return false;
-  if ([...document.querySelectorAll('.avp-lazy')].some(inView)) return false;
-  return [...document.querySelectorAll('.avp-chart')].filter(inView).every(
-    (el) => el.querySelector('svg.marks') !== null);
-}
-"""
 
 
 def page_load(browser, url, app: bool, first_screen: bool = False) -> float:

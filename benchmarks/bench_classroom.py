@@ -45,7 +45,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_app import SLIDER_QUERY, percentile, slider_latency
-from browser import launch, reveal_panels, serve, server_pid
+from browser import FIRST_SCREEN_JS, launch, reveal_panels, serve, server_pid
 
 BAD_MARKERS = (
     "There was an error when executing cell",
@@ -233,7 +233,7 @@ def first_screen(timeout: float) -> dict:
         before = kernels_of(pid)
         t0 = time.perf_counter()
         page.goto(url, timeout=timeout * 1000)
-        page.wait_for_selector(".avp-export", timeout=timeout * 1000)
+        page.wait_for_function(FIRST_SCREEN_JS, timeout=timeout * 1000, polling=50)
         kernel = next(k for k in kernels_of(pid) if k not in before)
         first = _settled(pid, kernel)
         first_s = time.perf_counter() - t0

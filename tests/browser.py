@@ -141,6 +141,22 @@ ALL_DRAWN_JS = """
 }
 """
 
+#: The first screen is drawn: the Data panel is there and nothing inside the window
+#: waits (no lazy placeholder, every chart in view has its SVG). Panels below the window
+#: draw when scrolled near (avpviz.ui.common.LazyGate).
+FIRST_SCREEN_JS = """
+() => {
+  const inView = (el) => {
+    const r = el.getBoundingClientRect();
+    return r.height > 0 && r.bottom > 0 && r.top < window.innerHeight;
+  };
+  if (!document.querySelector('.avp-audit')) return false;
+  if ([...document.querySelectorAll('.avp-lazy')].some(inView)) return false;
+  return [...document.querySelectorAll('.avp-chart')].filter(inView).every(
+    (el) => el.querySelector('svg.marks') !== null);
+}
+"""
+
 # One poll of reveal_panels: bring the first placeholder still on screen into view (its
 # IntersectionObserver then asks the kernel to draw the panel; drawn, it is hidden), and
 # say whether everything is drawn. A placeholder is scrolled to once, not on every poll.
