@@ -19,8 +19,8 @@ singleuser:
   memory:
     guarantee: 512M
     limit: 1G
-  # Opening the page costs its kernel about 2 s of CPU (2.4 s more as the other panels are
-  # drawn on scrolling); after that a student is idle most
+  # Opening the page costs its kernel about 3.2 s of CPU (3.7 s more as the other panels
+  # are drawn on scrolling); after that a student is idle most
   # of the time, and training all seven takes 1 CPU for about a minute.
   cpu:
     guarantee: 0.1
