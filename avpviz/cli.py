@@ -194,6 +194,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="same as --pool 0 (saves about 320 MB; each page load then waits ~6 s more)",
     )
     p.add_argument(
+        "--no-fork",
+        action="store_true",
+        help="start each kernel as a new Python process (Linux default: kernels are forked "
+        "from a template that imported the libraries and read the data once)",
+    )
+    p.add_argument(
         "--max-kernels",
         type=int,
         default=None,

@@ -16,7 +16,10 @@
   that shows a message (CSS class ``avp-disconnected``) when the page's session
   is cut off;
 - kernel websockets without Nagle's delay, and kernels no page is connected to
-  culled (both also a Jupyter Server extension for Binder).
+  culled (both also a Jupyter Server extension for Binder);
+- on Linux, kernels forked from a template process that has imported ipykernel,
+  numpy, pandas, ipywidgets and :mod:`avpviz.ui` and read the bundled data once
+  (:mod:`avpviz.forkserver`; ``--no-fork`` turns it off).
 """
 
 from __future__ import annotations
@@ -36,6 +39,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from avpviz.errors import AVPDataError
+
+# avpviz.forkserver.PROVISIONER_NAME (that module imports jupyter_client: imported when used).
+FORK_PROVISIONER = "avpviz-fork"
 
 
 def find_notebook() -> Path:
@@ -208,6 +214,9 @@ class ServeOptions:
         mechanism); None for no token.
     open_browser : bool
         Open the app in a browser on start.
+    fork : bool
+        Fork page kernels from a pre-imported template process
+        (:mod:`avpviz.forkserver`); Linux only, ignored elsewhere.
     """
 
     host: str = "127.0.0.1"
@@ -217,6 +226,7 @@ class ServeOptions:
     allow_hosts: tuple[str, ...] = ()
     token: str | None = None
     open_browser: bool = False
+    fork: bool = True
 
     def __post_init__(self):
         if not 0 < self.port < 65536:
@@ -646,6 +656,10 @@ def voila_command(notebook: Path, options: ServeOptions | None = None) -> list[s
             f"--pool_size={options.pool}",
             "--VoilaKernelManager.fill_delay=5",
         ]
+    if options.fork and fork_available():
+        # Kernels forked from a template that has done the imports and read the data
+        # once (avpviz.forkserver): about 1.9 s of CPU per page otherwise.
+        cmd += [f"--KernelProvisionerFactory.default_provisioner_name={FORK_PROVISIONER}"]
     if not options.open_browser:
         cmd.append("--no-browser")
     return cmd
@@ -689,6 +703,7 @@ def options_from_args(args, limit: int | None) -> tuple[ServeOptions, list[str]]
         allow_hosts=tuple(args.allow_host or ()),
         token=token,
         open_browser=not args.no_browser,
+        fork=not getattr(args, "no_fork", False),
     )
     return options, notes
 
@@ -735,6 +750,35 @@ def main(args) -> int:
         return 0
 
 
+def fork_available() -> bool:
+    """Whether page kernels can be forked from a template here (Linux)."""
+    return sys.platform.startswith("linux") and hasattr(os, "fork")
+
+
+def start_fork_template():
+    """Start the kernel template (:mod:`avpviz.forkserver`) of this Voila process.
+
+    Started before Voila, after the token left the environment (the template's
+    environment is the one its kernels are checked against). It imports while
+    Voila starts; a kernel launched before it is ready waits for it. Stopped,
+    with its folder removed, when this process exits; a killed process's
+    template ends by itself (parent-death signal).
+    """
+    import atexit
+
+    from avpviz import forkserver
+
+    forkserver.register_provisioner()
+    try:
+        template = forkserver.start_template(cwd=os.getcwd())
+    except OSError as exc:
+        print(f"avpviz: no kernel template ({exc}): kernels start as usual", file=sys.stderr)
+        return None
+    forkserver.use_template(template)
+    atexit.register(template.stop)
+    return template
+
+
 def _child_main() -> int:
     """What :func:`voila_command` runs: Voila with avpviz's guards."""
     nodelay_kernel_websockets()
@@ -745,6 +789,8 @@ def _child_main() -> int:
     if token:
         sys.argv.append(f"--Voila.token={token}")
     _, bound_fill = install_guards(max_kernels, hosts)
+    if f"--KernelProvisionerFactory.default_provisioner_name={FORK_PROVISIONER}" in sys.argv:
+        start_fork_template()
 
     from voila import voila_kernel_manager
 

@@ -1,0 +1,894 @@
+"""Kernels forked from a pre-imported template process (``avpviz app`` on Linux).
+
+A page's kernel spent about 1.9 s of CPU starting (benchmarks/README.md), most
+of it on work that is the same for every page: starting Python, importing
+ipykernel, numpy, pandas, ipywidgets and :mod:`avpviz.ui`, reading the bundled
+data and the shipped results. Here that work is done once per server, in a
+*template* process, and each kernel is a ``fork()`` of it: the child starts
+with the modules imported and the data read, and their memory pages are shared
+copy-on-write with the template and the other kernels until written.
+
+How it fits together:
+
+- the Voila child of ``avpviz app`` starts the template (:func:`start_template`,
+  ``python -m avpviz.forkserver``) before Voila starts; the template imports
+  :data:`PRELOAD_MODULES`, reads the bundled data (:func:`_preload_data`), and
+  waits on a Unix socket in a private (0700) folder for requests;
+- Voila's kernel manager launches kernels through :class:`ForkingProvisioner`
+  (a :class:`jupyter_client.provisioning.LocalProvisioner`), which sends the
+  kernel's command line, environment and working folder to the template and
+  gets back the pid of the forked kernel (:class:`ForkedKernel`, Popen-like);
+- the forked child becomes exactly what ``python -m ipykernel_launcher -f CONN``
+  would be: its own session (``setsid``), the environment cleared and set to
+  the one asked, the working folder asked, signal dispositions of a fresh
+  interpreter, ``sys.argv`` and ``/proc/<pid>/cmdline`` of the launcher, then
+  :class:`ipykernel.kernelapp.IPKernelApp` on the connection file.
+
+When anything is off, the provisioner launches the kernel the ordinary way and
+logs one line: no template, a template with more than one thread (``fork`` of
+a threaded process can deadlock the child), a command line that is not
+``<this python> -m ipykernel_launcher ...``, an environment whose start-up
+variables (:data:`STARTUP_ENV_PREFIXES`) differ from the template's (the
+modules were imported under the template's), a working folder from which a
+preloaded module would resolve to another file, a timeout.
+
+No orphans: the template dies with the process that started it
+(``PR_SET_PDEATHSIG``, plus a check of ``getppid``), and each forked kernel
+dies with the template (``PR_SET_PDEATHSIG`` ``SIGKILL``, as ipykernel's own
+parent poller ends a kernel whose server is gone).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import ctypes
+import gc
+import importlib.machinery
+import json
+import os
+import select
+import shutil
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+#: The provisioner's name (the ``jupyter_client.kernel_provisioners`` entry point).
+PROVISIONER_NAME = "avpviz-fork"
+#: What the template imports once: what every page's kernel imports before its first
+#: cell's output (ipykernel and what ``app.ipynb``'s first cell imports).
+PRELOAD_MODULES = (
+    "ipykernel.kernelapp",
+    "ipykernel.ipkernel",
+    "numpy",
+    "pandas",
+    "ipywidgets",
+    "avpviz.ui",
+    "avpviz.evaluate",
+)
+#: Environment variables read when Python starts or when the preloaded modules are
+#: imported (interpreter, locale, BLAS and OpenMP thread counts, dynamic loader, time
+#: zone): a kernel asked for with other values than the template's is not forked.
+STARTUP_ENV_PREFIXES = (
+    "PYTHON",
+    "LC_",
+    "LANG",
+    "OPENBLAS_",
+    "OMP_",
+    "MKL_",
+    "GOTO",
+    "BLIS_",
+    "NUMEXPR_",
+    "NUMPY_",
+    "LD_",
+    "MALLOC_",
+    "TZ",
+)
+#: How long a kernel launch waits for the template to start [s] (it imports for
+#: about 2 s of CPU; a loaded 2-core machine stretches that).
+READY_TIMEOUT_S = 60.0
+#: How long one request to a started template may take [s]: a fork takes milliseconds;
+#: this covers waiting behind a rush of other requests.
+REQUEST_TIMEOUT_S = 30.0
+#: Largest request or reply [bytes] (a kernel's environment with the HTTP headers Voila
+#: adds is a few KiB).
+MAX_MESSAGE = 1 << 20
+
+_PR_SET_PDEATHSIG = 1
+
+
+class ForkRefused(RuntimeError):
+    """The template did not fork a kernel (the reason in the message)."""
+
+
+def available() -> bool:
+    """Whether kernels can be forked here: Linux (``fork``, ``prctl``, ``/proc``)."""
+    return sys.platform.startswith("linux") and hasattr(os, "fork")
+
+
+# --------------------------------------------------------------------------- small helpers
+
+
+def thread_count() -> int:
+    """Threads of this process [count], from ``/proc/self/task``."""
+    return len(os.listdir("/proc/self/task"))
+
+
+def _set_pdeathsig(signum: int) -> bool:
+    """Ask Linux to send ``signum`` to this process when its parent thread ends."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(_PR_SET_PDEATHSIG, int(signum), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _stat_fields(pid: int | str = "self") -> list[str]:
+    """Fields of ``/proc/<pid>/stat`` from the state on (field 3 is index 0)."""
+    text = Path(f"/proc/{pid}/stat").read_text()
+    return text.rsplit(")", 1)[1].split()
+
+
+def parent_pid(pid: int) -> int:
+    """The parent of process ``pid`` (from ``/proc``)."""
+    return int(_stat_fields(pid)[1])
+
+
+def set_cmdline(argv: list[str]) -> bool:
+    """Make ``/proc/self/cmdline`` (what ``ps`` shows) read ``argv``.
+
+    Writes into the process's original argument area (its bounds are fields 48
+    and 49 of ``/proc/self/stat``), as ``setproctitle`` does; the template is
+    started with a long padding argument so that a kernel's command line fits.
+    Returns False (nothing written) when it does not fit.
+    """
+    try:
+        fields = _stat_fields()
+        start, end = int(fields[45]), int(fields[46])
+    except (OSError, ValueError, IndexError):
+        return False
+    data = b"\0".join(os.fsencode(a) for a in argv) + b"\0"
+    if start <= 0 or len(data) > end - start:
+        return False
+    ctypes.memmove(start, data.ljust(end - start, b"\0"), end - start)
+    return True
+
+
+def _shutdown_blas_threads() -> None:
+    """Stop OpenBLAS's thread pool (started when numpy loads it).
+
+    OpenBLAS shuts its pool down before any ``fork`` (its ``pthread_atfork``
+    handler) and restarts it on the next call; calling the same function now
+    makes the template single-threaded, so the check before each fork holds.
+    A forked kernel's first BLAS call starts the pool as a fresh kernel's would.
+    """
+    try:
+        maps = Path("/proc/self/maps").read_text().splitlines()
+    except OSError:
+        return
+    libs = sorted({line.split()[-1] for line in maps if "openblas" in line.lower() and "/" in line})
+    for path in libs:
+        try:
+            lib = ctypes.CDLL(path)
+            shutdown = lib.blas_thread_shutdown_
+        except (OSError, AttributeError):
+            continue
+        shutdown()
+
+
+def _files_stamp(paths) -> tuple:
+    """(path, size, mtime, inode) of each file: a preloaded copy is used only while unchanged."""
+    out: list[tuple] = []
+    for path in sorted(str(p) for p in paths):
+        try:
+            st = os.stat(path)
+        except OSError:
+            out.append((path, None))
+            continue
+        out.append((path, st.st_size, st.st_mtime_ns, st.st_ino))
+    return tuple(out)
+
+
+# --------------------------------------------------------------------------- preloaded data
+
+
+@dataclass
+class _Handover:
+    """The bundled data and shipped results read by the template, for one kernel's first use.
+
+    The notebook's first cell builds ``AppState.default()``: ``bundled_dataset()``
+    then ``evaluate.shipped_results(fingerprint=...)``. In a forked kernel the
+    first call of each (with the default folder, the data unchanged on disk)
+    returns the template's copy and puts the original function back, so every
+    later call reads the files as before. The kernel's copy is its own (fork),
+    so a kernel that modified it could not affect another kernel.
+    """
+
+    directory: str
+    stamp: tuple
+    dataset: Any
+    fingerprint: str
+    results: dict
+    originals: dict = field(default_factory=dict)
+    used: set = field(default_factory=set)
+
+    def valid(self) -> bool:
+        from avpviz.dataset import data_dir
+
+        return str(data_dir()) == self.directory and _stamp_of(self.directory) == self.stamp
+
+    def restore(self, what: str) -> None:
+        self.used.add(what)
+        for (module, name, kind), original in list(self.originals.items()):
+            if kind == what:
+                setattr(module, name, original)
+                del self.originals[(module, name, kind)]
+
+    def install(self) -> None:
+        """Put the one-shot functions in place (in the forked kernel)."""
+        import avpviz.dataset
+        import avpviz.evaluate
+        import avpviz.results
+
+        original_dataset = avpviz.dataset.bundled_dataset
+        original_results = avpviz.results.shipped_results
+        original_eval_results = avpviz.evaluate.shipped_results
+        handover = self
+
+        def bundled_dataset(directory=None):
+            ok = directory is None and "dataset" not in handover.used and handover.valid()
+            handover.restore("dataset")
+            return handover.dataset if ok else original_dataset(directory)
+
+        def make_results(original):
+            def shipped_results(directory=None, fingerprint=None):
+                ok = (
+                    directory is None
+                    and fingerprint == handover.fingerprint
+                    and "results" not in handover.used
+                    and handover.valid()
+                )
+                handover.restore("results")
+                return handover.results if ok else original(directory, fingerprint=fingerprint)
+
+            return shipped_results
+
+        targets = [(avpviz.dataset, "bundled_dataset", "dataset", bundled_dataset)]
+        state = sys.modules.get("avpviz.ui.state")
+        if state is not None and getattr(state, "bundled_dataset", None) is original_dataset:
+            targets.append((state, "bundled_dataset", "dataset", bundled_dataset))
+        targets += [
+            (avpviz.evaluate, "shipped_results", "results", make_results(original_eval_results)),
+            (avpviz.results, "shipped_results", "results", make_results(original_results)),
+        ]
+        for module, name, kind, replacement in targets:
+            self.originals[(module, name, kind)] = getattr(module, name)
+            setattr(module, name, replacement)
+
+
+def _stamp_of(directory: str) -> tuple:
+    from avpviz.dataset import BUNDLED
+
+    base = Path(directory)
+    files = [base / file for file, _ in BUNDLED.values()]
+    results = base / "results"
+    if results.is_dir():
+        files += [p for p in results.rglob("*") if p.is_file()]
+    return _files_stamp(files)
+
+
+def _preload_data() -> _Handover | None:
+    """Read the bundled data and the shipped results as the first cell would; None on failure."""
+    try:
+        from avpviz import evaluate
+        from avpviz.dataset import bundled_dataset, data_dir
+
+        directory = str(data_dir())
+        stamp = _stamp_of(directory)
+        dataset = bundled_dataset()
+        fingerprint = dataset.fingerprint() if len(dataset) else ""
+        results = evaluate.shipped_results(fingerprint=fingerprint) if fingerprint else {}
+    except Exception as exc:  # the kernel reads the data itself, as without a template
+        print(f"avpviz forkserver: bundled data not preloaded ({exc})", file=sys.stderr)
+        return None
+    if _stamp_of(directory) != stamp:  # changed while being read
+        return None
+    return _Handover(directory, stamp, dataset, fingerprint, results)
+
+
+# --------------------------------------------------------------------------- template
+
+
+@dataclass
+class _KernelRequest:
+    """What a forked child becomes: a kernel with this command line, environment and folder."""
+
+    argv: list[str]
+    env: dict
+    cwd: str
+
+
+class _Template:
+    """The template's state: its children and the request checks."""
+
+    def __init__(self, parent: int):
+        self.parent = parent
+        self.pid = os.getpid()
+        self.children: dict[int, str] = {}  # running kernels: pid -> connection file
+        self.returncodes: dict[int, int] = {}  # ended, not yet asked for
+        self.env = dict(os.environ)
+        self.cwd = os.getcwd()
+        self.handover: _Handover | None = None
+
+    # signals -------------------------------------------------------------
+
+    def reap(self, *_args) -> None:
+        while True:
+            try:
+                pid, status = os.waitpid(-1, os.WNOHANG)
+            except ChildProcessError:
+                return
+            if pid == 0:
+                return
+            self._ended(pid, status)
+
+    def _ended(self, pid: int, status: int) -> None:
+        self.children.pop(pid, None)
+        self.returncodes[pid] = os.waitstatus_to_exitcode(status)
+        while len(self.returncodes) > 1000:  # never asked for: keep the newest
+            self.returncodes.pop(next(iter(self.returncodes)))
+
+    def returncode(self, pid: int) -> int | None:
+        if pid in self.children:
+            try:
+                got, status = os.waitpid(pid, os.WNOHANG)
+            except ChildProcessError:
+                got = 0
+            if got == pid:
+                self._ended(pid, status)
+        return self.returncodes.pop(pid, None)
+
+    # checks --------------------------------------------------------------
+
+    def refusal(self, argv, env, cwd) -> str | None:
+        """Why a kernel with this command line, environment and folder is not forked; None if it is."""
+        if not (isinstance(argv, list) and all(isinstance(a, str) for a in argv)):
+            return "the command line is not a list of strings"
+        if len(argv) < 3 or argv[1:3] != ["-m", "ipykernel_launcher"]:
+            return f"not an ipykernel launch: {argv[:3]}"
+        exe = argv[0] if os.sep in argv[0] else (shutil.which(argv[0]) or argv[0])
+        if exe != sys.executable:
+            return f"another Python ({argv[0]}, not {sys.executable})"
+        if not isinstance(env, dict) or not all(
+            isinstance(k, str) and isinstance(v, str) for k, v in env.items()
+        ):
+            return "the environment is not a mapping of strings"
+        for key in sorted(set(env) | set(self.env)):
+            if key.startswith(STARTUP_ENV_PREFIXES) and env.get(key) != self.env.get(key):
+                return f"start-up variable {key} differs from the template's"
+        if not isinstance(cwd, str) or not os.path.isdir(cwd):
+            return f"no such folder: {cwd!r}"
+        if os.path.realpath(cwd) != os.path.realpath(self.cwd) and "" in sys.path:
+            moved = self._moved_modules(cwd)
+            if moved:
+                return f"{moved} would be imported from another file in {cwd}"
+        return None
+
+    def _moved_modules(self, cwd: str) -> str | None:
+        """A preloaded package that ``sys.path`` (with ``''``) would find elsewhere from ``cwd``."""
+        here = os.getcwd()
+        try:
+            os.chdir(cwd)
+            for name in sorted({m.split(".")[0] for m in PRELOAD_MODULES}):
+                module = sys.modules.get(name)
+                spec = importlib.machinery.PathFinder.find_spec(name, sys.path)
+                if module is None or spec is None:
+                    continue
+                if os.path.realpath(spec.origin or "") != os.path.realpath(
+                    getattr(module, "__file__", "") or ""
+                ):
+                    return name
+        finally:
+            os.chdir(here)
+        return None
+
+    # requests ------------------------------------------------------------
+
+    def handle(self, conn: socket.socket) -> _KernelRequest | None:
+        """Answer one request; returns in a forked child only (with what it must become)."""
+        try:
+            msg, fds, _flags, _addr = socket.recv_fds(conn, MAX_MESSAGE, 3)
+        except OSError:
+            return None
+        try:
+            uid = struct.unpack("3i", conn.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, 12))[1]
+            if uid != os.getuid():
+                self._reply(conn, {"ok": False, "error": "another user"})
+                return None
+            try:
+                request = json.loads(msg.decode())
+                op = request["op"]
+            except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+                self._reply(conn, {"ok": False, "error": "malformed request"})
+                return None
+            if op == "ping":
+                self._reply(conn, {"ok": True, "pid": self.pid, "threads": thread_count()})
+            elif op == "children":
+                self.reap()
+                self._reply(conn, {"ok": True, "pids": sorted(self.children)})
+            elif op == "status":
+                rc = self.returncode(int(request["pid"]))
+                self._reply(conn, {"ok": True, "returncode": rc})
+            elif op == "abandon":
+                self._abandon(str(request["conn"]))
+                self._reply(conn, {"ok": True})
+            elif op == "fork":
+                return self._fork(conn, request, fds)
+            else:
+                self._reply(conn, {"ok": False, "error": f"unknown request {op!r}"})
+            return None
+        finally:
+            if os.getpid() == self.pid:
+                for fd in fds:
+                    os.close(fd)
+
+    def _abandon(self, conn_file: str) -> None:
+        for pid, conn in list(self.children.items()):
+            if conn == conn_file:
+                with contextlib.suppress(OSError):
+                    os.killpg(pid, signal.SIGKILL)
+
+    @staticmethod
+    def _reply(conn: socket.socket, reply: dict) -> None:
+        conn.sendall(json.dumps(reply).encode())
+
+    def _fork(self, conn, request, fds) -> _KernelRequest | None:
+        argv, env, cwd = request.get("argv"), request.get("env"), request.get("cwd")
+        reason = self.refusal(argv, env, cwd)
+        if reason is None and len(fds) != 3:
+            reason = "standard streams not passed"
+        threads = thread_count()
+        if reason is None and threads != 1:
+            # fork copies only the calling thread; a lock another thread held would
+            # stay held in the child for ever.
+            reason = f"the template has {threads} threads"
+        if reason is not None:
+            self._reply(conn, {"ok": False, "error": reason})
+            return None
+        sys.stdout.flush()
+        sys.stderr.flush()
+        gc.freeze()  # objects made so far are left alone by the child's collector (fewer copies)
+        pid = os.fork()
+        if pid == 0:
+            return self._in_child(request, fds)
+        self.children[pid] = next((a for a in argv[4:5]), "")
+        try:
+            self._reply(conn, {"ok": True, "pid": pid})
+        except OSError:  # the caller gave up (timeout): nobody manages this kernel
+            with contextlib.suppress(OSError):
+                os.killpg(pid, signal.SIGKILL)
+        return None
+
+    def _in_child(self, request, fds) -> _KernelRequest:
+        # First: the template's SIGCHLD handler would reap the kernel's own subprocesses.
+        for signum, handler in _ORIGINAL_SIGNALS.items():
+            signal.signal(signum, handler)
+        os.setsid()  # as Popen(start_new_session=True): interrupts reach the kernel's group
+        _set_pdeathsig(signal.SIGKILL)
+        if os.getppid() != self.pid:  # the template died before the line above
+            os._exit(1)
+        for target, fd in enumerate(fds):
+            os.dup2(fd, target)
+            os.close(fd)
+        return _KernelRequest(list(request["argv"]), dict(request["env"]), str(request["cwd"]))
+
+
+_ORIGINAL_SIGNALS: dict = {}
+#: Modules of the template once ipykernel is imported (what a fresh kernel has when it
+#: starts), and once everything is preloaded.
+_KERNEL_MODULES: set = set()
+_PRELOADED_MODULES: set = set()
+
+
+def _serve(sock_path: str, parent: int) -> _KernelRequest | None:
+    """The template's life: preload, listen, fork. Returns only in a forked child."""
+    template = _Template(parent)
+    for signum in (signal.SIGCHLD, signal.SIGTERM, signal.SIGINT):
+        _ORIGINAL_SIGNALS[signum] = signal.getsignal(signum)
+
+    def stop(*_args):
+        with contextlib.suppress(OSError):
+            os.unlink(sock_path)
+        os._exit(0)
+
+    signal.signal(signal.SIGTERM, stop)
+    # Ctrl-C in the terminal reaches the whole process group: the template ends with
+    # its parent, not before it.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for name in PRELOAD_MODULES:
+        try:
+            __import__(name)
+        except Exception as exc:  # a kernel that needs it imports it (and fails) itself
+            print(f"avpviz forkserver: {name} not preloaded ({exc})", file=sys.stderr)
+        if name.startswith("ipykernel."):
+            _KERNEL_MODULES.update(sys.modules)
+    template.handover = _preload_data()
+    _PRELOADED_MODULES.update(sys.modules)
+    global _HANDOVER
+    _HANDOVER = template.handover
+    _shutdown_blas_threads()
+    gc.collect()
+    gc.freeze()
+    signal.signal(signal.SIGCHLD, template.reap)
+    with socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET) as listener:
+        listener.bind(sock_path + ".tmp")
+        os.chmod(sock_path + ".tmp", 0o600)
+        listener.listen(64)
+        listener.settimeout(1.0)
+        os.rename(sock_path + ".tmp", sock_path)  # appears only when ready
+        try:
+            while True:
+                if os.getppid() != parent:
+                    return None
+                try:
+                    conn, _ = listener.accept()
+                except TimeoutError:
+                    continue
+                with conn:
+                    conn.settimeout(REQUEST_TIMEOUT_S)
+                    child = template.handle(conn)
+                if child is not None:
+                    return child
+        finally:
+            if os.getpid() == template.pid:
+                with contextlib.suppress(OSError):
+                    os.unlink(sock_path)
+
+
+_HANDOVER: _Handover | None = None
+
+
+def _become_kernel(request: _KernelRequest) -> None:
+    """Run the kernel as ``python -m ipykernel_launcher ...`` would, in this forked child."""
+    os.environ.clear()
+    os.environ.update(request.env)
+    os.chdir(request.cwd)
+    time.tzset()
+    import ipykernel_launcher  # its path is the launcher's argv[0]
+
+    sys.argv = [ipykernel_launcher.__file__, *request.argv[3:]]
+    set_cmdline(request.argv)
+    try:
+        import numpy
+
+        numpy.random.seed()  # noqa: NPY002  the legacy global one, seeded from the OS in a fresh kernel
+    except ImportError:
+        pass
+    if _HANDOVER is not None:
+        _HANDOVER.install()
+    from ipykernel.kernelapp import IPKernelApp
+
+    # IPKernelApp's defaults for these two are read from the environment when ipykernel is
+    # imported, which in the template was before this kernel's environment existed.
+    app = IPKernelApp.instance(
+        parent_handle=int(os.environ.get("JPY_PARENT_PID") or 0),
+        interrupt=int(os.environ.get("JPY_INTERRUPT_EVENT") or 0),
+    )
+    # The kernel lists the files of every module in sys.modules when it starts (for its
+    # debugger), with hasattr(): that loads each not-yet-loaded lazy module (avpviz's
+    # charts and models: scikit-learn, Altair, about 2.5 s of CPU), which a fresh kernel
+    # does not have yet. They are set aside while it starts, and the list keeps the
+    # modules a fresh kernel would have (the ipykernel ones), not the preloaded ones.
+    lazy = {n: m for n, m in list(sys.modules.items()) if type(m).__name__ == "_LazyModule"}
+    for name in lazy:
+        del sys.modules[name]
+    try:
+        app.initialize(sys.argv[1:])
+        kernel = getattr(app, "kernel", None)
+        if kernel is not None and hasattr(kernel, "_kernel_modules"):
+            kernel._kernel_modules = [
+                m.__file__
+                for n, m in sys.modules.copy().items()
+                if (n in _KERNEL_MODULES or n not in _PRELOADED_MODULES)
+                and getattr(m, "__file__", None)
+            ]
+    finally:
+        sys.modules.update(lazy)
+    # ipywidgets registers its comm targets when imported inside a kernel; the template
+    # imported it before any kernel existed.
+    widgets = sys.modules.get("ipywidgets")
+    if widgets is not None and hasattr(widgets, "_handle_ipython"):
+        widgets._handle_ipython()
+    app.start()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m avpviz.forkserver SOCKET PARENT_PID [PADDING]``: the template process."""
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) < 2:
+        print("usage: python -m avpviz.forkserver SOCKET PARENT_PID", file=sys.stderr)
+        return 2
+    sock_path, parent = args[0], int(args[1])
+    # Die with the process that started this one (it may be SIGKILLed).
+    _set_pdeathsig(signal.SIGTERM)
+    if os.getppid() != parent:
+        return 1
+    # As ipykernel_launcher: the script's folder off sys.path while importing; then ''
+    # first, as IPython's init_path leaves a kernel's sys.path.
+    if sys.path and (sys.path[0] == "" or Path(sys.path[0]) == Path.cwd()):
+        del sys.path[0]
+    sys.path.insert(0, "")
+    request = _serve(sock_path, parent)
+    if request is None:
+        return 0
+    _become_kernel(request)
+    return 0
+
+
+# --------------------------------------------------------------------------- client
+
+
+def _request(path: str, message: dict, fds: list[int] | None = None, timeout=REQUEST_TIMEOUT_S):
+    """Send one request to the template at ``path``; its reply (a dict)."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET) as sock:
+        sock.settimeout(timeout)
+        sock.connect(path)
+        data = json.dumps(message).encode()
+        if len(data) > MAX_MESSAGE:
+            raise ForkRefused(f"request of {len(data)} bytes, more than {MAX_MESSAGE}")
+        socket.send_fds(sock, [data], fds or [])
+        reply = sock.recv(MAX_MESSAGE)
+    if not reply:
+        raise ForkRefused("the template closed the connection")
+    return json.loads(reply.decode())
+
+
+class TemplateHandle:
+    """A started template process (see :func:`start_template`), and requests to it."""
+
+    def __init__(self, proc: subprocess.Popen, folder: str):
+        self.proc = proc
+        self.folder = folder
+        self.path = os.path.join(folder, "template.sock")
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def wait_ready(self, timeout: float = READY_TIMEOUT_S) -> None:
+        """Block until the template listens; :class:`ForkRefused` if it died or is late."""
+        deadline = time.monotonic() + timeout
+        while not os.path.exists(self.path):
+            if self.proc.poll() is not None:
+                raise ForkRefused(f"the template exited ({self.proc.returncode})")
+            if time.monotonic() > deadline:
+                raise ForkRefused(f"the template was not ready after {timeout:.0f} s")
+            time.sleep(0.05)
+
+    def call(self, message: dict, fds=None, timeout=REQUEST_TIMEOUT_S) -> dict:
+        self.wait_ready()
+        try:
+            return _request(self.path, message, fds, timeout)
+        except (OSError, ValueError) as exc:
+            raise ForkRefused(f"the template did not answer ({exc})") from None
+
+    def fork(self, argv: list[str], env: dict, cwd: str) -> int:
+        """Fork a kernel; its pid. :class:`ForkRefused` with the reason when not forked."""
+        devnull = os.open(os.devnull, os.O_RDONLY)  # the ordinary launch's stdin is closed
+        try:
+            try:
+                reply = self.call(
+                    {"op": "fork", "argv": argv, "env": env, "cwd": cwd},
+                    [devnull, sys.stdout.fileno(), sys.stderr.fileno()],
+                )
+            except ForkRefused as exc:
+                if "timed out" in str(exc) and len(argv) > 4:
+                    with contextlib.suppress(ForkRefused):
+                        self.call({"op": "abandon", "conn": argv[4]}, timeout=5)
+                raise
+        finally:
+            os.close(devnull)
+        if not reply.get("ok"):
+            raise ForkRefused(str(reply.get("error", "refused")))
+        return int(reply["pid"])
+
+    def returncode(self, pid: int) -> int | None:
+        """The exit code of an ended kernel (negative: killed by that signal), as Popen's."""
+        return self.call({"op": "status", "pid": pid}, timeout=5).get("returncode")
+
+    def children(self) -> list[int]:
+        """Pids of the kernels forked and still running."""
+        return list(self.call({"op": "children"}, timeout=5)["pids"])
+
+    def ping(self) -> dict:
+        return self.call({"op": "ping"}, timeout=5)
+
+    def stop(self) -> None:
+        """End the template (its kernels end with it) and remove its folder."""
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def start_template(cwd: str | None = None, env: dict | None = None) -> TemplateHandle:
+    """Start the template process (a child of this process); returns at once.
+
+    Its socket is in a new 0700 folder under ``/tmp`` (a socket path must stay
+    short). The padding argument leaves room for a kernel's command line in
+    ``/proc/<pid>/cmdline`` (:func:`set_cmdline`).
+    """
+    root = "/tmp" if os.path.isdir("/tmp") else None
+    folder = tempfile.mkdtemp(prefix="avpviz-fork-", dir=root)
+    path = os.path.join(folder, "template.sock")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "avpviz.forkserver", path, str(os.getpid()), " " * 1024],
+        cwd=cwd,
+        env=env,
+        stdin=subprocess.DEVNULL,
+    )
+    return TemplateHandle(proc, folder)
+
+
+#: The template of this process (set by :func:`use_template`); None: kernels launch as usual.
+_TEMPLATE: TemplateHandle | None = None
+
+
+def use_template(template: TemplateHandle | None) -> None:
+    """Make :class:`ForkingProvisioner` in this process fork from ``template`` (None: never)."""
+    global _TEMPLATE
+    _TEMPLATE = template
+
+
+def register_provisioner() -> None:
+    """Make the provisioner known to jupyter_client in this process, without a reinstall."""
+    from importlib.metadata import EntryPoint
+
+    from jupyter_client.provisioning.factory import KernelProvisionerFactory
+
+    KernelProvisionerFactory.provisioners[PROVISIONER_NAME] = EntryPoint(
+        PROVISIONER_NAME,
+        "avpviz.forkserver:ForkingProvisioner",
+        KernelProvisionerFactory.GROUP_NAME,
+    )
+
+
+# --------------------------------------------------------------------------- kernels
+
+
+class ForkedKernel:
+    """A forked kernel, with the part of :class:`subprocess.Popen` jupyter_client uses.
+
+    The kernel is the template's child, not this process's: it is watched through
+    a pidfd (``os.pidfd_open``: no mistake if its pid is reused) or, without one,
+    ``kill(pid, 0)`` and its ``/proc`` state; its exit code comes from the template.
+    """
+
+    stdin = stdout = stderr = None
+
+    def __init__(self, pid: int, template: TemplateHandle | None):
+        self.pid = pid
+        self.returncode: int | None = None
+        self._template = template
+        self._pidfd: int | None = None
+        with contextlib.suppress(AttributeError, OSError):
+            self._pidfd = os.pidfd_open(pid)
+
+    def _alive(self) -> bool:
+        if self._pidfd is not None:
+            readable, _, _ = select.select([self._pidfd], [], [], 0)
+            return not readable
+        try:
+            os.kill(self.pid, 0)
+            return _stat_fields(self.pid)[0] != "Z"  # ended, not yet reaped by the template
+        except (ProcessLookupError, FileNotFoundError):
+            return False
+        except PermissionError:
+            return True
+
+    def poll(self) -> int | None:
+        """The exit code once the kernel has ended, else None."""
+        if self.returncode is None and not self._alive():
+            code = None
+            if self._template is not None:
+                with contextlib.suppress(ForkRefused):
+                    code = self._template.returncode(self.pid)
+            # 1 when the template that knew it is gone (it ends only with the server)
+            self.returncode = 1 if code is None else int(code)
+            if self._pidfd is not None:
+                os.close(self._pidfd)
+                self._pidfd = None
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() > deadline:
+                raise subprocess.TimeoutExpired(f"kernel {self.pid}", timeout or 0)
+            time.sleep(0.02)
+        return self.returncode  # type: ignore[return-value]  # set by poll
+
+    def send_signal(self, signum: int) -> None:
+        if self.poll() is not None:
+            return
+        if self._pidfd is not None:
+            signal.pidfd_send_signal(self._pidfd, signum)
+        else:
+            os.kill(self.pid, signum)
+
+    def terminate(self) -> None:
+        self.send_signal(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+try:
+    from jupyter_client.provisioning import LocalProvisioner
+except ImportError:  # pragma: no cover  jupyter_client is a dependency of the app
+    LocalProvisioner = object  # type: ignore[misc,assignment]
+
+
+class ForkingProvisioner(LocalProvisioner):
+    """A :class:`LocalProvisioner` whose kernels are forked from the template.
+
+    Falls back to the ordinary launch, with one log line, whenever the template
+    is absent, refuses (the reason is logged) or does not answer in time.
+    """
+
+    forked = False
+
+    async def launch_kernel(self, cmd: list[str], **kwargs: Any):
+        template, reason = _TEMPLATE, None
+        if template is None:
+            reason = "no template process"
+        elif any(kwargs.get(k) is not None for k in ("stdin", "stdout", "stderr")):
+            reason = "redirected standard streams"
+        else:
+            env = dict(os.environ if kwargs.get("env") is None else kwargs["env"])
+            if not kwargs.get("independent"):
+                env["JPY_PARENT_PID"] = str(os.getpid())  # as jupyter_client's launcher sets
+            cwd = str(kwargs.get("cwd") or os.getcwd())
+            argv = [os.path.expanduser(a) for a in cmd]
+            try:
+                pid = await asyncio.to_thread(template.fork, argv, env, cwd)
+            except ForkRefused as exc:
+                reason = str(exc)
+            else:
+                self.process = ForkedKernel(pid, template)  # type: ignore[assignment]  # Popen-like
+                self.pid = self.pgid = pid  # its own session: group id == pid
+                self.cwd = cwd
+                self.forked = True
+                return self.connection_info
+        self.log.warning("avpviz: kernel not forked (%s): ordinary launch", reason)
+        return await super().launch_kernel(cmd, **kwargs)
+
+    async def send_signal(self, signum: int) -> None:
+        proc = self.process
+        if not isinstance(proc, ForkedKernel):
+            return await super().send_signal(signum)
+        if proc.poll() is not None:
+            return None
+        # The kernel leads its own process group (setsid): the signal reaches its
+        # subprocesses too, as LocalProvisioner's. The pidfd check above makes sure
+        # the group is still this kernel's.
+        try:
+            os.killpg(proc.pid, signum)
+        except OSError:
+            proc.send_signal(signum)
+        return None
+
+
+if __name__ == "__main__":
+    sys.exit(main())
