@@ -73,6 +73,8 @@ PRELOAD_MODULES = (
     "avpviz.ui",
     "avpviz.evaluate",
 )
+#: Further modules for the template to import, comma-separated (for another notebook).
+PRELOAD_ENV = "AVPVIZ_FORK_PRELOAD"
 #: Environment variables read when Python starts or when the preloaded modules are
 #: imported (interpreter, locale, BLAS and OpenMP thread counts, dynamic loader, time
 #: zone): a kernel asked for with other values than the template's is not forked.
@@ -386,7 +388,7 @@ class _Template:
         here = os.getcwd()
         try:
             os.chdir(cwd)
-            for name in sorted({m.split(".")[0] for m in PRELOAD_MODULES}):
+            for name in sorted({m.split(".")[0] for m in _PRELOAD_NAMES}):
                 module = sys.modules.get(name)
                 spec = importlib.machinery.PathFinder.find_spec(name, sys.path)
                 if module is None or spec is None:
@@ -494,6 +496,7 @@ _ORIGINAL_SIGNALS: dict = {}
 #: Modules of the template once ipykernel is imported (what a fresh kernel has when it
 #: starts), and once everything is preloaded.
 _KERNEL_MODULES: set = set()
+_PRELOAD_NAMES: list = []
 _PRELOADED_MODULES: set = set()
 
 
@@ -512,7 +515,9 @@ def _serve(sock_path: str, parent: int) -> _KernelRequest | None:
     # Ctrl-C in the terminal reaches the whole process group: the template ends with
     # its parent, not before it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    for name in PRELOAD_MODULES:
+    extra = [m.strip() for m in os.environ.get(PRELOAD_ENV, "").split(",") if m.strip()]
+    _PRELOAD_NAMES[:] = [*PRELOAD_MODULES, *extra]
+    for name in _PRELOAD_NAMES:
         try:
             __import__(name)
         except Exception as exc:  # a kernel that needs it imports it (and fails) itself
@@ -621,10 +626,18 @@ def main(argv: list[str] | None = None) -> int:
     if os.getppid() != parent:
         return 1
     # As ipykernel_launcher: the script's folder off sys.path while importing; then ''
-    # first, as IPython's init_path leaves a kernel's sys.path.
+    # where IPython's init_path puts it in a kernel (before the first site-packages).
     if sys.path and (sys.path[0] == "" or Path(sys.path[0]) == Path.cwd()):
         del sys.path[0]
-    sys.path.insert(0, "")
+    where = next(
+        (
+            i
+            for i, p in enumerate(sys.path)
+            if os.path.basename(p) in ("site-packages", "dist-packages")
+        ),
+        0,
+    )
+    sys.path.insert(where, "")
     request = _serve(sock_path, parent)
     if request is None:
         return 0

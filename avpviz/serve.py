@@ -781,16 +781,18 @@ def start_fork_template():
 
 def _child_main() -> int:
     """What :func:`voila_command` runs: Voila with avpviz's guards."""
-    nodelay_kernel_websockets()
     max_kernels = int(os.environ.pop("AVPVIZ_MAX_KERNELS", MAX_KERNELS_CAP))
     hosts = [h for h in os.environ.pop("AVPVIZ_ALLOW_HOSTS", "").split(",") if h]
     # The token leaves the environment so kernels (and notebook code) do not inherit it.
     token = os.environ.pop("AVPVIZ_TOKEN", None)
     if token:
         sys.argv.append(f"--Voila.token={token}")
-    _, bound_fill = install_guards(max_kernels, hosts)
+    template = None
     if f"--KernelProvisionerFactory.default_provisioner_name={FORK_PROVISIONER}" in sys.argv:
-        start_fork_template()
+        # First, so that it imports while this process imports Voila and Jupyter Server.
+        template = start_fork_template()
+    nodelay_kernel_websockets()
+    _, bound_fill = install_guards(max_kernels, hosts)
 
     from voila import voila_kernel_manager
 
@@ -806,6 +808,16 @@ def _child_main() -> int:
     import voila.app
 
     voila.app.voila_kernel_manager_factory = factory
+    if template is not None:
+        # The server answers once kernels can be forked: a page request in the meantime
+        # would wait for the template without a byte of answer (a client giving up after
+        # 2 s and retrying started a second kernel).
+        from avpviz import forkserver
+
+        try:
+            template.wait_ready()
+        except forkserver.ForkRefused as exc:
+            print(f"avpviz: {exc}: kernels start as usual", file=sys.stderr)
     return voila.app.main()
 
 

@@ -12,7 +12,11 @@ reading the whole HTML. Server-side figures, without browsers:
 - failures: a status other than 200, a page cut short, a cell error or an
   output-wait timeout in the page, or a client that gave up (``--timeout``);
 - kernel CPU time [s] and resident memory [MB] per page, read from /proc of
-  each kernel process of the server once all pages are in.
+  each kernel process of the server once all pages are in; with kernels forked
+  from the template (``avpviz.forkserver``, the default on Linux) also each
+  kernel's PSS (shared pages divided among the processes sharing them) and the
+  template's own CPU, RSS and PSS, apart and spread over the N pages.
+  ``--modes fork no-fork`` runs each N both ways (the default).
 
 Then, with ``--cold`` > 0: sequential cold page loads (no pool, as on Binder) of
 the app and of a one-cell notebook served the same way, HTML complete, and each
@@ -33,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import sys
 import threading
@@ -77,31 +82,80 @@ def _ppid(pid: int) -> int:
     return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
 
 
-def kernels_of(server_pid: int) -> dict[int, dict]:
-    """CPU [s] and RSS [MB] of each ipykernel process descended from the server."""
+def _usage(proc: Path) -> dict:
+    """CPU [s] (its own user + system time, not its children's), RSS and PSS [MB]."""
     ticks = 100.0  # os.sysconf("SC_CLK_TCK") on Linux
-    out = {}
+    fields = (proc / "stat").read_text().rsplit(")", 1)[1].split()
+    cpu = (int(fields[11]) + int(fields[12])) / ticks  # utime + stime
+    rss = next(
+        int(line.split()[1]) / 1024
+        for line in (proc / "status").read_text().splitlines()
+        if line.startswith("VmRSS")
+    )
+    # PSS: each shared page divided among the processes that map it (copy-on-write pages
+    # of a forked kernel shared with the template and its siblings count a share each).
+    pss = next(
+        (
+            int(line.split()[1]) / 1024
+            for line in (proc / "smaps_rollup").read_text().splitlines()
+            if line.startswith("Pss:")
+        ),
+        None,
+    )
+    return {"cpu_s": cpu, "rss_mb": rss, "pss_mb": pss}
+
+
+def _descendants(server_pid: int) -> dict[int, tuple[int, bytes]]:
+    """pid -> (parent pid, command line) of every process descended from the server."""
+    table = {}
     for proc in Path("/proc").iterdir():
-        if not proc.name.isdigit():
+        if proc.name.isdigit():
+            try:
+                table[int(proc.name)] = (_ppid(int(proc.name)), (proc / "cmdline").read_bytes())
+            except (OSError, ValueError, IndexError):
+                continue
+    out = {}
+    for pid, (ppid, cmd) in table.items():
+        parent = ppid
+        while parent > 1 and parent != server_pid and parent in table:
+            parent = table[parent][0]
+        if parent == server_pid:
+            out[pid] = (ppid, cmd)
+    return out
+
+
+def templates_of(server_pid: int) -> dict[int, dict]:
+    """The kernel template process(es) of the server (``avpviz.forkserver``): CPU, RSS, PSS."""
+    out = {}
+    for pid, (_, cmd) in _descendants(server_pid).items():
+        if b"avpviz.forkserver" in cmd:
+            try:
+                out[pid] = _usage(Path(f"/proc/{pid}"))
+            except (OSError, ValueError, StopIteration):
+                continue
+    return out
+
+
+def kernels_of(server_pid: int) -> dict[int, dict]:
+    """CPU [s], RSS and PSS [MB] of each kernel of the server.
+
+    A kernel is a process descended from the server that is a child of its
+    template (a forked kernel), or whose command line names ipykernel (one
+    started the ordinary way). A forked kernel's command line reads as the
+    launcher's too (avpviz.forkserver.set_cmdline); the parent test does not
+    depend on that. ``forked`` says which.
+    """
+    procs = _descendants(server_pid)
+    templates = {pid for pid, (_pp, cmd) in procs.items() if b"avpviz.forkserver" in cmd}
+    out = {}
+    for pid, (ppid, cmd) in procs.items():
+        forked = ppid in templates
+        if pid in templates or not (forked or b"ipykernel" in cmd):
             continue
         try:
-            if b"ipykernel" not in (proc / "cmdline").read_bytes():
-                continue
-            parent = pid = int(proc.name)
-            while parent > 1 and parent != server_pid:
-                parent = _ppid(parent)
-            if parent != server_pid:
-                continue
-            fields = (proc / "stat").read_text().rsplit(")", 1)[1].split()
-            cpu = (int(fields[11]) + int(fields[12])) / ticks  # utime + stime
-            rss = next(
-                int(line.split()[1]) / 1024
-                for line in (proc / "status").read_text().splitlines()
-                if line.startswith("VmRSS")
-            )
+            out[pid] = {**_usage(Path(f"/proc/{pid}")), "forked": forked}
         except (OSError, ValueError, StopIteration):
             continue
-        out[pid] = {"cpu_s": cpu, "rss_mb": rss}
     return out
 
 
@@ -122,10 +176,19 @@ def rush(url: str, n: int, timeout: float) -> list[dict]:
     return [r or {"status": None, "s": timeout, "ok": False, "why": "no answer"} for r in results]
 
 
-def summarise(n: int, pages: list[dict], kernels: dict[int, dict], baseline: int) -> dict:
+def summarise(
+    n: int,
+    pages: list[dict],
+    kernels: dict[int, dict],
+    baseline: int,
+    templates: dict[int, dict] | None = None,
+) -> dict:
     times = [p["s"] for p in pages if p["ok"]]
     cpu = sorted(k["cpu_s"] for k in kernels.values())
     rss = sorted(k["rss_mb"] for k in kernels.values())
+    pss = sorted(k["pss_mb"] for k in kernels.values() if k.get("pss_mb") is not None)
+    template_cpu = sum(t["cpu_s"] for t in (templates or {}).values())
+    cpu_median = statistics.median(cpu) if cpu else None
     return {
         "n": n,
         "served": len(times),
@@ -140,6 +203,18 @@ def summarise(n: int, pages: list[dict], kernels: dict[int, dict], baseline: int
         "kernel_cpu_s_total": sum(cpu),
         "kernel_rss_mb_median": statistics.median(rss) if rss else None,
         "kernel_rss_mb_total": sum(rss),
+        "kernel_pss_mb_median": statistics.median(pss) if pss else None,
+        "kernel_pss_mb_total": sum(pss),
+        "kernels_forked": sum(bool(k.get("forked")) for k in kernels.values()),
+        # The template's own work (imports, data) is paid once per server: shown apart,
+        # and spread over the n pages of this rush.
+        "templates": len(templates or {}),
+        "template_cpu_s": template_cpu,
+        "template_rss_mb": sum(t["rss_mb"] for t in (templates or {}).values()),
+        "template_pss_mb": sum(t["pss_mb"] or 0 for t in (templates or {}).values()),
+        "cpu_per_page_with_template_s": (cpu_median + template_cpu / n)
+        if cpu_median is not None
+        else None,
     }
 
 
@@ -174,7 +249,7 @@ def slider_with_others(args) -> dict:
     }
 
 
-def cold_pages(loads: int, timeout: float) -> dict:
+def cold_pages(loads: int, timeout: float, extra: tuple[str, ...] = ()) -> dict:
     """Sequential cold page loads (``--pool 0``, as on Binder): the app against a one-cell
     notebook served the same way, HTML complete, and the page kernel's CPU."""
     import tempfile
@@ -184,7 +259,7 @@ def cold_pages(loads: int, timeout: float) -> dict:
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name, nb in (("app", None), ("one_cell", one_cell_notebook(Path(tmp) / "one.ipynb"))):
-            with serve(notebook=nb, args=("--pool", "0")) as url:
+            with serve(notebook=nb, args=("--pool", "0", *extra)) as url:
                 pid = server_pid(url)
                 times, cpus = [], []
                 for _ in range(loads):
@@ -199,6 +274,7 @@ def cold_pages(loads: int, timeout: float) -> dict:
                     "s_median": statistics.median(times) if times else None,
                     "kernel_cpu_s_median": statistics.median(cpus) if cpus else None,
                     "failed": loads - len(times),
+                    "template_cpu_s": sum(t["cpu_s"] for t in templates_of(pid).values()),
                 }
     if out["app"]["s_median"] and out["one_cell"]["s_median"]:
         out["app_over_baseline_s"] = out["app"]["s_median"] - out["one_cell"]["s_median"]
@@ -296,26 +372,40 @@ def main(argv=None) -> int:
     parser.add_argument(
         "--first-screen", action="store_true", help="one real page: kernel CPU, first screen"
     )
+    parser.add_argument(
+        "--modes",
+        nargs="*",
+        choices=("fork", "no-fork"),
+        default=["fork", "no-fork"],
+        help="kernels forked from the template (the default) and started as usual",
+    )
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
 
     rows = []
-    for n in args.n:
-        with serve(args=("--pool", str(args.pool))) as url:
-            pid = server_pid(url)
-            time.sleep(15 if args.pool else 2)  # let the pool fill, as before a lesson
-            before = kernels_of(pid)
-            pages = rush(url, n, args.timeout)
-            # Pages' kernels: those started by the rush (a page that took a preheated
-            # kernel is among the refills' count instead; medians are robust to that).
-            kernels = {k: v for k, v in kernels_of(pid).items() if k not in before}
-            row = summarise(n, pages, kernels, baseline=len(before))
-            rows.append(row)
-            print(json.dumps(row), flush=True)
-    result = {"rush": rows}
-    if args.cold > 0:
-        result["cold"] = cold_pages(args.cold, args.timeout)
-        print(json.dumps(result["cold"]), flush=True)
+    result: dict = {"rush": rows}
+    for mode in args.modes:
+        extra = ("--no-fork",) if mode == "no-fork" else ()
+        for n in args.n:
+            with serve(args=("--pool", str(args.pool), *extra)) as url:
+                pid = server_pid(url)
+                time.sleep(15 if args.pool else 2)  # let the pool fill, as before a lesson
+                before = kernels_of(pid)
+                pages = rush(url, n, args.timeout)
+                # Pages' kernels: those started by the rush (a page that took a preheated
+                # kernel is among the refills' count instead; medians are robust to that).
+                kernels = {k: v for k, v in kernels_of(pid).items() if k not in before}
+                row = {
+                    "mode": mode,
+                    **summarise(n, pages, kernels, len(before), templates_of(pid)),
+                    "loadavg": os.getloadavg(),
+                }
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+        if args.cold > 0:
+            cold = {**cold_pages(args.cold, args.timeout, extra), "loadavg": os.getloadavg()}
+            result[f"cold_{mode}"] = cold
+            print(json.dumps({"cold": mode, **cold}), flush=True)
     if args.first_screen:
         result["first_screen"] = first_screen(args.timeout)
         print(json.dumps(result["first_screen"]), flush=True)

@@ -1,0 +1,566 @@
+"""Kernels forked from a pre-imported template (``avpviz.forkserver``, ``avpviz app`` on Linux).
+
+The forked kernel must be the kernel ``python -m ipykernel_launcher -f CONN`` would
+be (environment, folder, command line, ``sys.path``, widgets), independent of its
+siblings, interruptible and killable through jupyter_client, and gone with the
+server; whatever the template cannot do safely falls back to the ordinary launch.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("jupyter_client")
+if not sys.platform.startswith("linux"):
+    pytest.skip("kernels are forked on Linux only", allow_module_level=True)
+
+from jupyter_client.manager import AsyncKernelManager
+from jupyter_client.provisioning.factory import KernelProvisionerFactory
+
+from avpviz import forkserver, serve
+
+REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.slow
+
+#: What the kernel reports about itself, compared between a forked and an ordinary one.
+PROBE = """\
+import json as _j, os as _o, sys as _s
+print(_j.dumps({"env": dict(_o.environ), "cwd": _o.getcwd(), "argv": _s.argv,
+  "path": _s.path, "ppid": _o.getppid(), "pid": _o.getpid(),
+  "cmdline": open("/proc/self/cmdline").read().split(chr(0))[:-1],
+  "targets": sorted(get_ipython().kernel.comm_manager.targets),
+  "sid": _o.getsid(0)}))
+"""
+
+
+def _gone(pid: int) -> bool:
+    try:
+        state = forkserver._stat_fields(pid)[0]
+    except (OSError, IndexError):
+        return True
+    return state == "Z"
+
+
+def _wait_until(predicate, timeout: float = 30.0) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.1)
+    return predicate()
+
+
+@pytest.fixture(scope="module")
+def template():
+    forkserver.register_provisioner()
+    handle = forkserver.start_template(cwd=str(REPO))
+    handle.wait_ready()
+    yield handle
+    forkserver.use_template(None)
+    handle.stop()
+
+
+@pytest.fixture
+def forking(template):
+    forkserver.use_template(template)
+    factory = KernelProvisionerFactory.instance()
+    before = factory.default_provisioner_name
+    factory.default_provisioner_name = forkserver.PROVISIONER_NAME
+    yield template
+    factory.default_provisioner_name = before
+    forkserver.use_template(None)
+
+
+class Kernel:
+    """A kernel started by jupyter_client, with a client, for one test."""
+
+    def __init__(self, km, kc):
+        self.km, self.kc = km, kc
+
+    async def run(self, code: str, timeout: float = 60) -> tuple[str, dict]:
+        out: list[str] = []
+
+        def hook(msg):
+            if msg["msg_type"] == "stream":
+                out.append(msg["content"]["text"])
+
+        reply = await self.kc.execute_interactive(code, output_hook=hook, timeout=timeout)
+        return "".join(out), reply["content"]
+
+    async def probe(self) -> dict:
+        text, _ = await self.run(PROBE)
+        return json.loads(text)
+
+
+async def _start(folder: Path, env: dict | None = None, cwd: Path | None = None) -> Kernel:
+    km = AsyncKernelManager(transport="ipc", ip=str(folder / "k"))
+    await km.start_kernel(env=dict(os.environ if env is None else env), cwd=str(cwd or folder))
+    kc = km.client()
+    kc.start_channels()
+    await kc.wait_for_ready(timeout=60)
+    return Kernel(km, kc)
+
+
+async def _stop(kernel: Kernel, now: bool = False) -> None:
+    kernel.kc.stop_channels()
+    await kernel.km.shutdown_kernel(now=now)
+
+
+def _run(coro):
+    return asyncio.run(coro)
+
+
+# --------------------------------------------------------------------------- the kernel
+
+
+def test_forked_kernel_is_the_kernel_the_launcher_would_start(forking, tmp_path):
+    """Same environment, folder, argv, sys.path, widget targets as an ordinary kernel."""
+    cwd = tmp_path / "work dir"
+    cwd.mkdir()
+    env = {**os.environ, "AVPVIZ_TEST_VAR": "forked \u00e9", "QUERY_STRING": "T=0.4"}
+    env.pop("HOME_NOT_SET_ANYWHERE", None)
+
+    async def both():
+        forked = await _start(tmp_path, env, cwd)
+        ordinary_dir = tmp_path / "o"
+        ordinary_dir.mkdir()
+        forkserver.use_template(None)  # the provisioner's fallback: the ordinary launch
+        ordinary = await _start(ordinary_dir, env, cwd)
+        try:
+            assert forked.km.provisioner.forked and not ordinary.km.provisioner.forked
+            # ipywidgets is imported in both, as app.ipynb's first cell does
+            await forked.run("import ipywidgets")
+            await ordinary.run("import ipywidgets")
+            return await forked.probe(), await ordinary.probe()
+        finally:
+            await _stop(forked)
+            await _stop(ordinary)
+
+    f, o = _run(both())
+    assert f["ppid"] == forking.pid and o["ppid"] == os.getpid()
+    assert f["sid"] == f["pid"]  # its own session, as start_new_session=True gives
+    # everything else as the ordinary launch gives it; only the connection file differs
+    assert f["env"] == o["env"]
+    assert f["env"]["AVPVIZ_TEST_VAR"] == "forked \u00e9"
+    assert f["env"]["JPY_PARENT_PID"] == str(os.getpid())
+    assert f["cwd"] == o["cwd"] == str(cwd)
+    assert f["path"] == o["path"], (f["path"], o["path"])
+    assert f["argv"][0] == o["argv"][0] and f["argv"][1] == "-f"
+    assert (
+        f["cmdline"][:4] == o["cmdline"][:4] == [sys.executable, "-m", "ipykernel_launcher", "-f"]
+    )
+    assert f["targets"] == o["targets"] == ["jupyter.widget", "jupyter.widget.control"]
+
+
+def test_two_forked_kernels_are_independent(forking, tmp_path):
+    async def go():
+        (tmp_path / "a").mkdir()
+        (tmp_path / "b").mkdir()
+        a = await _start(tmp_path / "a")
+        b = await _start(tmp_path / "b")
+        try:
+            await a.run("secret = 41 + 1\nimport numpy as np\nnp.seterr(all='raise')")
+            out_a, _ = await a.run("print(secret, np.geterr()['divide'])")
+            _, reply_b = await b.run("print(secret)")
+            out_b, _ = await b.run("import numpy as np\nprint(np.geterr()['divide'])")
+            return a.km.provisioner.pid, b.km.provisioner.pid, out_a, reply_b, out_b
+        finally:
+            await _stop(a)
+            await _stop(b)
+
+    pid_a, pid_b, out_a, reply_b, out_b = _run(go())
+    assert pid_a != pid_b
+    assert out_a.split() == ["42", "raise"]
+    assert reply_b["status"] == "error" and reply_b["ename"] == "NameError"
+    assert out_b.strip() == "warn"  # numpy's state set in one is not the other's
+
+
+def test_first_cell_in_a_forked_kernel_sees_the_data_a_fresh_read_gives(forking, tmp_path):
+    code = """\
+from avpviz.ui import AppState
+import avpviz.dataset as d, avpviz.evaluate as e
+s = AppState.default()
+fresh = d.bundled_dataset()
+print(s.dataset.fingerprint() == fresh.fingerprint(), s.dataset is not fresh,
+      sorted(s.results) == sorted(e.shipped_results(fingerprint=fresh.fingerprint())),
+      d.bundled_dataset.__module__, e.shipped_results.__module__)
+"""
+
+    async def go():
+        k = await _start(tmp_path, cwd=REPO)
+        try:
+            return await k.run(code)
+        finally:
+            await _stop(k)
+
+    out, reply = _run(go())
+    assert reply["status"] == "ok", reply
+    # equal to a fresh read, and the original functions are back after the first use
+    assert out.split() == ["True", "True", "True", "avpviz.dataset", "avpviz.evaluate"]
+
+
+def test_preloaded_data_is_handed_over_once_and_only_while_unchanged(tmp_path, monkeypatch):
+    import avpviz.dataset
+    import avpviz.evaluate
+    import avpviz.results
+
+    originals = (avpviz.dataset.bundled_dataset, avpviz.evaluate.shipped_results)
+    handover = forkserver._preload_data()
+    assert handover is not None and handover.results  # the shipped results exist
+    try:
+        handover.install()
+        first = avpviz.dataset.bundled_dataset()
+        assert first is handover.dataset  # the template's copy, once
+        assert avpviz.dataset.bundled_dataset is originals[0]  # then the original again
+        again = avpviz.dataset.bundled_dataset()
+        assert again is not first and again.fingerprint() == first.fingerprint()
+        other = avpviz.evaluate.shipped_results(fingerprint="0" * 16)
+        assert other == {}  # another fingerprint: the ordinary answer, not the preloaded one
+        assert avpviz.evaluate.shipped_results is originals[1]
+    finally:
+        for (module, name, _), original in list(handover.originals.items()):
+            setattr(module, name, original)
+    # a changed file on disk: the handover is refused and the files are read again
+    handover2 = forkserver._preload_data()
+    assert handover2 is not None
+    monkeypatch.setattr(handover2, "stamp", (("changed", 0),))
+    try:
+        handover2.install()
+        assert avpviz.dataset.bundled_dataset() is not handover2.dataset
+    finally:
+        for (module, name, _), original in list(handover2.originals.items()):
+            setattr(module, name, original)
+    assert (avpviz.dataset.bundled_dataset, avpviz.evaluate.shipped_results) == originals
+
+
+def test_interrupt_shutdown_and_kill_through_the_provisioner(forking, tmp_path):
+    async def go():
+        k = await _start(tmp_path)
+        pid = k.km.provisioner.pid
+        assert pid in forking.children()
+        # interrupt: SIGINT to the kernel's group stops a running cell
+        task = asyncio.ensure_future(k.run("import time\ntime.sleep(60)", timeout=90))
+        await asyncio.sleep(1.0)
+        await k.km.interrupt_kernel()
+        _, reply = await asyncio.wait_for(task, 30)
+        assert reply["status"] == "error" and reply["ename"] == "KeyboardInterrupt"
+        out, _ = await k.run("print('still here')")
+        assert out.strip() == "still here"
+        # kill: SIGKILL, seen as dead, exit code from the template (-9 as Popen says it)
+        proc = k.km.provisioner.process
+        k.kc.stop_channels()
+        await k.km.shutdown_kernel(now=True)
+        assert not await k.km.is_alive()
+        assert isinstance(proc, forkserver.ForkedKernel) and proc.returncode == -signal.SIGKILL
+        # shutdown: a second kernel asked politely
+        (tmp_path / "2").mkdir()
+        k2 = await _start(tmp_path / "2")
+        pid2 = k2.km.provisioner.pid
+        await _stop(k2)
+        return pid, pid2
+
+    pid, pid2 = _run(go())
+    assert _wait_until(lambda: _gone(pid) and _gone(pid2))
+    assert pid not in forking.children() and pid2 not in forking.children()
+
+
+def test_forked_kernel_popen_like_without_a_template():
+    """ForkedKernel watches a process it did not start: here a plain child."""
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    kernel = forkserver.ForkedKernel(proc.pid, template=None)
+    try:
+        assert kernel.poll() is None
+        with pytest.raises(subprocess.TimeoutExpired, match="timed out after 0.1 seconds"):
+            kernel.wait(timeout=0.1)
+        kernel.terminate()
+        proc.wait(timeout=30)
+        assert kernel.wait(timeout=30) == 1  # no template to ask: unknown, said as 1
+        kernel.kill()  # after the end: nothing is signalled
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+# --------------------------------------------------------------------------- refusals
+
+
+def test_template_refuses_what_it_cannot_fork_exactly(template, tmp_path):
+    argv = [sys.executable, "-m", "ipykernel_launcher", "-f", str(tmp_path / "c.json")]
+    env = dict(os.environ)
+    with pytest.raises(forkserver.ForkRefused, match=r"not an ipykernel launch: \['/bin/sh'"):
+        template.fork(["/bin/sh", "-c", "true"], env, str(tmp_path))
+    with pytest.raises(forkserver.ForkRefused, match="another Python"):
+        template.fork(["/usr/bin/python9", *argv[1:]], env, str(tmp_path))
+    with pytest.raises(forkserver.ForkRefused, match="start-up variable PYTHONHASHSEED differs"):
+        template.fork(argv, {**env, "PYTHONHASHSEED": "123"}, str(tmp_path))
+    with pytest.raises(forkserver.ForkRefused, match="start-up variable OPENBLAS_NUM_THREADS"):
+        template.fork(argv, {**env, "OPENBLAS_NUM_THREADS": "7"}, str(tmp_path))
+    with pytest.raises(forkserver.ForkRefused, match="no such folder"):
+        template.fork(argv, env, str(tmp_path / "absent"))
+    # a folder where '' on sys.path would import another numpy than the template's
+    shadow = tmp_path / "shadow"
+    (shadow / "numpy").mkdir(parents=True)
+    (shadow / "numpy" / "__init__.py").write_text("")
+    with pytest.raises(forkserver.ForkRefused, match="numpy would be imported from another file"):
+        template.fork(argv, env, str(shadow))
+    assert template.children() == []  # nothing was forked
+
+
+def test_threaded_template_refuses_and_the_kernel_starts_as_usual(tmp_path, caplog):
+    helper = tmp_path / "helper_mod"
+    helper.mkdir()
+    (helper / "avpviz_test_thread.py").write_text(
+        "import threading, time\n"
+        "threading.Thread(target=time.sleep, args=(3600,), daemon=True).start()\n"
+    )
+    env = {
+        **os.environ,
+        forkserver.PRELOAD_ENV: "avpviz_test_thread",
+        "PYTHONPATH": os.pathsep.join([str(helper), os.environ.get("PYTHONPATH", "")]),
+    }
+    handle = forkserver.start_template(cwd=str(REPO), env=env)
+    try:
+        handle.wait_ready()
+        assert handle.ping()["threads"] == 2
+        argv = [sys.executable, "-m", "ipykernel_launcher", "-f", str(tmp_path / "c.json")]
+        with pytest.raises(forkserver.ForkRefused, match="the template has 2 threads"):
+            handle.fork(argv, env, str(tmp_path))
+        forkserver.register_provisioner()
+        forkserver.use_template(handle)
+        factory = KernelProvisionerFactory.instance()
+        factory.default_provisioner_name = forkserver.PROVISIONER_NAME
+
+        async def go():
+            k = await _start(tmp_path, env)  # the template's own start-up variables
+            try:
+                out, _ = await k.run("import os; print(os.getppid())")
+                return k.km.provisioner.forked, int(out)
+            finally:
+                await _stop(k)
+
+        with caplog.at_level(logging.WARNING):
+            forked, ppid = _run(go())
+        assert not forked and ppid == os.getpid()  # the ordinary launch, this process's child
+        lines = [r.getMessage() for r in caplog.records if "not forked" in r.getMessage()]
+        assert lines == ["avpviz: kernel not forked (the template has 2 threads): ordinary launch"]
+    finally:
+        forkserver.use_template(None)
+        KernelProvisionerFactory.instance().default_provisioner_name = "local-provisioner"
+        handle.stop()
+
+
+def test_absent_template_falls_back_with_one_line(tmp_path, caplog):
+    forkserver.register_provisioner()
+    forkserver.use_template(None)
+    factory = KernelProvisionerFactory.instance()
+    factory.default_provisioner_name = forkserver.PROVISIONER_NAME
+
+    async def go():
+        k = await _start(tmp_path)
+        try:
+            out, _ = await k.run("print(1 + 1)")
+            return k.km.provisioner.forked, out
+        finally:
+            await _stop(k)
+
+    try:
+        with caplog.at_level(logging.WARNING):
+            forked, out = _run(go())
+    finally:
+        factory.default_provisioner_name = "local-provisioner"
+    assert not forked and out.strip() == "2"
+    assert [r.getMessage() for r in caplog.records if "not forked" in r.getMessage()] == [
+        "avpviz: kernel not forked (no template process): ordinary launch"
+    ]
+
+
+def test_stopped_template_is_reported(tmp_path):
+    handle = forkserver.start_template(cwd=str(REPO))
+    handle.wait_ready()
+    handle.stop()
+    argv = [sys.executable, "-m", "ipykernel_launcher", "-f", str(tmp_path / "c.json")]
+    with pytest.raises(forkserver.ForkRefused, match=r"the template exited \(0\)"):
+        handle.fork(argv, dict(os.environ), str(tmp_path))
+    assert not Path(handle.folder).exists()
+
+
+def test_template_needs_its_socket_and_parent():
+    with pytest.raises(SystemExit, match="2"):
+        sys.exit(forkserver.main([]))
+    # a wrong parent pid: the template ends at once instead of serving an orphan
+    assert forkserver.main(["/nonexistent/t.sock", "1"]) == 1
+
+
+# --------------------------------------------------------------------------- avpviz app
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            with contextlib.suppress(OSError, ValueError, IndexError):
+                if forkserver.parent_pid(int(proc.name)) == pid:
+                    out.append(int(proc.name))
+    return out
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def _answers(url: str) -> bool:
+    """Whether the server answers at all (any HTTP status)."""
+    import http.client
+    import urllib.parse
+
+    parts = urllib.parse.urlsplit(url)
+    conn = http.client.HTTPConnection(parts.hostname, parts.port, timeout=5)
+    try:
+        conn.request("HEAD", parts.path)
+        return conn.getresponse().status > 0
+    except OSError:
+        return False
+    finally:
+        conn.close()
+
+
+@contextlib.contextmanager
+def _app(*args: str, notebook: Path | None = None):
+    """``avpviz app`` on a free port: yields (url, app process, Voila pid)."""
+    port = _free_port()
+    env = {**os.environ}
+    if notebook is not None:
+        env["AVPVIZ_APP"] = str(notebook)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "avpviz.cli", "app", "--port", str(port), "--no-browser", *args],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    try:
+        url = f"http://127.0.0.1:{port}/"
+        # /api answers without starting a kernel (GET / would start one)
+        assert _wait_until(lambda: _answers(url + "api"), 120), "the server did not start"
+        voila = _children(proc.pid)[0]
+        yield url, proc, voila
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+
+
+def _template_and_kernels(voila: int) -> tuple[int, list[int]]:
+    templates = [p for p in _children(voila) if "avpviz.forkserver" in _cmdline(p)]
+    assert len(templates) == 1
+    return templates[0], _children(templates[0])
+
+
+def _get(url: str, timeout: float = 180) -> str:
+    with urllib.request.urlopen(url, timeout=timeout) as r:
+        assert r.status == 200
+        return r.read().decode()
+
+
+def _app_shape(html: str) -> dict:
+    """What the page shows, without ids: avpviz classes and widget views, by count."""
+    classes: dict[str, int] = {}
+    for name in re.findall(r"\bavp-[a-z0-9-]+", html):
+        classes[name] = classes.get(name, 0) + 1
+    return {"classes": classes, "views": html.count("application/vnd.jupyter.widget-view+json")}
+
+
+def test_app_page_is_the_same_with_forked_kernels(tmp_path):
+    with _app("--pool", "0") as (url, _proc, voila):
+        forked_html = _get(url)
+        template, kernels = _template_and_kernels(voila)
+        assert len(kernels) == 1  # the page's kernel is the template's child
+        assert "ipykernel_launcher -f" in _cmdline(kernels[0])
+    with _app("--pool", "0", "--no-fork") as (url, _proc, voila):
+        plain_html = _get(url)
+        assert not any("avpviz.forkserver" in _cmdline(p) for p in _children(voila))
+    for html in (forked_html, plain_html):
+        assert "avpPageComplete = true" in html
+        assert "There was an error when executing cell" not in html
+    assert _app_shape(forked_html) == _app_shape(plain_html)
+    assert _app_shape(forked_html)["views"] >= 6
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL])
+def test_no_orphan_kernel_or_template_when_voila_stops(tmp_path, signum):
+    one = tmp_path / "one.ipynb"
+    one.write_text(
+        json.dumps(
+            {
+                "cells": [
+                    {
+                        "cell_type": "code",
+                        "metadata": {},
+                        "source": "x = 1",
+                        "outputs": [],
+                        "execution_count": None,
+                    }
+                ],
+                "metadata": {"kernelspec": {"name": "python3", "display_name": "Python 3"}},
+                "nbformat": 4,
+                "nbformat_minor": 5,
+            }
+        )
+    )
+    with _app("--pool", "1", notebook=one) as (url, proc, voila):
+        # the preheated kernel is forked without any page request
+        assert _wait_until(
+            lambda: (
+                any("avpviz.forkserver" in _cmdline(p) for p in _children(voila))
+                and _template_and_kernels(voila)[1]
+            ),
+            90,
+        )
+        _get(url)  # and one page's kernel
+        template, kernels = _template_and_kernels(voila)
+        assert kernels
+        folder = next(a for a in _cmdline(template).split() if a.endswith("template.sock")).rsplit(
+            "/", 1
+        )[0]
+        os.kill(voila, signum)
+        assert _wait_until(lambda: all(_gone(p) for p in [voila, template, *kernels]), 30)
+        proc.wait(timeout=30)
+    for pid in (template, *kernels):
+        assert _gone(pid), _cmdline(pid)
+    if signum == signal.SIGTERM:  # an ordinary stop also removes the template's folder
+        assert _wait_until(lambda: not Path(folder).exists(), 10)
+
+
+def test_serve_starts_no_template_with_no_fork():
+    cmd = serve.voila_command(Path("app.ipynb"), serve.ServeOptions(fork=False))
+    assert not any("KernelProvisionerFactory" in c for c in cmd)
+    assert serve.FORK_PROVISIONER == forkserver.PROVISIONER_NAME
