@@ -466,7 +466,12 @@ class _Template:
             return None
         sys.stdout.flush()
         sys.stderr.flush()
-        gc.freeze()  # objects made so far are left alone by the child's collector (fewer copies)
+        # Objects made so far are left alone by the child's collector, so its collections
+        # do not write to (and copy) the shared pages; the collection first keeps the
+        # template's own request garbage out of the frozen set (it scans only unfrozen
+        # objects: cheap).
+        gc.collect()
+        gc.freeze()
         pid = os.fork()
         if pid == 0:
             return self._in_child(request, fds)
@@ -507,8 +512,7 @@ def _serve(sock_path: str, parent: int) -> _KernelRequest | None:
         _ORIGINAL_SIGNALS[signum] = signal.getsignal(signum)
 
     def stop(*_args):
-        with contextlib.suppress(OSError):
-            os.unlink(sock_path)
+        _remove(sock_path)
         os._exit(0)
 
     signal.signal(signal.SIGTERM, stop)
@@ -553,11 +557,18 @@ def _serve(sock_path: str, parent: int) -> _KernelRequest | None:
                     return child
         finally:
             if os.getpid() == template.pid:
-                with contextlib.suppress(OSError):
-                    os.unlink(sock_path)
+                _remove(sock_path)
 
 
 _HANDOVER: _Handover | None = None
+
+
+def _remove(sock_path: str) -> None:
+    """Remove the socket and its private folder (when nothing else is in it)."""
+    with contextlib.suppress(OSError):
+        os.unlink(sock_path)
+    with contextlib.suppress(OSError):
+        os.rmdir(os.path.dirname(sock_path))
 
 
 def _become_kernel(request: _KernelRequest) -> None:
@@ -569,6 +580,7 @@ def _become_kernel(request: _KernelRequest) -> None:
     import ipykernel_launcher  # its path is the launcher's argv[0]
 
     sys.argv = [ipykernel_launcher.__file__, *request.argv[3:]]
+    sys.orig_argv = list(request.argv)
     set_cmdline(request.argv)
     try:
         import numpy

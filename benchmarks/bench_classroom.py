@@ -36,6 +36,7 @@ The machine's two cores are shared with other work: wall times are pessimistic.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
@@ -122,6 +123,15 @@ def _descendants(server_pid: int) -> dict[int, tuple[int, bytes]]:
         if parent == server_pid:
             out[pid] = (ppid, cmd)
     return out
+
+
+def voila_cpu(server_pid: int) -> float:
+    """CPU [s] of the server's Voila process (``avpviz.serve``), its own time only."""
+    for pid, (ppid, cmd) in _descendants(server_pid).items():
+        if ppid == server_pid and b"avpviz.serve" in cmd:
+            with contextlib.suppress(OSError, ValueError, StopIteration):
+                return _usage(Path(f"/proc/{pid}"))["cpu_s"]
+    return float("nan")
 
 
 def templates_of(server_pid: int) -> dict[int, dict]:
@@ -391,13 +401,17 @@ def main(argv=None) -> int:
                 pid = server_pid(url)
                 time.sleep(15 if args.pool else 2)  # let the pool fill, as before a lesson
                 before = kernels_of(pid)
+                voila = voila_cpu(pid)
                 pages = rush(url, n, args.timeout)
+                voila = voila_cpu(pid) - voila
                 # Pages' kernels: those started by the rush (a page that took a preheated
                 # kernel is among the refills' count instead; medians are robust to that).
                 kernels = {k: v for k, v in kernels_of(pid).items() if k not in before}
                 row = {
                     "mode": mode,
                     **summarise(n, pages, kernels, len(before), templates_of(pid)),
+                    # the Voila server's own CPU over the rush (it renders every page)
+                    "voila_cpu_s": voila,
                     "loadavg": os.getloadavg(),
                 }
                 rows.append(row)

@@ -42,7 +42,7 @@ print(_j.dumps({"env": dict(_o.environ), "cwd": _o.getcwd(), "argv": _s.argv,
   "path": _s.path, "ppid": _o.getppid(), "pid": _o.getpid(),
   "cmdline": open("/proc/self/cmdline").read().split(chr(0))[:-1],
   "targets": sorted(get_ipython().kernel.comm_manager.targets),
-  "sid": _o.getsid(0)}))
+  "sid": _o.getsid(0), "orig": _s.orig_argv}))
 """
 
 
@@ -162,6 +162,7 @@ def test_forked_kernel_is_the_kernel_the_launcher_would_start(forking, tmp_path)
     assert (
         f["cmdline"][:4] == o["cmdline"][:4] == [sys.executable, "-m", "ipykernel_launcher", "-f"]
     )
+    assert f["orig"][:4] == o["orig"][:4] == f["cmdline"][:4]
     assert f["targets"] == o["targets"] == ["jupyter.widget", "jupyter.widget.control"]
 
 
@@ -556,8 +557,7 @@ def test_no_orphan_kernel_or_template_when_voila_stops(tmp_path, signum):
         proc.wait(timeout=30)
     for pid in (template, *kernels):
         assert _gone(pid), _cmdline(pid)
-    if signum == signal.SIGTERM:  # an ordinary stop also removes the template's folder
-        assert _wait_until(lambda: not Path(folder).exists(), 10)
+    assert _wait_until(lambda: not Path(folder).exists(), 10)  # nor its private folder
 
 
 def test_serve_starts_no_template_with_no_fork():

@@ -457,3 +457,25 @@ def test_shutdown_beacon_accepted_unless_cross_site(monkeypatch):
     VoilaShutdownKernelHandler.check_xsrf_cookie(handler({"Sec-Fetch-Site": "same-origin"}))
     with pytest.raises(web.HTTPError, match="403"):
         VoilaShutdownKernelHandler.check_xsrf_cookie(handler({"Sec-Fetch-Site": "cross-site"}))
+
+
+# --------------------------------------------------------------------------- forked kernels
+
+
+def test_voila_command_forks_kernels_on_linux_unless_no_fork(monkeypatch):
+    flag = f"--KernelProvisionerFactory.default_provisioner_name={serve.FORK_PROVISIONER}"
+    monkeypatch.setattr(serve.sys, "platform", "linux")
+    assert flag in serve.voila_command(Path("app.ipynb"))
+    assert flag not in serve.voila_command(Path("app.ipynb"), serve.ServeOptions(fork=False))
+    for platform in ("win32", "darwin"):  # no fork template there: the ordinary launch
+        monkeypatch.setattr(serve.sys, "platform", platform)
+        assert flag not in serve.voila_command(Path("app.ipynb"))
+
+
+def test_app_parser_no_fork_reaches_the_options():
+    parser = cli.build_parser()
+    args = parser.parse_args(["app", "--no-fork"])
+    assert serve.options_from_args(args, 8 * GiB)[0].fork is False
+    args = parser.parse_args(["app"])
+    assert serve.options_from_args(args, 8 * GiB)[0].fork is True
+    assert "--no-fork" in parser._subparsers._group_actions[0].choices["app"].format_help()
