@@ -426,10 +426,14 @@ class _Template:
                 self.reap()
                 self._reply(conn, {"ok": True, "pids": sorted(self.children)})
             elif op == "status":
-                rc = self.returncode(int(request["pid"]))
-                self._reply(conn, {"ok": True, "returncode": rc})
+                try:
+                    pid = int(request["pid"])
+                except (KeyError, TypeError, ValueError):
+                    self._reply(conn, {"ok": False, "error": "status needs a pid"})
+                    return None
+                self._reply(conn, {"ok": True, "returncode": self.returncode(pid)})
             elif op == "abandon":
-                self._abandon(str(request["conn"]))
+                self._abandon(str(request.get("conn", "")))
                 self._reply(conn, {"ok": True})
             elif op == "fork":
                 return self._fork(conn, request, fds)
@@ -472,10 +476,20 @@ class _Template:
         # objects: cheap).
         gc.collect()
         gc.freeze()
-        pid = os.fork()
-        if pid == 0:
-            return self._in_child(request, fds)
-        self.children[pid] = next((a for a in argv[4:5]), "")
+        # SIGCHLD waits until the child is listed: a kernel that ended at once would
+        # otherwise be reaped before it is listed, and listed as running for ever.
+        signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGCHLD])
+        try:
+            pid = os.fork()
+            if pid == 0:
+                try:
+                    return self._in_child(request, fds)
+                except BaseException:  # a child must never go back to serving
+                    os._exit(1)
+            self.children[pid] = next((a for a in argv[4:5]), "")
+        finally:
+            if os.getpid() == self.pid:
+                signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGCHLD])
         try:
             self._reply(conn, {"ok": True, "pid": pid})
         except OSError:  # the caller gave up (timeout): nobody manages this kernel
@@ -487,6 +501,7 @@ class _Template:
         # First: the template's SIGCHLD handler would reap the kernel's own subprocesses.
         for signum, handler in _ORIGINAL_SIGNALS.items():
             signal.signal(signum, handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, _ORIGINAL_MASK)
         os.setsid()  # as Popen(start_new_session=True): interrupts reach the kernel's group
         _set_pdeathsig(signal.SIGKILL)
         if os.getppid() != self.pid:  # the template died before the line above
@@ -498,6 +513,7 @@ class _Template:
 
 
 _ORIGINAL_SIGNALS: dict = {}
+_ORIGINAL_MASK: set = set()
 #: Modules of the template once ipykernel is imported (what a fresh kernel has when it
 #: starts), and once everything is preloaded.
 _KERNEL_MODULES: set = set()
@@ -510,6 +526,7 @@ def _serve(sock_path: str, parent: int) -> _KernelRequest | None:
     template = _Template(parent)
     for signum in (signal.SIGCHLD, signal.SIGTERM, signal.SIGINT):
         _ORIGINAL_SIGNALS[signum] = signal.getsignal(signum)
+    _ORIGINAL_MASK.update(signal.pthread_sigmask(signal.SIG_BLOCK, []))
 
     def stop(*_args):
         _remove(sock_path)
@@ -552,7 +569,13 @@ def _serve(sock_path: str, parent: int) -> _KernelRequest | None:
                     continue
                 with conn:
                     conn.settimeout(REQUEST_TIMEOUT_S)
-                    child = template.handle(conn)
+                    try:
+                        child = template.handle(conn)
+                    except Exception as exc:  # one bad request does not end the template
+                        if os.getpid() != template.pid:
+                            os._exit(1)
+                        print(f"avpviz forkserver: request failed ({exc!r})", file=sys.stderr)
+                        child = None
                 if child is not None:
                     return child
         finally:

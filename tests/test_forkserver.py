@@ -320,6 +320,18 @@ def test_template_refuses_what_it_cannot_fork_exactly(template, tmp_path):
     assert template.children() == []  # nothing was forked
 
 
+def test_bad_requests_get_an_error_and_the_template_keeps_serving(template):
+    assert forkserver._request(template.path, {"op": "status"}) == {
+        "ok": False,
+        "error": "status needs a pid",
+    }
+    assert forkserver._request(template.path, {"op": "nope"})["error"] == "unknown request 'nope'"
+    assert forkserver._request(template.path, ["not", "a", "dict"])["error"] == "malformed request"
+    with pytest.raises(forkserver.ForkRefused, match="request of .* bytes, more than"):
+        forkserver._request(template.path, {"op": "ping", "pad": "x" * forkserver.MAX_MESSAGE})
+    assert template.ping()["ok"] and template.ping()["threads"] == 1
+
+
 def test_threaded_template_refuses_and_the_kernel_starts_as_usual(tmp_path, caplog):
     helper = tmp_path / "helper_mod"
     helper.mkdir()
