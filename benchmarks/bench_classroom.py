@@ -306,13 +306,13 @@ def _settled(pid: int, kernel: int, quiet: float = 1.5, timeout: float = 120.0) 
     return last or {"cpu_s": None, "rss_mb": None}
 
 
-def first_screen(timeout: float) -> dict:
+def first_screen(timeout: float, extra: tuple[str, ...] = ()) -> dict:
     """One headless Chromium page (1280 x 720, a cold kernel: ``--pool 0``): the page
     kernel's CPU and RSS once the first screen is drawn (lazy panels more than a screen
     below it still waiting), and once every panel was scrolled into view and drawn."""
     from playwright.sync_api import sync_playwright
 
-    with serve(args=("--pool", "0")) as url, sync_playwright() as pw:
+    with serve(args=("--pool", "0", *extra)) as url, sync_playwright() as pw:
         pid = server_pid(url)
         browser = launch(pw)
         page = browser.new_page(viewport={"width": 1280, "height": 720})
@@ -421,8 +421,11 @@ def main(argv=None) -> int:
             result[f"cold_{mode}"] = cold
             print(json.dumps({"cold": mode, **cold}), flush=True)
     if args.first_screen:
-        result["first_screen"] = first_screen(args.timeout)
-        print(json.dumps(result["first_screen"]), flush=True)
+        for mode in args.modes:
+            extra = ("--no-fork",) if mode == "no-fork" else ()
+            shot = {**first_screen(args.timeout, extra), "loadavg": os.getloadavg()}
+            result[f"first_screen_{mode}"] = shot
+            print(json.dumps({"first_screen": mode, **shot}), flush=True)
     if args.browsers > 0:
         result["browsers"] = browsers_together(args.browsers, args.timeout)
         print(json.dumps(result["browsers"]), flush=True)
