@@ -658,7 +658,8 @@ def voila_command(notebook: Path, options: ServeOptions | None = None) -> list[s
         ]
     if options.fork and fork_available():
         # Kernels forked from a template that has done the imports and read the data
-        # once (avpviz.forkserver): about 1.9 s of CPU per page otherwise.
+        # once (avpviz.forkserver): 0.7-0.8 s of kernel CPU per page instead of 2.3-2.8 s
+        # (benchmarks/README.md).
         cmd += [f"--KernelProvisionerFactory.default_provisioner_name={FORK_PROVISIONER}"]
     if not options.open_browser:
         cmd.append("--no-browser")
@@ -817,6 +818,9 @@ def _child_main() -> int:
         try:
             template.wait_ready()
         except forkserver.ForkRefused as exc:
+            # No kernel waits for it again: every launch is the ordinary one.
+            forkserver.use_template(None)
+            template.stop()
             print(f"avpviz: {exc}: kernels start as usual", file=sys.stderr)
     return voila.app.main()
 

@@ -410,11 +410,15 @@ def test_stopped_template_is_reported(tmp_path):
     assert not Path(handle.folder).exists()
 
 
-def test_template_needs_its_socket_and_parent():
-    with pytest.raises(SystemExit, match="2"):
-        sys.exit(forkserver.main([]))
-    # a wrong parent pid: the template ends at once instead of serving an orphan
-    assert forkserver.main(["/nonexistent/t.sock", "1"]) == 1
+def test_template_needs_its_socket_and_parent(tmp_path):
+    # in a child process: main() sets its own parent-death signal
+    run = [sys.executable, "-m", "avpviz.forkserver"]
+    usage = subprocess.run(run, capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert usage.returncode == 2 and "usage: python -m avpviz.forkserver SOCKET" in usage.stderr
+    # a parent pid that is not its parent: it ends at once instead of serving as an orphan
+    sock = tmp_path / "t.sock"
+    wrong = subprocess.run([*run, str(sock), "1"], capture_output=True, cwd=REPO, timeout=120)
+    assert wrong.returncode == 1 and not sock.exists()
 
 
 # --------------------------------------------------------------------------- avpviz app
