@@ -252,11 +252,19 @@ def test_interrupt_shutdown_and_kill_through_the_provisioner(forking, tmp_path):
         k = await _start(tmp_path)
         pid = k.km.provisioner.pid
         assert pid in forking.children()
-        # interrupt: SIGINT to the kernel's group stops a running cell
-        task = asyncio.ensure_future(k.run("import time\ntime.sleep(60)", timeout=90))
-        await asyncio.sleep(1.0)
+        # interrupt: SIGINT to the kernel's group stops a running cell (sent once the cell
+        # is running: an idle kernel ignores SIGINT)
+        msg_id = k.kc.execute("import time\nprint('started', flush=True)\ntime.sleep(60)")
+        while True:
+            msg = await k.kc.get_iopub_msg(timeout=60)
+            if msg["parent_header"].get("msg_id") == msg_id and msg["msg_type"] == "stream":
+                break
         await k.km.interrupt_kernel()
-        _, reply = await asyncio.wait_for(task, 30)
+        while True:
+            reply = await k.kc.get_shell_msg(timeout=30)
+            if reply["parent_header"].get("msg_id") == msg_id:
+                break
+        reply = reply["content"]
         assert reply["status"] == "error" and reply["ename"] == "KeyboardInterrupt"
         out, _ = await k.run("print('still here')")
         assert out.strip() == "still here"
