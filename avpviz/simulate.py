@@ -37,9 +37,10 @@ its normal subset's scenario mix is an assumption (:data:`NORMAL_MIXES`).
 - **Attack.** Laser blinding of the depth camera: log-normal blinded and
   clear stretches (frames read 0 or empty, or short while clear), whose
   strength wanders; on a driving car (``attack1``: cruise, obstacle braking,
-  following) the beam slips off the lens as the car moves, and on a car at
-  rest the aim holds (most clear stretches are skipped), so a blinded car
-  stays stopped and lurches forward on the rare valid frame. ``attack2`` is a
+  following) a blinded stretch is a flicker of a few frames or a dark
+  spell of about a second (likelier while the attack is strong), and on a
+  car at rest the aim holds (most clear stretches are skipped), so a
+  blinded car stays stopped and lurches forward on the rare valid frame. ``attack2`` is a
   parked, disarmed car (``ArmDisarm`` 0, :class:`ParkedConfig`), like the
   paper's subset 3.
 
@@ -87,7 +88,7 @@ __all__ = [
 ]
 
 #: Version of the simulator; changes whenever the same seed gives other rows.
-SIM_VERSION = "2.1"
+SIM_VERSION = "2.2"
 
 #: Seed of the bundled dataset in ``data/``.
 DEFAULT_SEED = 2023
@@ -147,10 +148,13 @@ class LaserConfig:
     between blinded stretches (every frame reads 0, or empty with probability
     ``empty_share``) and clear ones (a frame reads short with probability
     ``spurious_share``, uniformly between the camera's minimum range and the
-    true depth, else true); both durations are log-normal. Calibrated to the
-    real moving-attack file (*measured*: 0/empty stretches median 40 ms, 90th
-    percentile 0.72 s; valid ones median 20 ms, 90th percentile 0.18 s; one
-    run of five without attack).
+    true depth, else true); both durations are log-normal. A blinded stretch
+    is either a short flicker of a few frames or, with a chance that grows
+    with the attack's strength, a dark spell of about a second. Calibrated to
+    the real moving-attack file (*measured*: 80 0/empty stretches in 16k
+    rows, median 40 ms, 2-3 frames the commonest, 9 % of one frame, 30 % over
+    8 frames and up to 3.8 s; valid ones median 20 ms, 74 % of one or two
+    frames; one run of five without attack).
 
     Parameters
     ----------
@@ -161,21 +165,37 @@ class LaserConfig:
         the shortest, 5 % of the rows; 0.1 of the runs keeps the unattacked
         share of rows near that).
     blinded_median, clear_median : float
-        Median durations of blinded and clear stretches [s].
+        Median durations of a short blinded flicker and of a clear stretch
+        [s] (*measured*: flicker of 2-4 frames, clear stretches of 1-2).
     blinded_sigma, clear_sigma : float
-        Their log-normal spreads [-].
+        Their log-normal spreads [-] (a narrow flicker law: one-frame
+        dropouts are rare on the real log).
+    spell_share, spell_median, spell_sigma : float
+        Chance at mean strength that a blinded stretch is a dark spell [-]
+        (in (0, 1)), its median duration [s] and log-normal spread [-]
+        (*measured*: 16 of the 80 real 0/empty stretches last 0.3-3.8 s and
+        hold 87 % of the 0/empty time; the car stands still in them).
+    spell_swing : float
+        Log-odds of a dark spell per unit of the attack's log strength [-]:
+        spells cluster in strong phases and flicker in weak ones, as on the
+        real log (long runs of 20 ms / 20 ms flicker while the car creeps at
+        0.3 m/s, dark spells of seconds around them).
     empty_share : float
         Share of blinded frames logged empty (NaN) rather than 0 [-].
     spurious_share : float
-        Share of clear frames under attack that read short [-].
+        Share of clear frames under attack that read short [-]. A clear
+        frame whose true depth is outside the window reads short always:
+        otherwise the frames that read true would drop out one at a time,
+        a one-frame flicker the real log does not have.
     swing, swing_time : float
-        How much the attack's strength wanders (log factor on the durations)
-        [-] and its time scale [s] (dark spells of seconds between flicker).
+        How much the attack's strength wanders (log factor on the clear
+        stretches and the dark spells; a flicker keeps its length) [-] and
+        its time scale [s].
     slip : float
         Rate per m/s of speed at which the beam slips off the lens of a
-        moving car, ending the blinded stretch [1/m] (*measured*: dropouts
-        of the real car last 30-60 ms (median) at any speed, but the long
-        ones, up to 1 s, happen below 0.8 m/s).
+        moving car, ending the blinded stretch [1/m]. Off by default since
+        2.2: a dark spell that begins at speed stops the car within 0.2 s
+        anyway, and the slip cut flickers down to one frame (2.1 had 2.0).
     rest_hold : float
         Chance that a clear stretch that begins while the car is at rest is
         skipped, the aim holding on a still car [-] (*measured*: 1 % of the
@@ -188,31 +208,37 @@ class LaserConfig:
 
     onset: tuple[float, float] = (0.1, 0.6)
     clean_runs: float = 0.1
-    blinded_median: float = 0.06
-    blinded_sigma: float = 2.0
-    clear_median: float = 0.02
+    blinded_median: float = 0.03
+    blinded_sigma: float = 0.5
+    clear_median: float = 0.012
     clear_sigma: float = 1.4
     empty_share: float = 0.0005
     spurious_share: float = 0.7
-    swing: float = 1.2
+    swing: float = 0.8
     swing_time: float = 2.0
-    slip: float = 2.0
+    slip: float = 0.0
     rest_hold: float = 0.6
     start_blinded: float = 0.2
+    spell_share: float = 0.2
+    spell_median: float = 1.5
+    spell_sigma: float = 1.0
+    spell_swing: float = 4.0
 
     def __post_init__(self) -> None:
         _pair(self.onset, "laser.onset")
-        for name in ("blinded_median", "clear_median", "swing_time"):
+        for name in ("blinded_median", "clear_median", "swing_time", "spell_median"):
             if not getattr(self, name) > 0:
                 raise AVPDataError(
                     f"laser {name} must be positive [s], got {getattr(self, name)!r}"
                 )
-        for name in ("blinded_sigma", "clear_sigma", "swing", "slip"):
+        for name in ("blinded_sigma", "clear_sigma", "swing", "slip", "spell_sigma"):
             if not getattr(self, name) >= 0:
                 raise AVPDataError(f"laser {name} must be >= 0, got {getattr(self, name)!r}")
         for name in ("empty_share", "spurious_share", "clean_runs", "rest_hold", "start_blinded"):
             if not 0 <= getattr(self, name) <= 1:
                 raise AVPDataError(f"laser {name} must lie in [0, 1], got {getattr(self, name)!r}")
+        if not 0 < self.spell_share < 1:
+            raise AVPDataError(f"laser spell_share must lie in (0, 1), got {self.spell_share!r}")
 
 
 def _alternating(
@@ -224,12 +250,16 @@ def _alternating(
     start_on: bool,
     swing: float = 0.0,
     swing_time: float = 1.0,
+    spell: tuple[float, float, float, float] | None = None,
 ) -> list[tuple[float, float]]:
     """(start, end) of the "on" stretches of a log-normal on/off process over ``duration``.
 
     The attack's strength wanders (an AR(1) of time scale ``swing_time``
     [s], about a fixed mean over the log): it multiplies the "on" medians by
-    ``exp(swing z)`` and divides the "off" medians by it.
+    ``exp(swing z)`` and divides the "off" medians by it. With ``spell``
+    (share, median [s], sigma), an "on" stretch is, with that share, a long
+    dark spell of its own log-normal law instead of a short one (no draw
+    without it, so the parked log keeps its rows).
     """
     step = 0.5  # the strength process on a 0.5 s grid [s]
     n_sw = int(duration / step) + 2
@@ -239,8 +269,16 @@ def _alternating(
     while s < duration:
         i = 0 if on else 1
         z = swing * strength[min(int(s / step), n_sw - 1)]
-        median = medians[i] * math.exp(z if on else -z)
-        length = max(floor, median * math.exp(sigmas[i] * rng.standard_normal()))
+        median, sigma = medians[i], sigmas[i]
+        if not on:
+            median *= math.exp(-z)
+        elif spell is None:
+            median *= math.exp(z)
+        elif rng.random() < 1.0 / (1.0 + math.exp(-spell[0] - spell[3] * z)):
+            # a dark spell, likelier and longer while the attack is strong; the
+            # strength does not change the length of a short flicker
+            median, sigma = spell[1] * math.exp(z), spell[2]
+        length = max(floor, median * math.exp(sigma * rng.standard_normal()))
         if on:
             out.append((s, s + length))
         s += length
@@ -571,9 +609,14 @@ class SteeringConfig:
     steer_tau : float
         Time constant of the steering's approach to the curvature [s].
     steer_noise, steer_memory : float
-        Line-follower jitter, an AR(1) process ``a[j] = phi a[j-1] + e[j]``:
-        innovation standard deviation [rad] and ``phi`` [-] (real steps:
-        median 0.007 rad; the level wanders by a few 0.01 rad).
+        Slow wander of the line follower, an AR(1) process ``a[j] = phi
+        a[j-1] + e[j]``: innovation standard deviation [rad] and ``phi`` [-]
+        (the level wanders by a few 0.01 rad over seconds: the real
+        steering's rank autocorrelation at 1 s is 0.63).
+    steer_white : float
+        Update-to-update jitter on top, white [rad] (*measured*: real steps
+        median 0.007 rad; 2.1 made them with a fast AR(1), which lost the
+        level within a second).
     steer_jump_prob, steer_jump : float
         Probability [-] and size (standard deviation) [rad] of single-update
         corrections (real steps: 99th percentile 0.12 rad; 0.2 rad lets a few
@@ -590,10 +633,11 @@ class SteeringConfig:
         (1.0, 0.21),
     )  # fmt: skip
     steer_tau: float = 0.25
-    steer_noise: float = 0.01
-    steer_memory: float = 0.97
+    steer_noise: float = 0.003
+    steer_memory: float = 0.995
     steer_jump_prob: float = 0.03
     steer_jump: float = 0.2
+    steer_white: float = 0.006
     steer_limit: float = 0.5
     servo_rate: float = 6.0
     servo_lag: float = 0.02
@@ -800,6 +844,8 @@ def _blinded_frames(
         rng, n_cam * period, (laser.blinded_median, laser.clear_median),
         (laser.blinded_sigma, laser.clear_sigma), period, bool(rng.random() < laser.start_blinded),
         laser.swing, laser.swing_time,
+        (math.log(laser.spell_share / (1.0 - laser.spell_share)), laser.spell_median,
+         laser.spell_sigma, laser.spell_swing),
     )  # fmt: skip
     for a, b in stretches:
         blind[(frame_t - onset >= a) & (frame_t - onset < b)] = True
@@ -831,7 +877,8 @@ def _steer_jitter(rng: np.random.Generator, n: int, st: SteeringConfig) -> list:
     spikes = np.where(
         rng.random(n) < st.steer_jump_prob, rng.standard_normal(n) * st.steer_jump, 0.0
     )
-    return (wander + spikes).tolist()
+    white = rng.standard_normal(n) * st.steer_white
+    return (wander + spikes + white).tolist()
 
 
 def _run_streams(
@@ -1021,7 +1068,7 @@ def _simulate_run(  # noqa: C901, PLR0915  one run drawn from one rng in a fixed
                         slipped = True
                     if b and not slipped:
                         reading = math.nan if cu[2] < empty_share else 0.0
-                    elif cu[2] < spurious_share:
+                    elif cu[2] < spurious_share or not valid:
                         reading = lo + ((reading if valid else hi) - lo) * cu[3] * cu[3]
                 elif cu[1] < depth_empty:
                     reading = math.nan
