@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from avpviz import schema, simulate, vehicle
+from avpviz import realism, schema, simulate, vehicle
 from avpviz.dataset import read_log
 from avpviz.errors import AVPDataError
 
@@ -215,6 +215,40 @@ def test_attack_blinds_the_camera():
     assert no_reading[on].mean() > no_reading[~on].mean() + 0.3
 
 
+@pytest.mark.parametrize("seed", [3, 11, 21])
+def test_dropouts_are_flickers_or_dark_spells(seed):
+    # Real moving file: 9 % of its 0/empty stretches last one frame, and the
+    # 16 of 80 that last 0.3 s or more hold 87 % of the 0/empty time. The
+    # simulator 2.1 made one-frame dropouts the commonest (median 10-20 ms).
+    frame = simulate.simulate_subset("attack1", 16119, seed=seed)
+    g = realism._Log(frame)
+    stretches = realism._stretches(g, g.no_d & (frame["laser"].to_numpy() == 1))
+    assert stretches.size > 30
+    assert np.mean(stretches < 0.015) < 0.2
+    long = stretches >= 0.3
+    assert long.sum() >= 3 and stretches[long].sum() > 0.7 * stretches.sum()
+
+
+def test_steering_level_holds_over_a_second():
+    # Slow wander plus white jitter: the real steering's rank autocorrelation
+    # at 1 s is 0.63; 2.1's fast AR(1) jitter (memory 0.97, no white part) lost
+    # the level within a second, with the same update size. On a track of one
+    # curvature only the jitter moves the steering.
+    def acf_1s(steering: simulate.SteeringConfig) -> tuple[float, float]:
+        config = simulate.SimConfig(steering=dataclasses.replace(steering, track=((1.0, 0.17),)))
+        frame = simulate.simulate_subset("attack1", 16119, seed=3, config=config)
+        steps = np.abs(np.diff(frame["delta"].to_numpy()))
+        acf = realism._acf(frame["delta"].to_numpy(), realism._Log(frame).run, 600)
+        return acf, float(np.median(steps[steps > 0]))
+
+    new, new_step = acf_1s(simulate.SteeringConfig())
+    old, old_step = acf_1s(
+        simulate.SteeringConfig(steer_memory=0.97, steer_noise=0.01, steer_white=0.0)
+    )
+    assert new > old + 0.2
+    assert 0.5 < new_step / old_step < 2.0  # real update size 7 mrad either way
+
+
 def test_a_blinded_car_at_rest_stays_blinded():
     # The aim holds on a still car (LaserConfig.rest_hold): under attack, a valid
     # reading is far rarer at rest than while moving (real file: 1 % against 41 %).
@@ -400,6 +434,8 @@ def test_data_card_names_the_seed_and_version():
         (lambda: simulate.SceneConfig(dwell=(4.0, 0.5)), "dwell must be a range"),
         (lambda: simulate.LaserConfig(spurious_share=1.5), r"spurious_share must lie in \[0, 1\]"),
         (lambda: simulate.LaserConfig(clear_median=0.0), "clear_median must be positive"),
+        (lambda: simulate.LaserConfig(spell_share=0.0), r"spell_share must lie in \(0, 1\)"),
+        (lambda: simulate.LaserConfig(spell_median=0.0), "spell_median must be positive"),
         (lambda: simulate.ParkedConfig(steer_skip=1.0), r"steer_skip must lie in \[0, 1\)"),
         (lambda: simulate.ParkedConfig(background=0.0), "background must be positive"),
         (lambda: simulate.ParkedConfig(dt_choices=(0.001,)), "must have the same length"),
