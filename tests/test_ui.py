@@ -14,6 +14,13 @@ from avpviz.ui import AppState, DataPanel, ModelPanel, ThresholdPanel, TrainPane
 from avpviz.ui.upload import UPLOAD_LIMIT
 
 
+@pytest.fixture(autouse=True)
+def _train_in_process(monkeypatch):
+    """Panels train in this process here (a worker costs each training ~2 s of start);
+    the tests of the worker path pass ``isolated=True`` (and tests/test_isolate.py)."""
+    monkeypatch.setenv("AVPVIZ_TRAIN_IN_PROCESS", "1")
+
+
 @pytest.fixture
 def small_state(tmp_path):
     """Two small subsets (normal and attack), no shipped results."""
@@ -676,6 +683,7 @@ def test_memory_is_handed_back_after_training_even_when_it_fails(small_state, mo
         raise RuntimeError("fold exploded")
 
     monkeypatch.setattr(train_module.evaluate, "cross_validate", broken)
+    monkeypatch.setattr(train_module.isolate, "cross_validate_isolated", broken)
     panel.button.click()  # guarded: the message in words
     assert "Something went wrong inside the app (RuntimeError)" in panel.error.value
     assert calls == [1] and panel.button.disabled is False
@@ -710,3 +718,78 @@ def test_audit_says_when_a_file_cannot_tell_computed_from_sensed():
     assert verdicts == ["computed", "not simply computed", "cannot tell (never moves)"]
     text = dataset.format_audit(dataset.audit(parked, "parked"))
     assert "cannot tell computed from sensed" in text
+
+
+# --------------------------------------------------------------------------- training in a worker
+
+
+def test_train_panel_in_a_worker_gives_the_in_process_numbers(small_state, tmp_path, monkeypatch):
+    monkeypatch.delenv("AVPVIZ_TRAIN_IN_PROCESS")
+    panels = {}
+    for isolated in (True, False):
+        monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path / f"cache-{isolated}"))
+        panel = TrainPanel(small_state, isolated=None if isolated else False)
+        assert panel.isolated is isolated  # the default is the worker
+        panel.models.value = ("nb", "lr")
+        panel.button.click()
+        assert panel.error.value == ""
+        assert panel.progress.value == panel.progress.max == 10
+        assert panel.progress_text.value.startswith("done in")
+        panels[isolated] = panel
+    a, b = panels[True].last, panels[False].last
+    assert a.models == b.models == ["nb", "lr"] and not any(a.cached.values())
+    for k in a.models:
+        assert np.array_equal(a.scores[k], b.scores[k], equal_nan=True)
+        assert a.summary[k] == b.summary[k]
+    assert np.array_equal(a.fold, b.fold) and np.array_equal(a.y, b.y)
+    # the table differs in its timings only (fit seconds, measured in each process)
+    assert "F1 score" in panels[True].metrics.value and a.fit_seconds["lr"] > 0
+
+
+def test_a_worker_killed_mid_training_leaves_the_panel_usable(small_state, tmp_path, monkeypatch):
+    import functools
+
+    import avpviz.ui.train as train_module
+    from avpviz import isolate
+
+    monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path / "cache"))
+    panel = TrainPanel(small_state, isolated=True)
+    panel.models.value = ("nb",)
+    panel.button.click()
+    assert panel.error.value == ""
+    before = dict(small_state.results)
+    (label,) = before
+    first = panel.last
+    # SIGKILL, as the out-of-memory killer sends, while Logistic Regression fits fold 3
+    killed = functools.partial(isolate.cross_validate_isolated, _test={"kill_at": ("lr", 2)})
+    monkeypatch.setattr(train_module.isolate, "cross_validate_isolated", killed)
+    panel.models.value = ("nb", "lr")
+    panel.recompute.click()
+    shown = panel.error.value
+    assert "Training stopped: the server" in shown and "ran out of memory" in shown
+    assert "killed by signal 9" in shown and "train fewer models" in shown
+    assert "Traceback" not in shown and "Something went wrong" not in shown
+    assert panel.progress_text.value == "Logistic Regression: fold 3 of 5 (stopped)"
+    # everything already there is kept: the results, this panel's run, the controls
+    assert small_state.results == before and small_state.results[label].models == ["nb"]
+    assert panel.last is first and panel.button.disabled is False
+    assert "Naive Bayes" in panel.metrics.value
+    monkeypatch.undo()  # the next training works, and clears the message
+    monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path / "cache"))
+    panel.button.click()
+    assert panel.error.value == "" and panel.last.models == ["nb", "lr"]
+    assert small_state.results[label].models == ["nb", "lr"]
+
+
+def test_an_error_in_the_worker_is_the_same_one_line_message(small_state, tmp_path):
+    # three attack rows for five folds: cross_validate's own check, in the worker
+    tiny = tmp_path / "tiny.csv"
+    to_real_csv(synthetic_log(3, seed=4, label=1), tiny)
+    small_state.dataset = small_state.dataset.remove("attack.csv").load(tiny)
+    messages = {}
+    for isolated in (True, False):
+        panel = TrainPanel(small_state, isolated=isolated)
+        panel.button.click()
+        messages[isolated] = panel.error.value
+    assert messages[True] == messages[False]
+    assert "cv: only 3 attack samples for 5 folds" in messages[True]

@@ -8,7 +8,7 @@ import time
 import ipywidgets as W
 import numpy as np
 
-from avpviz import catalog, evaluate, features
+from avpviz import catalog, evaluate, features, isolate
 from avpviz.ui.common import (  # noqa: F401  (METRICS, result_label: the panel's API too)
     METRICS,
     STYLE,
@@ -45,10 +45,17 @@ class TrainPanel(Panel):
 
     Lazy (``lazy=True``): the metrics table and chart are drawn when the panel
     is first shown.
+
+    Training runs in a worker process (:mod:`avpviz.isolate`) unless
+    ``isolated=False`` (or ``$AVPVIZ_TRAIN_IN_PROCESS=1``): the kernel keeps
+    the results only, and a worker killed out of memory leaves the page as it
+    was, with a one-line message.
     """
 
-    def __init__(self, state, **kwargs):
+    def __init__(self, state, isolated: bool | None = None, **kwargs):
         super().__init__(state, **kwargs)
+        #: Train in a worker process (see :mod:`avpviz.isolate`); False: in this kernel.
+        self.isolated = isolate.enabled() if isolated is None else bool(isolated)
         options = [(f"{spec.name} ({key})", key) for key, spec in catalog.MODELS.items()]
         self.models = W.SelectMultiple(
             options=options,
@@ -78,7 +85,7 @@ class TrainPanel(Panel):
         self.models_error = error_line()
         self.run_summary = W.HTML()
         self.run_summary.add_class("avp-run-summary")
-        self.last = None
+        self.last: evaluate.CVResult | None = None
         self.progress = W.IntProgress(
             value=0, min=0, max=1, description="", layout=W.Layout(width="360px")
         )
@@ -189,8 +196,9 @@ class TrainPanel(Panel):
         self.progress.value = 0
         self.button.disabled = self.recompute.disabled = True
         start = time.perf_counter()
+        run = isolate.cross_validate_isolated if self.isolated else evaluate.cross_validate
         try:
-            result = evaluate.cross_validate(
+            result = run(
                 self.state.dataset,
                 models=keys,
                 feature_set=self.features.value,
@@ -201,6 +209,10 @@ class TrainPanel(Panel):
                 cache=not recompute,
                 use_shipped=not recompute,
             )
+        except Exception:
+            # The error line says why; the bar stays where the training stopped.
+            self.progress_text.value += " (stopped)" if self.progress_text.value else ""
+            raise
         finally:
             self.button.disabled = self.recompute.disabled = False
         seconds = time.perf_counter() - start
@@ -245,6 +257,7 @@ class TrainPanel(Panel):
 
     def _last_label(self) -> str:
         last = self.last
+        assert last is not None  # called only once a run is shown
         return result_label(last.feature_set, last.scheme, last.include_armed)
 
     def show(self) -> None:
