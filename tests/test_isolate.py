@@ -1,0 +1,261 @@
+"""Training in a worker process (avpviz.isolate): same results, same errors, a safe death."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from conftest import REPO, synthetic_log, to_real_csv
+
+from avpviz import dataset, evaluate, isolate
+from avpviz.errors import AVPDataError
+from avpviz.isolate import TrainingStopped, cross_validate_isolated
+
+# What training imports, which the kernel should not keep.
+TRAINING_MODULES = [
+    "avpviz.models",
+    "sklearn.ensemble",
+    "sklearn.calibration",
+    "sklearn.svm",
+    "xgboost",
+    "scipy.optimize",
+]
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    d = tmp_path_factory.mktemp("isolate")
+    to_real_csv(synthetic_log(1500, seed=1, label=0, gaps=(700,)), d / "normal.csv")
+    to_real_csv(synthetic_log(1500, seed=2, label=1, gaps=(500,)), d / "attack.csv")
+    return dataset.Dataset().load(d / "normal.csv").load(d / "attack.csv")
+
+
+def _same(a: evaluate.CVResult, b: evaluate.CVResult) -> None:
+    assert a.models == b.models
+    for name in ("y", "run", "subset", "t", "fold"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    for k in a.models:
+        assert np.array_equal(a.scores[k], b.scores[k], equal_nan=True), k
+        assert a.summary[k] == b.summary[k], k
+        timing = {"fit_seconds", "predict_seconds"}
+        assert [{m: v for m, v in f.items() if m not in timing} for f in a.per_fold[k]] == [
+            {m: v for m, v in f.items() if m not in timing} for f in b.per_fold[k]
+        ], k
+    assert a.notes == b.notes and a.thresholds == b.thresholds and a.gap == b.gap
+    assert a.feature_names == b.feature_names and a.fingerprint == b.fingerprint
+
+
+@pytest.mark.parametrize(
+    "models, cv, features", [(["nb", "lr"], "stratified", "paper"), (["rf", "xgb"], "runs", "all")]
+)
+def test_worker_gives_the_in_process_result_and_progress(small, models, cv, features):
+    got = {}
+    for how, run in (("worker", cross_validate_isolated), ("here", evaluate.cross_validate)):
+        calls: list[tuple] = []
+        result = run(
+            small,
+            models=models,
+            cv=cv,
+            feature_set=features,
+            seed=3,
+            cache=False,
+            progress=lambda *a, calls=calls: calls.append(a),
+        )
+        got[how] = result, calls
+    (a, pa), (b, pb) = got["worker"], got["here"]
+    _same(a, b)
+    assert not any(a.cached.values())
+    # the same calls in the same order, each model closing with fold == n_folds
+    assert pa == pb
+    assert [c for c in pa if c[1] == c[2]] == [(k, 5, 5) for k in models]
+    assert all(0 <= fold <= n for _k, fold, n in pa)
+
+
+def test_worker_reads_and_writes_the_same_cache(small, tmp_path):
+    first = cross_validate_isolated(small, models=["nb"], cache_dir=tmp_path, use_shipped=False)
+    assert not first.cached["nb"] and any(tmp_path.iterdir())
+    again = evaluate.cross_validate(small, models=["nb"], cache_dir=tmp_path, use_shipped=False)
+    assert again.cached["nb"]  # the worker's entry, found in this process
+    _same(first, again)
+
+
+def test_errors_come_back_with_their_type_and_message(small):
+    with pytest.raises(AVPDataError, match=r"^models: unknown model 'nope'; choose from lr,") as e:
+        cross_validate_isolated(small, models=["nope"], cache=False)
+    assert e.value.source == "models" and "Traceback" in str(e.value.__cause__)
+    frame = small.frame().drop(columns=["label"])
+    with pytest.raises(AVPDataError, match=r"^cv: the frame has no 'label' column"):
+        cross_validate_isolated(frame, models=["nb"], cache=False)
+    # a bug (here an unknown keyword) keeps its type: the app calls it an internal error
+    with pytest.raises(TypeError, match="unexpected keyword argument 'bogus'"):
+        cross_validate_isolated(small, models=["nb"], cache=False, bogus=1)
+
+
+def test_a_worker_killed_mid_training_is_one_line_and_no_result(small):
+    calls: list[tuple] = []
+    with pytest.raises(TrainingStopped, match=r"killed by signal 9\); train fewer models") as e:
+        cross_validate_isolated(
+            small,
+            models=["nb", "lr"],
+            cache=False,
+            progress=lambda *a: calls.append(a),
+            _test={"kill_at": ("lr", 1)},
+        )
+    msg = str(e.value)
+    assert msg.startswith("Training stopped: the server") and "ran out of memory" in msg
+    assert "\n" not in msg and isinstance(e.value, AVPDataError)  # shown as it is
+    assert calls[-1] == ("lr", 1, 5) and ("nb", 5, 5) in calls  # killed where asked
+
+
+def test_a_worker_out_of_memory_says_so(small):
+    # the address space capped just above what the worker maps once the code is imported
+    with pytest.raises(TrainingStopped, match=r"^Training stopped: the worker ran out of memory;"):
+        cross_validate_isolated(small, models=["nb"], cache=False, _test={"memory_limit": 1 << 20})
+
+
+def test_a_worker_that_does_not_start_in_time_is_stopped(small):
+    with pytest.raises(TrainingStopped, match=r"sent nothing for 0 s \(waiting for it to start\)"):
+        cross_validate_isolated(small, models=["nb"], cache=False, start_timeout=0.0)
+
+
+def test_crash_and_exit_messages():
+    assert "crashed (SIGSEGV)" in str(isolate._stopped(-11, None, None))
+    assert "exited (code 3) without a result" in str(isolate._stopped(3, None, None))
+    assert "the server ran out of memory" in str(isolate._stopped(-9, 4, 3))  # oom_kill counted
+    assert "probably ran out of memory" in str(isolate._stopped(-9, None, None))
+
+
+def test_no_process_is_left_behind(small):
+    import multiprocessing as mp
+
+    cross_validate_isolated(small, models=["nb"], cache=False)
+    assert mp.active_children() == []
+    # nor the resource tracker that starting a worker started
+    assert not isolate._tracker_running()
+
+
+def _run_fresh(script: str, *args: str, timeout: float = 300) -> dict:
+    out = subprocess.run(
+        [sys.executable, "-c", script, *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "QUERY_STRING": ""},
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _loaded_check() -> str:
+    # a lazy module object is in sys.modules before it loads: count loaded ones only
+    return (
+        "loaded = [m for m in json.loads(sys.argv[1]) if m in sys.modules\n"
+        "          and type(sys.modules[m]).__name__ != '_LazyModule']\n"
+    )
+
+
+def _small_files(tmp_path) -> str:
+    """Python that loads two small subsets as ``small`` (the tests' small data)."""
+    for name, seed, label in (("normal", 1, 0), ("attack", 2, 1)):
+        to_real_csv(synthetic_log(1500, seed=seed, label=label), tmp_path / f"{name}.csv")
+    return (
+        "from avpviz import dataset\n"
+        f"small = dataset.Dataset().load({str(tmp_path / 'normal.csv')!r})"
+        f".load({str(tmp_path / 'attack.csv')!r})\n"
+    )
+
+
+@pytest.mark.parametrize("isolated", [True, False])
+def test_training_in_a_worker_leaves_no_training_library_here(tmp_path, isolated):
+    """In a fresh interpreter, training in a worker imports none of the training
+    libraries here; in-process (the control) they all are."""
+    script = (
+        "import json, sys\n"
+        "from avpviz import evaluate, isolate\n"
+        + _small_files(tmp_path)
+        + f"run = isolate.cross_validate_isolated if {isolated} else evaluate.cross_validate\n"
+        "r = run(small, models=['lr', 'svc', 'xgb'], include_armed=False,\n"
+        "        cache=False, use_shipped=False)\n"
+        + _loaded_check()
+        + "print(json.dumps({'loaded': loaded, 'models': r.models,"
+        " 'finite': int(sum(((r.fold >= 0) == (r.scores[k] == r.scores[k])).all()"
+        " for k in r.models))}))\n"
+    )
+    got = _run_fresh(script, json.dumps(TRAINING_MODULES))
+    assert got["models"] == ["lr", "svc", "xgb"] and got["finite"] == 3
+    if isolated:
+        assert got["loaded"] == []
+    else:
+        assert set(got["loaded"]) == set(TRAINING_MODULES)
+
+
+def test_the_page_trains_without_keeping_the_training_libraries(tmp_path):
+    """app.ipynb's cells, as Voila runs them, then the Train panel trains three models on
+    small files (the Threshold panel stays unshown, as for a reader who has not scrolled
+    to it: its sweep imports sklearn.metrics, and with it scipy.optimize)."""
+    nb = json.loads((REPO / "app.ipynb").read_text())
+    cells = ["".join(c["source"]) for c in nb["cells"] if c["cell_type"] == "code"]
+    script = (
+        "import gc, json, os, sys\n"
+        f"os.environ['AVPVIZ_CACHE'] = {str(tmp_path)!r}\n"
+        f"for cell in json.loads({json.dumps(json.dumps(cells))}):\n"
+        "    exec(cell, globals())\n" + _small_files(tmp_path) + "state.dataset = small\n"
+        # type(), not isinstance(): isinstance on a lazy module object imports it
+        "panel = next(o for o in gc.get_objects() if type(o) is TrainPanel)\n"
+        "panel.models.value = ('lr', 'svc', 'xgb')\n"
+        "panel.recompute.click()\n"
+        + _loaded_check()
+        + "print(json.dumps({'loaded': loaded, 'isolated': panel.isolated,"
+        " 'error': panel.error.value, 'text': panel.progress_text.value,"
+        " 'trained': [k for k in panel.last.models if not panel.last.cached[k]]}))\n"
+    )
+    got = _run_fresh(script, json.dumps(TRAINING_MODULES))
+    assert got["isolated"] and got["error"] == "" and got["text"].startswith("done in")
+    assert got["trained"] == ["lr", "svc", "xgb"]
+    assert got["loaded"] == []
+
+
+def _state(pid: int) -> str | None:
+    """A process's state letter, or None when it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return None
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_the_worker_dies_with_its_caller(small, tmp_path):
+    """The caller (a kernel) SIGKILLed mid-training: its worker does not train on."""
+    data = tmp_path / "data.pkl"
+    import pickle
+
+    data.write_bytes(pickle.dumps(small))
+    script = (
+        "import multiprocessing as mp, os, pickle, signal, sys\n"
+        "from avpviz import isolate\n"
+        f"data = pickle.loads(open({str(data)!r}, 'rb').read())\n"
+        "def progress(model, fold, n):\n"
+        "    if (model, fold) == ('lr', 1):\n"
+        "        print(mp.active_children()[0].pid, flush=True)\n"
+        "        os.kill(os.getpid(), signal.SIGKILL)\n"
+        "isolate.cross_validate_isolated(data, models=['nb', 'lr'], cache=False,"
+        " progress=progress)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", script], cwd=REPO, capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == -signal.SIGKILL, out.stderr[-2000:]
+    pid = int(out.stdout.split()[0])
+    for _ in range(300):  # a bound on the wait, not a timing: gone (or a zombie) at once
+        if _state(pid) in (None, "Z"):
+            break
+        time.sleep(0.1)
+    assert _state(pid) in (None, "Z")
