@@ -147,7 +147,14 @@ def cross_validate_isolated(
     receive, send = ctx.Pipe(duplex=False)
     worker = ctx.Process(
         target=_worker,
-        args=(send, data, kwargs, dict(_test or {})),
+        # the caller's pid: a spawned worker is its direct child (forkserver: not)
+        args=(
+            send,
+            data,
+            kwargs,
+            dict(_test or {}),
+            os.getpid() if START_METHOD == "spawn" else None,
+        ),
         name="avpviz-train",
         daemon=True,  # ended when this process exits normally; see _watch_parent otherwise
     )
@@ -255,9 +262,10 @@ def _rebuild(
 # --------------------------------------------------------------------------- worker
 
 
-def _worker(conn, data, kwargs: dict, test: dict) -> None:
+def _worker(conn, data, kwargs: dict, test: dict, caller: int | None) -> None:
     """The child process: train, send progress and the result, exit."""
-    _watch_parent()
+    _watch_parent(caller)
+    _first_to_go()
     lock = threading.Lock()  # progress may come from the folds' threads
 
     def send(*message) -> None:
@@ -297,10 +305,23 @@ def _worker(conn, data, kwargs: dict, test: dict) -> None:
         conn.close()
 
 
-def _watch_parent() -> None:
+def _first_to_go() -> None:
+    """Make this worker the out-of-memory killer's first choice, before any kernel.
+
+    Raising one's own ``oom_score_adj`` needs no privilege (Linux); elsewhere, or
+    where ``/proc`` is read-only, nothing changes.
+    """
+    try:
+        with open("/proc/self/oom_score_adj", "w") as f:
+            f.write("1000")
+    except OSError:
+        pass
+
+
+def _watch_parent(caller: int | None) -> None:
     """Exit when the caller (the kernel) goes away, even if it was killed."""
     parent = mp.parent_process()
-    if sys.platform.startswith("linux"):
+    if sys.platform.startswith("linux") and caller is not None:
         try:  # the kernel delivers SIGKILL to this process when its parent dies
             import ctypes
 
@@ -308,7 +329,7 @@ def _watch_parent() -> None:
             ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
         except (OSError, AttributeError):
             pass
-    if parent is not None and parent.pid != os.getppid():
+    if caller is not None and caller != os.getppid():
         os._exit(1)  # the parent died before the signal was asked for
     if parent is None:
         return

@@ -131,10 +131,20 @@ def test_crash_and_exit_messages():
     assert "probably ran out of memory" in str(isolate._stopped(-9, None, None))
 
 
-def test_no_process_is_left_behind(small):
+def test_no_process_is_left_behind_and_the_worker_goes_first(small):
     import multiprocessing as mp
 
-    cross_validate_isolated(small, models=["nb"], cache=False)
+    seen = []
+
+    def progress(*_a):
+        (worker,) = mp.active_children()
+        if sys.platform.startswith("linux"):
+            with open(f"/proc/{worker.pid}/oom_score_adj") as f:
+                seen.append(int(f.read()))
+
+    cross_validate_isolated(small, models=["nb"], cache=False, progress=progress)
+    # the out-of-memory killer picks the worker before any kernel (linux)
+    assert set(seen) <= {1000} and (seen or not sys.platform.startswith("linux"))
     assert mp.active_children() == []
     # nor the resource tracker that starting a worker started
     assert not isolate._tracker_running()
