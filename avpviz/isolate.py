@@ -128,7 +128,8 @@ def cross_validate_isolated(
     -------
     CVResult
         Equal, array for array, to what :func:`~avpviz.evaluate.cross_validate`
-        returns in-process with the same arguments.
+        returns in-process with the same arguments (the fit and predict
+        seconds aside: measured in the worker).
 
     Raises
     ------
@@ -140,6 +141,13 @@ def cross_validate_isolated(
     Exception
         Any other error of the worker, re-raised with its type and message
         (when it can be pickled), its traceback chained as the cause.
+
+    Notes
+    -----
+    As with any multiprocessing "spawn", a script (a file run as ``__main__``)
+    that calls this must keep its top-level code under
+    ``if __name__ == "__main__":``; a kernel, ``python -c`` or an imported
+    module need nothing.
     """
     ctx: Any = mp.get_context(START_METHOD)
     tracker_was_running = _tracker_running()
@@ -376,16 +384,33 @@ def _stop_tracker() -> None:
 
 
 def _oom_kills() -> int | None:
-    """This process's cgroup (v2) ``oom_kill`` count, or None where it cannot be read."""
+    """Out-of-memory kills counted in this process's memory cgroup, or None (unreadable).
+
+    cgroup v2: ``oom_kill`` of ``memory.events``; v1: of ``memory.oom_control``. A
+    container sees its own cgroup at the root of ``/sys/fs/cgroup``, so the file
+    there is tried too.
+    """
     try:
         with open("/proc/self/cgroup") as f:
-            lines = f.read().splitlines()
-        rel = next(line.split(":", 2)[2] for line in lines if line.startswith("0::"))
-        with open(os.path.join("/sys/fs/cgroup", rel.lstrip("/"), "memory.events")) as f:
-            for line in f:
-                key, _, value = line.partition(" ")
-                if key == "oom_kill":
-                    return int(value)
-    except (OSError, StopIteration, ValueError):
+            lines = [line.split(":", 2) for line in f.read().splitlines()]
+    except OSError:
         return None
+    where = []
+    for _n, controllers, rel in (p for p in lines if len(p) == 3):
+        if controllers == "":
+            where += [os.path.join("/sys/fs/cgroup", rel.lstrip("/"), "memory.events")]
+        elif "memory" in controllers.split(","):
+            base = "/sys/fs/cgroup/memory"
+            where += [os.path.join(base, rel.lstrip("/"), "memory.oom_control")]
+            where += [os.path.join(base, "memory.oom_control")]
+    where += ["/sys/fs/cgroup/memory.events"]
+    for path in where:
+        try:
+            with open(path) as f:
+                for line in f:
+                    key, _, value = line.partition(" ")
+                    if key == "oom_kill":
+                        return int(value)
+        except (OSError, ValueError):
+            continue
     return None

@@ -204,13 +204,77 @@ def one_run(isolated: bool, method: str) -> dict:
         km.shutdown_kernel(now=True)
 
 
+CGROUP_V1 = Path("/sys/fs/cgroup/memory")
+
+
+def oom_check(limit_mb: int, features: str, ballast: bool) -> dict:
+    """Issue 13's freeze, replayed: the kernel (and, with ``ballast``, a second idle app
+    kernel, as a preheated one) in a memory cgroup of ``limit_mb`` (v1, needs root);
+    train all seven on ``features``; then NB alone, to show the page still works."""
+    from jupyter_client.manager import start_new_kernel
+
+    group = CGROUP_V1 / f"avpviz-bench-{os.getpid()}"
+    group.mkdir()
+    (group / "memory.limit_in_bytes").write_text(str(limit_mb << 20))
+    env = {**os.environ, "PYTHONPATH": str(REPO), "QUERY_STRING": ""}
+    env.pop("AVPVIZ_TRAIN_IN_PROCESS", None)
+    kernels = []
+    try:
+        for _ in range(2 if ballast else 1):
+            env["AVPVIZ_CACHE"] = tempfile.mkdtemp(prefix="avpviz-bench-cache-")
+            km, kc = start_new_kernel(kernel_name="python3", cwd=str(REPO), env=env)
+            kernels.append((km, kc))
+            pid = int(execute(kc, "import os; print(os.getpid())").strip())
+            (group / "cgroup.procs").write_text(str(pid))
+            nb = json.loads((REPO / "app.ipynb").read_text())
+            for cell in nb["cells"]:
+                if cell["cell_type"] == "code":
+                    execute(kc, "".join(cell["source"]))
+        km, kc = kernels[0]
+        execute(kc, SETUP)
+        execute(kc, REVEAL)
+        out: dict = {"limit_mb": limit_mb, "features": features, "ballast": ballast}
+        code = TRAIN.format(method="spawn", isolated=True, models=MODELS, heavy=HEAVY)
+        code = code.replace(
+            "train.include_armed.value = False",
+            f"train.include_armed.value = False\ntrain.features.value = {features!r}",
+        )
+        out["all_seven"] = result_of(execute(kc, code))
+        out["then_nb"] = result_of(execute(kc, code.replace(repr(MODELS), "('nb',)")))
+        out["kernel_alive"] = km.is_alive()
+        out["oom_control"] = (group / "memory.oom_control").read_text().split()
+        out["max_usage_mb"] = int((group / "memory.max_usage_in_bytes").read_text()) / 2**20
+        return out
+    finally:
+        for km, _kc in kernels:
+            km.shutdown_kernel(now=True)
+        time.sleep(1.0)
+        try:
+            group.rmdir()
+        except OSError:
+            pass
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=2)
     ap.add_argument("--modes", nargs="+", default=["isolated", "in-process"])
     ap.add_argument("--methods", nargs="+", default=["spawn"])
     ap.add_argument("--json", type=Path)
+    ap.add_argument(
+        "--oom-check",
+        type=int,
+        metavar="MB",
+        help="instead: train all seven in a memory cgroup (v1) of MB, beside a second kernel",
+    )
+    ap.add_argument("--features", default="all", help="feature set of --oom-check")
     args = ap.parse_args()
+    if args.oom_check:
+        got = oom_check(args.oom_check, args.features, ballast=True)
+        print(json.dumps(got, indent=1))
+        if args.json:
+            args.json.write_text(json.dumps(got, indent=1))
+        return
     rows = []
     for _ in range(args.runs):
         for mode in args.modes:
