@@ -207,7 +207,7 @@ def one_run(isolated: bool, method: str) -> dict:
 CGROUP_V1 = Path("/sys/fs/cgroup/memory")
 
 
-def oom_check(limit_mb: int, features: str, ballast: bool) -> dict:
+def oom_check(limit_mb: int, features: str, ballast: bool, isolated: bool = True) -> dict:
     """Issue 13's freeze, replayed: the kernel (and, with ``ballast``, a second idle app
     kernel, as a preheated one) in a memory cgroup of ``limit_mb`` (v1, needs root);
     train all seven on ``features``; then NB alone, to show the page still works."""
@@ -234,13 +234,17 @@ def oom_check(limit_mb: int, features: str, ballast: bool) -> dict:
         execute(kc, SETUP)
         execute(kc, REVEAL)
         out: dict = {"limit_mb": limit_mb, "features": features, "ballast": ballast}
-        code = TRAIN.format(method="spawn", isolated=True, models=MODELS, heavy=HEAVY)
+        out["isolated"] = isolated
+        code = TRAIN.format(method="spawn", isolated=isolated, models=MODELS, heavy=HEAVY)
         code = code.replace(
             "train.include_armed.value = False",
             f"train.include_armed.value = False\ntrain.features.value = {features!r}",
         )
-        out["all_seven"] = result_of(execute(kc, code))
-        out["then_nb"] = result_of(execute(kc, code.replace(repr(MODELS), "('nb',)")))
+        try:
+            out["all_seven"] = result_of(execute(kc, code, timeout=600))
+            out["then_nb"] = result_of(execute(kc, code.replace(repr(MODELS), "('nb',)")))
+        except Exception as exc:  # the kernel died: no reply comes
+            out["all_seven"] = {"error": f"no reply ({type(exc).__name__})"}
         out["kernel_alive"] = km.is_alive()
         out["oom_control"] = (group / "memory.oom_control").read_text().split()
         out["max_usage_mb"] = int((group / "memory.max_usage_in_bytes").read_text()) / 2**20
@@ -268,9 +272,12 @@ def main() -> None:
         help="instead: train all seven in a memory cgroup (v1) of MB, beside a second kernel",
     )
     ap.add_argument("--features", default="all", help="feature set of --oom-check")
+    ap.add_argument("--oom-in-process", action="store_true", help="--oom-check, in the kernel")
     args = ap.parse_args()
     if args.oom_check:
-        got = oom_check(args.oom_check, args.features, ballast=True)
+        got = oom_check(
+            args.oom_check, args.features, ballast=True, isolated=not args.oom_in_process
+        )
         print(json.dumps(got, indent=1))
         if args.json:
             args.json.write_text(json.dumps(got, indent=1))
