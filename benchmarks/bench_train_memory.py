@@ -130,11 +130,20 @@ class Sampler(threading.Thread):
             time.sleep(0.02)
 
 
-def execute(kc, code: str, timeout: float = 1800) -> str:
+def execute(kc, code: str, timeout: float = 1800, km=None) -> str:
+    """Run ``code``; its printed text. With ``km``: raise as soon as the kernel is dead."""
+    import queue
+
     msg_id = kc.execute(code)
     out = []
+    deadline = time.monotonic() + timeout
     while True:
-        m = kc.get_iopub_msg(timeout=timeout)
+        try:
+            m = kc.get_iopub_msg(timeout=5)
+        except queue.Empty:
+            if (km is not None and not km.is_alive()) or time.monotonic() > deadline:
+                raise
+            continue
         if m["parent_header"].get("msg_id") != msg_id:
             continue
         kind = m["msg_type"]
@@ -241,7 +250,7 @@ def oom_check(limit_mb: int, features: str, ballast: bool, isolated: bool = True
             f"train.include_armed.value = False\ntrain.features.value = {features!r}",
         )
         try:
-            out["all_seven"] = result_of(execute(kc, code, timeout=600))
+            out["all_seven"] = result_of(execute(kc, code, timeout=1200, km=km))
             out["then_nb"] = result_of(execute(kc, code.replace(repr(MODELS), "('nb',)")))
         except Exception as exc:  # the kernel died: no reply comes
             out["all_seven"] = {"error": f"no reply ({type(exc).__name__})"}
