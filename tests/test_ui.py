@@ -793,3 +793,4 @@ def test_an_error_in_the_worker_is_the_same_one_line_message(small_state, tmp_pa
         messages[isolated] = panel.error.value
     assert messages[True] == messages[False]
     assert "cv: only 3 attack samples for 5 folds" in messages[True]
+    assert panel.progress_text.value == "(stopped)"  # stopped before any model started

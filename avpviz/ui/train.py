@@ -194,6 +194,7 @@ class TrainPanel(Panel):
         self._folds_done: dict[str, int] = {}
         self.progress.max = evaluate.N_SPLITS * len(keys)
         self.progress.value = 0
+        self.progress_text.value = ""  # not the last run's "done": this one has not started
         self.button.disabled = self.recompute.disabled = True
         start = time.perf_counter()
         run = isolate.cross_validate_isolated if self.isolated else evaluate.cross_validate
@@ -211,7 +212,7 @@ class TrainPanel(Panel):
             )
         except Exception:
             # The error line says why; the bar stays where the training stopped.
-            self.progress_text.value += " (stopped)" if self.progress_text.value else ""
+            self.progress_text.value = f"{self.progress_text.value} (stopped)".strip()
             raise
         finally:
             self.button.disabled = self.recompute.disabled = False
