@@ -266,8 +266,13 @@ def test_interrupt_shutdown_and_kill_through_the_provisioner(forking, tmp_path):
                 break
         reply = reply["content"]
         assert reply["status"] == "error" and reply["ename"] == "KeyboardInterrupt"
-        out, _ = await k.run("print('still here')")
-        assert out.strip() == "still here"
+        # still working: checked on the shell reply (a stream message can trail the
+        # interrupted cell's output under load and was missed once)
+        reply = await k.kc.execute_interactive(
+            "still = 'here'", user_expressions={"v": "still"}, timeout=60
+        )
+        assert reply["content"]["status"] == "ok"
+        assert reply["content"]["user_expressions"]["v"]["data"]["text/plain"] == "'here'"
         # kill: SIGKILL, seen as dead, exit code from the template (-9 as Popen says it)
         proc = k.km.provisioner.process
         k.kc.stop_channels()
