@@ -88,13 +88,19 @@ def serve(
         wait_http(url, proc=proc)
         yield url
     finally:
+        stop_group(proc)
+
+
+def stop_group(proc, timeout: float = 10.0) -> None:
+    """End a server started with ``start_new_session``, and its children: TERM, then KILL."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(proc.pid, signal.SIGTERM)
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
         with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
 
 
 def launch(playwright):

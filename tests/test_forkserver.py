@@ -27,6 +27,7 @@ pytest.importorskip("jupyter_client")
 if not sys.platform.startswith("linux"):
     pytest.skip("kernels are forked on Linux only", allow_module_level=True)
 
+from browser import stop_group
 from jupyter_client.manager import AsyncKernelManager
 from jupyter_client.provisioning.factory import KernelProvisionerFactory
 
@@ -500,13 +501,7 @@ def _app(*args: str, notebook: Path | None = None):
         voila = _children(proc.pid)[0]
         yield url, proc, voila
     finally:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
+        stop_group(proc, timeout=20)
 
 
 def _template_and_kernels(voila: int) -> tuple[int, list[int]]:
