@@ -7,17 +7,28 @@ file: the two-sample AUC, the number of the suite's metrics within tolerance,
 the forest's three most important columns and the metrics missed. At most
 two seeds run at a time (``--jobs``), the machine being shared.
 
+To judge a change of the simulator's parameters, run it on many seeds: what
+one seed's few runs happen to do moves many metrics by more than their
+tolerance, so a change tuned on a handful of seeds mostly fits their luck
+(DATA.md). ``--set PART.FIELD=VALUE`` replaces a :class:`SimConfig`
+field, ``--no-auc`` skips the two-sample test (seconds per seed) and the
+last lines count, per metric, the seeds that miss it.
+
 The real files are not in the repository (no licence); without them this
 prints why and exits with status 0.
 
 Usage::
 
     python benchmarks/realism_seeds.py [--seeds 0,1,2,3,4,2023] [--jobs 2] [--real DIR]
+        [--kinds attack1,attack2] [--no-auc] [--set laser.spell_median=0.9 ...]
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
+import collections
+import dataclasses
 import sys
 import tempfile
 from concurrent.futures import ProcessPoolExecutor
@@ -25,29 +36,57 @@ from pathlib import Path
 
 from avpviz import realism, simulate
 from avpviz.dataset import read_log
+from avpviz.errors import AVPDataError
 
 REAL = {"attack1": "AVP-Abnormal-Dataset-1.csv", "attack2": "AVP-Abnormal-Dataset-2.csv"}
 
 
-def _one(kind: str, seed: int, real_dir: str) -> dict:
-    frame = simulate.simulate_subset(kind, simulate.DEFAULT_ROWS[kind], seed)
+def config_with(settings: list[str]) -> simulate.SimConfig:
+    """A :class:`SimConfig` with ``PART.FIELD=VALUE`` replacements (VALUE a Python literal)."""
+    cfg = simulate.SimConfig()
+    for item in settings:
+        key, sep, text = item.partition("=")
+        part, dot, name = key.strip().partition(".")
+        if not sep or not dot:
+            raise ValueError(
+                f"--set {item!r}: expected PART.FIELD=VALUE, e.g. laser.spell_median=0.9"
+            )
+        if not hasattr(cfg, part) or not dataclasses.is_dataclass(getattr(cfg, part)):
+            raise ValueError(f"--set {item!r}: SimConfig has no part {part!r}")
+        section = getattr(cfg, part)
+        if name not in {f.name for f in dataclasses.fields(section)}:
+            raise ValueError(f"--set {item!r}: {type(section).__name__} has no field {name!r}")
+        try:
+            value = ast.literal_eval(text.strip())
+        except (ValueError, SyntaxError):
+            raise ValueError(f"--set {item!r}: {text!r} is not a Python literal") from None
+        cfg = dataclasses.replace(cfg, **{part: dataclasses.replace(section, **{name: value})})
+    return cfg
+
+
+def _one(
+    kind: str, seed: int, real_dir: str, cfg: simulate.SimConfig | None = None, auc: bool = True
+) -> dict:
+    cfg = simulate.SimConfig() if cfg is None else cfg
+    frame = simulate.simulate_subset(kind, simulate.DEFAULT_ROWS[kind], seed, cfg)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / f"{kind}.csv"
         path.write_bytes(simulate.to_csv_bytes(frame))
         sim = read_log(path)
-    rows = realism.compare(sim, read_log(Path(real_dir) / REAL[kind]))
-    metrics, test = rows[:-1], rows[-1]
-    top = sorted(test["importances"].items(), key=lambda kv: -kv[1])[:3]
+    rows = realism.compare(sim, read_log(Path(real_dir) / REAL[kind]), two_sample=auc)
+    metrics, test = (rows[:-1], rows[-1]) if auc else (rows, None)
+    top = sorted(test["importances"].items(), key=lambda kv: -kv[1])[:3] if test else []
     return {
         "kind": kind,
         "seed": seed,
-        "auc": test["sim"],
+        "auc": test["sim"] if test else float("nan"),
         "ok": sum(r["ok"] for r in metrics),
         "n": len(metrics),
         "importances": top,
         "missed": [
             f"{r['metric']} ({r['sim']:.3g} vs {r['real']:.3g})" for r in metrics if not r["ok"]
         ],
+        "missed_names": [r["metric"] for r in metrics if not r["ok"]],
     }
 
 
@@ -58,29 +97,61 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--real", default=str(Path(__file__).resolve().parents[2] / "shared" / "avp-real")
     )
+    parser.add_argument("--kinds", default="attack1,attack2")
+    parser.add_argument("--no-auc", action="store_true", help="skip the two-sample test")
+    parser.add_argument("--set", action="append", default=[], metavar="PART.FIELD=VALUE")
     args = parser.parse_args(argv)
+    try:
+        seeds = [int(s) for s in args.seeds.split(",")]
+        kinds = [k.strip() for k in args.kinds.split(",")]
+        if not seeds or any(s < 0 for s in seeds) or not set(kinds) <= set(REAL):
+            raise ValueError("--seeds must be non-negative integers, --kinds from attack1,attack2")
+        cfg = config_with(args.set)
+    except (ValueError, TypeError, AVPDataError) as exc:
+        print(f"realism_seeds: {exc}".splitlines()[0], file=sys.stderr)
+        return 2
     missing = [name for name in REAL.values() if not (Path(args.real) / name).is_file()]
     if missing:
         print(f"real files not found in {args.real}: {', '.join(missing)}; nothing to compare")
         return 0
-    seeds = [int(s) for s in args.seeds.split(",")]
-    jobs = [(kind, seed) for seed in seeds for kind in REAL]
+    jobs = [(kind, seed) for seed in seeds for kind in kinds]
     with ProcessPoolExecutor(max_workers=max(1, min(args.jobs, 2))) as pool:
-        futures = [pool.submit(_one, kind, seed, args.real) for kind, seed in jobs]
+        futures = [
+            pool.submit(_one, kind, seed, args.real, cfg, not args.no_auc) for kind, seed in jobs
+        ]
         results = {(r["kind"], r["seed"]): r for r in (f.result() for f in futures)}
+    label = {"attack1": "moving", "attack2": "parked"}
     print(
-        "| seed | moving: AUC | moving: metrics within tolerance | parked: AUC | parked: metrics within tolerance |"
+        "| seed | "
+        + " | ".join(f"{label[k]}: AUC | {label[k]}: metrics within tolerance" for k in kinds)
+        + " |"
     )
-    print("|---|---|---|---|---|")
+    print("|---|" + "---|---|" * len(kinds))
     for seed in seeds:
-        a, b = results["attack1", seed], results["attack2", seed]
-        print(
-            f"| {seed} | {a['auc']:.3f} | {a['ok']} of {a['n']} | {b['auc']:.3f} | {b['ok']} of {b['n']} |"
-        )
+        cells = []
+        for kind in kinds:
+            r = results[kind, seed]
+            cells += ["-" if args.no_auc else f"{r['auc']:.3f}", f"{r['ok']} of {r['n']}"]
+        print(f"| {seed} | " + " | ".join(cells) + " |")
     print()
     for (kind, seed), r in sorted(results.items()):
-        imp = ", ".join(f"{k} {v:.2f}" for k, v in r["importances"])
+        imp = ", ".join(f"{k} {v:.2f}" for k, v in r["importances"]) or "-"
         print(f"{kind} seed {seed}: importances {imp}; missed: {'; '.join(r['missed']) or 'none'}")
+    print()
+    for kind in kinds:
+        rs = [results[kind, s] for s in seeds]
+        counts = collections.Counter(m for r in rs for m in r["missed_names"])
+        every = sum(r["ok"] == r["n"] for r in rs)
+        auc = (
+            ""
+            if args.no_auc
+            else f"; AUC <= {realism.AUC_MAX}: {sum(r['auc'] <= realism.AUC_MAX for r in rs)}"
+        )
+        print(
+            f"{kind}: every metric within tolerance on {every} of {len(rs)} seeds{auc}; "
+            f"{sum(counts.values())} misses in all, by metric (seeds): "
+            + ("; ".join(f"{m} {n}" for m, n in counts.most_common()) or "none")
+        )
     return 0
 
 

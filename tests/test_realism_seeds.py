@@ -1,0 +1,72 @@
+"""benchmarks/realism_seeds.py: the per-seed realism table and its config overrides."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+from avpviz import simulate
+
+ROOT = Path(__file__).resolve().parents[1]
+REAL_DIR = ROOT.parent / "shared" / "avp-real"
+
+
+def _module():
+    # Registered under its name: the script's worker processes unpickle its functions by it.
+    if "realism_seeds" not in sys.modules:
+        spec = importlib.util.spec_from_file_location(
+            "realism_seeds", ROOT / "benchmarks" / "realism_seeds.py"
+        )
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["realism_seeds"] = module
+        spec.loader.exec_module(module)
+    return sys.modules["realism_seeds"]
+
+
+def test_set_replaces_one_field_of_one_part():
+    cfg = _module().config_with(["laser.spell_median=0.9", "drive.attack_speeds=(1.5, 1.75)"])
+    assert cfg.laser.spell_median == 0.9
+    assert cfg.drive.attack_speeds == (1.5, 1.75)
+    default = simulate.SimConfig()
+    assert cfg.laser.spell_sigma == default.laser.spell_sigma
+    assert cfg.steering == default.steering
+
+
+@pytest.mark.parametrize(
+    ("setting", "message"),
+    [
+        ("laser.spell_median", "expected PART.FIELD=VALUE"),
+        ("spell_median=0.9", "expected PART.FIELD=VALUE"),
+        ("lasers.spell_median=0.9", "SimConfig has no part 'lasers'"),
+        ("laser.spell_length=0.9", "LaserConfig has no field 'spell_length'"),
+        ("laser.spell_median=abc", "is not a Python literal"),
+        ("laser.spell_median=-1", "spell_median must be positive"),
+    ],
+)
+def test_bad_setting_exits_2_with_one_line(setting, message, capsys, tmp_path):
+    module = _module()
+    assert module.main(["--set", setting, "--real", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+
+
+def test_without_the_real_files_it_says_so(capsys, tmp_path):
+    assert _module().main(["--seeds", "0", "--real", str(tmp_path)]) == 0
+    assert "real files not found" in capsys.readouterr().out
+
+
+@pytest.mark.skipif(
+    not (REAL_DIR / "AVP-Abnormal-Dataset-2.csv").is_file(), reason="real AVP files absent"
+)
+def test_summary_counts_the_seeds_that_miss_each_metric(capsys):
+    # The parked scenario with its background moved far off the real one's 2.1 m
+    # must miss the distance quantiles on both seeds, and the summary must say so.
+    module = _module()
+    args = ["--seeds", "0,1", "--kinds", "attack2", "--no-auc", "--real", str(REAL_DIR)]
+    assert module.main([*args, "--set", "parked.background=1.3"]) == 0
+    summary = capsys.readouterr().out.strip().splitlines()[-1]
+    assert summary.startswith("attack2: every metric within tolerance on 0 of 2 seeds")
+    assert "valid distance 50th percentile 2" in summary
