@@ -82,7 +82,9 @@ def _cmd_simulate(args) -> int:
 def _cmd_compare(args) -> int:
     from avpviz import realism
 
-    rows = realism.compare_files(args.sim, args.real, two_sample=not args.no_two_sample)
+    rows = realism.compare_files(
+        args.sim, args.real, two_sample=not args.no_two_sample, spread=args.spread
+    )
     ok = realism.passed(rows)
     if args.json:
         auc = rows[-1]["sim"] if rows[-1]["kind"] == "max" else None
@@ -161,6 +163,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument(
         "--no-two-sample", action="store_true", help="skip the classifier two-sample test"
+    )
+    p.add_argument(
+        "--spread",
+        action="store_true",
+        help="also give each metric how far files resampled from REAL's own runs move it "
+        "(200 resamples, ~10 s; REAL needs 2 runs or more); the verdict is unchanged",
     )
     p.set_defaults(func=_cmd_compare)
 

@@ -24,10 +24,20 @@ Each tolerance has its reason next to it in :data:`METRICS`. They were set
 from what the quantity can vary by on the same testbed (the first half of a
 real file against its second half, see ``tests/test_realism.py``) and from
 the quantity's resolution, not from one simulated seed.
+
+A real file is a handful of runs, so how closely any log can match it is
+limited by how much those runs differ. :func:`run_spread` measures that
+limit: it resamples the real log's own runs (a run-level bootstrap,
+:func:`resample_runs`) and reports, per metric, how far files made only of
+real runs move from the real one. ``compare(..., spread=True)`` adds it to
+each row, so a miss can be read as a model defect (outside the real runs'
+spread) or as no larger than the real runs' own variation. The verdicts and
+the exit status of ``avpviz compare`` stay those of the fixed tolerances.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -46,6 +56,9 @@ __all__ = [
     "format_comparison",
     "measure",
     "passed",
+    "resample_runs",
+    "run_bootstrap",
+    "run_spread",
     "two_sample_auc",
 ]
 
@@ -506,8 +519,131 @@ def two_sample_auc(
     }
 
 
+def resample_runs(frame: pd.DataFrame, rng: np.random.Generator) -> pd.DataFrame:
+    """A log of as many runs as ``frame``, each drawn from its runs with replacement.
+
+    Slot ``j`` of the new log holds a randomly chosen run of ``frame``,
+    shifted in time so that the gaps between runs are those of ``frame``, in
+    order; a ``run`` column numbers the slots.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        A log in canonical columns, of at least 2 runs.
+    rng : numpy.random.Generator
+        Source of the draws.
+
+    Returns
+    -------
+    pandas.DataFrame
+
+    Raises
+    ------
+    AVPDataError
+        A log of fewer than 2 runs (a continuous log has no run-level resample).
+    """
+    g = _Log(_check(frame, "the"))
+    labels, first = np.unique(g.run, return_index=True)
+    order = np.argsort(first)  # runs in time order
+    rows = [np.flatnonzero(g.run == labels[i]) for i in order]
+    if len(rows) < 2:
+        raise AVPDataError(
+            f"resampling runs needs a log of at least 2 runs, got {len(rows)} "
+            "(a continuous log has no run-to-run spread)"
+        )
+    gaps = [g.t[b[0]] - g.t[a[-1]] for a, b in zip(rows[:-1], rows[1:], strict=True)]
+    pick = rng.integers(0, len(rows), len(rows))
+    index, times, slot, start = [], [], [], g.t[rows[0][0]]
+    for j, i in enumerate(pick.tolist()):
+        r = rows[i]
+        tr = g.t[r] - g.t[r[0]] + start
+        index.append(r)
+        times.append(tr)
+        slot.append(np.full(r.size, j))
+        if j < len(gaps):
+            start = tr[-1] + gaps[j]
+    out = frame.iloc[np.concatenate(index)].reset_index(drop=True)
+    out["t"] = np.concatenate(times)
+    out["run"] = np.concatenate(slot)
+    return out
+
+
+def run_bootstrap(real: pd.DataFrame, n_resamples: int = 200, seed: int = 0) -> list[dict]:
+    """:func:`measure` of ``n_resamples`` logs from :func:`resample_runs` of ``real``.
+
+    About 0.05 s a resample for the real moving-attack file (16k rows).
+    """
+    if isinstance(n_resamples, bool) or not isinstance(n_resamples, int) or n_resamples < 1:
+        raise AVPDataError(f"n_resamples must be a positive integer, got {n_resamples!r}")
+    rng = np.random.default_rng(seed)
+    return [measure(resample_runs(real, rng)) for _ in range(n_resamples)]
+
+
+def _deviation(m: Metric, a: float, b: float) -> float:
+    """How far ``a`` is from ``b`` in the metric's terms (difference or ratio); NaN if n/a."""
+    if np.isnan(a) and np.isnan(b):
+        return float("nan")
+    if not (np.isfinite(a) and np.isfinite(b)):
+        return math.inf
+    if m.kind == "factor":
+        if a <= 0 or b <= 0:
+            return 1.0 if a == b else math.inf
+        return max(a, b) / min(a, b)
+    return abs(a - b)
+
+
+def run_spread(
+    real: pd.DataFrame, n_resamples: int = 200, quantile: float = 0.95, seed: int = 0
+) -> dict[str, float]:
+    """How far each metric moves when the real log's own runs are resampled.
+
+    For each of :data:`METRICS`, the ``quantile`` of ``|resampled - real|``
+    (for ``kind="factor"``, of ``max / min``) over :func:`run_bootstrap`.
+    A simulated log whose difference from ``real`` is within it is no
+    further from the real file than files made of the real car's own runs
+    are. With few runs (the real moving file has 5) the bootstrap knows only
+    those runs, so it understates the spread of a new recording.
+
+    Parameters
+    ----------
+    real : pandas.DataFrame
+        A log of at least 2 runs.
+    n_resamples : int
+        Resampled logs.
+    quantile : float
+        In (0, 1]: 1 gives the largest deviation seen.
+    seed : int
+        Seed of the resampling.
+
+    Returns
+    -------
+    dict
+        Spread by metric name, in the metric's unit (NaN where the metric
+        applies to no resample).
+    """
+    if not 0 < quantile <= 1:
+        raise AVPDataError(f"quantile must lie in (0, 1], got {quantile!r}")
+    base = measure(_check(real, "real"))
+    boot = run_bootstrap(real, n_resamples, seed)
+    out = {}
+    for m in METRICS:
+        # resamples the metric does not apply to (e.g. no dropout of a moving car) say nothing
+        d = np.array(
+            [_deviation(m, b[m.name], base[m.name]) for b in boot if np.isfinite(b[m.name])]
+        )
+        d = d[~np.isnan(d)]
+        # "higher": a quantile is a deviation some resample reached, not an interpolation
+        ok = d.size and np.isfinite(base[m.name])
+        out[m.name] = float(np.quantile(d, quantile, method="higher")) if ok else math.nan
+    return out
+
+
 def compare(
-    sim: pd.DataFrame, real: pd.DataFrame, two_sample: bool = True, seed: int = 0
+    sim: pd.DataFrame,
+    real: pd.DataFrame,
+    two_sample: bool = True,
+    seed: int = 0,
+    spread: bool | dict = False,
 ) -> list[dict]:
     """Compare a simulated log with a real one, metric by metric.
 
@@ -519,7 +655,12 @@ def compare(
     two_sample : bool
         Also run :func:`two_sample_auc` (a few seconds), as the last row.
     seed : int
-        Seed of the two-sample test.
+        Seed of the two-sample test and of the resampling.
+    spread : bool or dict
+        Also give each metric the real runs' spread (:func:`run_spread`, 200
+        resamples: about 7 s for the moving file); needs a real log of at
+        least 2 runs. A dict from :func:`run_spread` of ``real`` is used as is
+        (to compare many logs with one real file).
 
     Returns
     -------
@@ -529,7 +670,12 @@ def compare(
         "factor": the ratio of the two at most ``tolerance``; "max": ``sim``
         at most ``tolerance``), ``why`` and ``ok``. A metric that applies to
         neither log (NaN on both) is ok; one that applies to one only is not.
-        The two-sample row also has ``importances``.
+        The two-sample row also has ``importances``. With ``spread``, each
+        metric row also has ``spread`` (the real runs' spread, same terms as
+        the tolerance) and ``within_spread`` (within the tolerance or no
+        larger than that spread: False marks a difference that neither the
+        resolution nor the real runs' own variation explains); they do not
+        change ``ok``.
 
     Raises
     ------
@@ -538,6 +684,7 @@ def compare(
     """
     s = measure(_check(sim, "simulated"))
     r = measure(_check(real, "real"))
+    sp = spread if isinstance(spread, dict) else (run_spread(real, seed=seed) if spread else None)
     rows = []
     for m in METRICS:
         a, b = s[m.name], r[m.name]
@@ -547,6 +694,11 @@ def compare(
                 "kind": m.kind, "why": m.why, "testbed": m.testbed, "ok": m.ok(a, b),
             }
         )  # fmt: skip
+        if sp is not None:
+            # within the tolerance, or no further off than the real runs' own spread
+            dev = _deviation(m, a, b)
+            rows[-1]["spread"] = sp[m.name]
+            rows[-1]["within_spread"] = bool(rows[-1]["ok"] or dev <= sp[m.name] + 1e-12)
     if two_sample:
         test = two_sample_auc(sim, real, seed=seed)
         rows.append(
@@ -566,11 +718,13 @@ def passed(rows: list[dict]) -> bool:
     return all(r["ok"] for r in rows)
 
 
-def compare_files(sim_path: Any, real_path: Any, two_sample: bool = True) -> list[dict]:
+def compare_files(
+    sim_path: Any, real_path: Any, two_sample: bool = True, spread: bool = False
+) -> list[dict]:
     """:func:`compare` on two files read with :func:`avpviz.dataset.read_log`."""
     from avpviz.dataset import read_log
 
-    return compare(read_log(sim_path), read_log(real_path), two_sample=two_sample)
+    return compare(read_log(sim_path), read_log(real_path), two_sample=two_sample, spread=spread)
 
 
 def format_comparison(rows: list[dict]) -> str:
@@ -588,6 +742,20 @@ def format_comparison(rows: list[dict]) -> str:
         )
         for r in rows
     ]
+    with_spread = any("spread" in r for r in rows)
+    if with_spread:
+        header += ("real runs' spread", "within either")
+        body = [
+            (
+                *cells,
+                *(
+                    (f"{sign[r['kind']]}{r['spread']:.3g}", "yes" if r["within_spread"] else "NO")
+                    if "spread" in r
+                    else ("-", "-")
+                ),
+            )
+            for cells, r in zip(body, rows, strict=True)
+        ]
     widths = [max(len(str(x)) for x in col) for col in zip(header, *body, strict=True)]
 
     def line(cells: tuple) -> str:
@@ -595,6 +763,12 @@ def format_comparison(rows: list[dict]) -> str:
 
     sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
     n_ok = sum(r["ok"] for r in rows)
-    return "\n".join(
-        [line(header), sep, *map(line, body), "", f"{n_ok} of {len(rows)} within tolerance"]
-    )
+    foot = [f"{n_ok} of {len(rows)} within tolerance"]
+    if with_spread:
+        spread_rows = [r for r in rows if "spread" in r]
+        foot.append(
+            f"{sum(r['within_spread'] for r in spread_rows)} of {len(spread_rows)} within the "
+            "tolerance or the 95 % spread of files resampled from the real log's own runs "
+            "(does not set the verdict)"
+        )
+    return "\n".join([line(header), sep, *map(line, body), "", *foot])

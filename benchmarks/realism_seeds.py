@@ -14,13 +14,21 @@ tolerance, so a change tuned on a handful of seeds mostly fits their luck
 field, ``--no-auc`` skips the two-sample test (seconds per seed) and the
 last lines count, per metric, the seeds that miss it.
 
+``--bootstrap N`` measures how closely any log can match a real file of a
+few runs: it resamples the real file's own runs N times
+(:func:`avpviz.realism.run_bootstrap`) and counts the resampled files that
+pass every metric against the real one; it also counts the seeds that are,
+on every metric, within the tolerance or the real runs' 95 % spread
+(:func:`avpviz.realism.run_spread`). The parked file is one continuous run:
+it has no run-level resample.
+
 The real files are not in the repository (no licence); without them this
 prints why and exits with status 0.
 
 Usage::
 
     python benchmarks/realism_seeds.py [--seeds 0,1,2,3,4,2023] [--jobs 2] [--real DIR]
-        [--kinds attack1,attack2] [--no-auc] [--set laser.spell_median=0.9 ...]
+        [--kinds attack1,attack2] [--no-auc] [--set laser.spell_median=0.9 ...] [--bootstrap 200]
 """
 
 from __future__ import annotations
@@ -65,7 +73,12 @@ def config_with(settings: list[str]) -> simulate.SimConfig:
 
 
 def _one(
-    kind: str, seed: int, real_dir: str, cfg: simulate.SimConfig | None = None, auc: bool = True
+    kind: str,
+    seed: int,
+    real_dir: str,
+    cfg: simulate.SimConfig | None = None,
+    auc: bool = True,
+    spread: dict | None = None,
 ) -> dict:
     cfg = simulate.SimConfig() if cfg is None else cfg
     frame = simulate.simulate_subset(kind, simulate.DEFAULT_ROWS[kind], seed, cfg)
@@ -73,7 +86,8 @@ def _one(
         path = Path(tmp) / f"{kind}.csv"
         path.write_bytes(simulate.to_csv_bytes(frame))
         sim = read_log(path)
-    rows = realism.compare(sim, read_log(Path(real_dir) / REAL[kind]), two_sample=auc)
+    real = read_log(Path(real_dir) / REAL[kind])
+    rows = realism.compare(sim, real, two_sample=auc, spread=spread or False)
     metrics, test = (rows[:-1], rows[-1]) if auc else (rows, None)
     top = sorted(test["importances"].items(), key=lambda kv: -kv[1])[:3] if test else []
     return {
@@ -87,7 +101,27 @@ def _one(
             f"{r['metric']} ({r['sim']:.3g} vs {r['real']:.3g})" for r in metrics if not r["ok"]
         ],
         "missed_names": [r["metric"] for r in metrics if not r["ok"]],
+        # outside both the tolerance and the real runs' spread (with --bootstrap)
+        "beyond_spread": [r["metric"] for r in metrics if not r.get("within_spread", True)],
     }
+
+
+def bootstrap_line(kind: str, real: object, n: int) -> str:
+    """How often files resampled from the real file's own runs pass the suite against it."""
+    try:
+        boot = realism.run_bootstrap(real, n, seed=0)
+    except AVPDataError as exc:
+        return f"{kind}: real runs resampled: {exc}"
+    base = realism.measure(real)
+    misses = [[m.name for m in realism.METRICS if not m.ok(b[m.name], base[m.name])] for b in boot]
+    counts = collections.Counter(name for miss in misses for name in miss)
+    n_metrics = len(realism.METRICS)
+    return (
+        f"{kind}: real runs resampled ({n} files of as many runs as the real one, seed 0): "
+        f"every metric within tolerance on {sum(not m for m in misses)} of {n}; "
+        f"mean {sum(n_metrics - len(m) for m in misses) / n:.1f} of {n_metrics}; by metric: "
+        + ("; ".join(f"{name} {k}" for name, k in counts.most_common()) or "none")
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,12 +134,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--kinds", default="attack1,attack2")
     parser.add_argument("--no-auc", action="store_true", help="skip the two-sample test")
     parser.add_argument("--set", action="append", default=[], metavar="PART.FIELD=VALUE")
+    parser.add_argument(
+        "--bootstrap",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also resample the real files' own runs N times: how often they pass, and which "
+        "seeds stay within the tolerance or the real runs' 95 %% spread on every metric",
+    )
     args = parser.parse_args(argv)
     try:
         seeds = [int(s) for s in args.seeds.split(",")]
         kinds = [k.strip() for k in args.kinds.split(",")]
         if not seeds or any(s < 0 for s in seeds) or not set(kinds) <= set(REAL):
             raise ValueError("--seeds must be non-negative integers, --kinds from attack1,attack2")
+        if args.bootstrap < 0:
+            raise ValueError(f"--bootstrap must be 0 or more, got {args.bootstrap}")
         cfg = config_with(args.set)
     except (ValueError, TypeError, AVPDataError) as exc:
         print(f"realism_seeds: {exc}".splitlines()[0], file=sys.stderr)
@@ -114,10 +158,19 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         print(f"real files not found in {args.real}: {', '.join(missing)}; nothing to compare")
         return 0
+    spreads, boot_lines = {}, []
+    for kind in kinds if args.bootstrap else ():
+        real = read_log(Path(args.real) / REAL[kind])
+        boot_lines.append(bootstrap_line(kind, real, args.bootstrap))
+        try:
+            spreads[kind] = realism.run_spread(real, args.bootstrap, seed=0)
+        except AVPDataError:
+            pass  # one continuous run: no spread, the fixed tolerances only
     jobs = [(kind, seed) for seed in seeds for kind in kinds]
     with ProcessPoolExecutor(max_workers=max(1, min(args.jobs, 2))) as pool:
         futures = [
-            pool.submit(_one, kind, seed, args.real, cfg, not args.no_auc) for kind, seed in jobs
+            pool.submit(_one, kind, seed, args.real, cfg, not args.no_auc, spreads.get(kind))
+            for kind, seed in jobs
         ]
         results = {(r["kind"], r["seed"]): r for r in (f.result() for f in futures)}
     label = {"attack1": "moving", "attack2": "parked"}
@@ -152,6 +205,16 @@ def main(argv: list[str] | None = None) -> int:
             f"{sum(counts.values())} misses in all, by metric (seeds): "
             + ("; ".join(f"{m} {n}" for m, n in counts.most_common()) or "none")
         )
+        if kind in spreads:
+            beyond = collections.Counter(m for r in rs for m in r["beyond_spread"])
+            print(
+                f"{kind}: within the tolerance or the real runs' 95 % spread on every metric: "
+                f"{sum(not r['beyond_spread'] for r in rs)} of {len(rs)} seeds; beyond both, by "
+                "metric (seeds): "
+                + ("; ".join(f"{m} {n}" for m, n in beyond.most_common()) or "none")
+            )
+    for line in boot_lines:
+        print(line)
     return 0
 
 

@@ -70,3 +70,33 @@ def test_summary_counts_the_seeds_that_miss_each_metric(capsys):
     summary = capsys.readouterr().out.strip().splitlines()[-1]
     assert summary.startswith("attack2: every metric within tolerance on 0 of 2 seeds")
     assert "valid distance 50th percentile 2" in summary
+
+
+def test_bad_bootstrap_exits_2_with_one_line(capsys, tmp_path):
+    assert _module().main(["--bootstrap", "-1", "--real", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--bootstrap must be 0 or more" in err[0]
+
+
+@pytest.mark.skipif(
+    not (REAL_DIR / "AVP-Abnormal-Dataset-1.csv").is_file(), reason="real AVP files absent"
+)
+def test_bootstrap_reports_the_real_runs_and_the_seeds_beyond_their_spread(capsys):
+    # A moving car whose depth camera never sees past 1.3 m: the valid-distance
+    # quantiles above the median leave both the tolerance and the real runs'
+    # spread, and the line counting the seeds within either must say so.
+    module = _module()
+    args = ["--seeds", "0", "--kinds", "attack1,attack2", "--no-auc", "--real", str(REAL_DIR)]
+    assert module.main([*args, "--bootstrap", "20", "--set", "scene.view=(0.96, 1.1)"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    within = next(line for line in out if "real runs' 95 % spread on every metric" in line)
+    assert within.startswith(
+        "attack1: within the tolerance or the real runs' 95 % spread on every metric: 0 of 1 seeds"
+    )
+    assert "valid distance 95th percentile 1" in within
+    boot = next(line for line in out if line.startswith("attack1: real runs resampled (20 files"))
+    assert "every metric within tolerance on" in boot
+    assert out[-1] == (
+        "attack2: real runs resampled: resampling runs needs a log of at least 2 runs, got 1 "
+        "(a continuous log has no run-to-run spread)"
+    )
