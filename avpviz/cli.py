@@ -168,7 +168,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--spread",
         action="store_true",
         help="also give each metric how far files resampled from REAL's own runs move it "
-        "(200 resamples, ~10 s; REAL needs 2 runs or more); the verdict is unchanged",
+        "(200 resamples, ~7 s for 16k rows; REAL needs 2 runs or more); the verdict is unchanged",
     )
     p.set_defaults(func=_cmd_compare)
 

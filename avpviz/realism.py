@@ -593,7 +593,11 @@ def _deviation(m: Metric, a: float, b: float) -> float:
 
 
 def run_spread(
-    real: pd.DataFrame, n_resamples: int = 200, quantile: float = 0.95, seed: int = 0
+    real: pd.DataFrame,
+    n_resamples: int = 200,
+    quantile: float = 0.95,
+    seed: int = 0,
+    resamples: list[dict] | None = None,
 ) -> dict[str, float]:
     """How far each metric moves when the real log's own runs are resampled.
 
@@ -614,6 +618,9 @@ def run_spread(
         In (0, 1]: 1 gives the largest deviation seen.
     seed : int
         Seed of the resampling.
+    resamples : list of dict, optional
+        :func:`run_bootstrap` of ``real``, if already computed (then
+        ``n_resamples`` and ``seed`` are not used).
 
     Returns
     -------
@@ -624,7 +631,7 @@ def run_spread(
     if not 0 < quantile <= 1:
         raise AVPDataError(f"quantile must lie in (0, 1], got {quantile!r}")
     base = measure(_check(real, "real"))
-    boot = run_bootstrap(real, n_resamples, seed)
+    boot = run_bootstrap(real, n_resamples, seed) if resamples is None else resamples
     out = {}
     for m in METRICS:
         # resamples the metric does not apply to (e.g. no dropout of a moving car) say nothing

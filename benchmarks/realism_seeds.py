@@ -106,12 +106,9 @@ def _one(
     }
 
 
-def bootstrap_line(kind: str, real: object, n: int) -> str:
+def bootstrap_line(kind: str, real: object, boot: list[dict]) -> str:
     """How often files resampled from the real file's own runs pass the suite against it."""
-    try:
-        boot = realism.run_bootstrap(real, n, seed=0)
-    except AVPDataError as exc:
-        return f"{kind}: real runs resampled: {exc}"
+    n = len(boot)
     base = realism.measure(real)
     misses = [[m.name for m in realism.METRICS if not m.ok(b[m.name], base[m.name])] for b in boot]
     counts = collections.Counter(name for miss in misses for name in miss)
@@ -161,11 +158,13 @@ def main(argv: list[str] | None = None) -> int:
     spreads, boot_lines = {}, []
     for kind in kinds if args.bootstrap else ():
         real = read_log(Path(args.real) / REAL[kind])
-        boot_lines.append(bootstrap_line(kind, real, args.bootstrap))
         try:
-            spreads[kind] = realism.run_spread(real, args.bootstrap, seed=0)
-        except AVPDataError:
-            pass  # one continuous run: no spread, the fixed tolerances only
+            boot = realism.run_bootstrap(real, args.bootstrap, seed=0)
+        except AVPDataError as exc:  # one continuous run: the fixed tolerances only
+            boot_lines.append(f"{kind}: real runs resampled: {exc}")
+            continue
+        boot_lines.append(bootstrap_line(kind, real, boot))
+        spreads[kind] = realism.run_spread(real, resamples=boot)
     jobs = [(kind, seed) for seed in seeds for kind in kinds]
     with ProcessPoolExecutor(max_workers=max(1, min(args.jobs, 2))) as pool:
         futures = [
