@@ -55,6 +55,7 @@ import gzip
 import io
 import math
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field, fields
 from functools import lru_cache
 from pathlib import Path
@@ -88,7 +89,7 @@ __all__ = [
 ]
 
 #: Version of the simulator; changes whenever the same seed gives other rows.
-SIM_VERSION = "2.2"
+SIM_VERSION = "2.3"
 
 #: Seed of the bundled dataset in ``data/``.
 DEFAULT_SEED = 2023
@@ -174,7 +175,10 @@ class LaserConfig:
         Chance at mean strength that a blinded stretch is a dark spell [-]
         (in (0, 1)), its median duration [s] and log-normal spread [-]
         (*measured*: 16 of the 80 real 0/empty stretches last 0.3-3.8 s and
-        hold 87 % of the 0/empty time; the car stands still in them).
+        hold 87 % of the 0/empty time; the car stands still in them; their
+        90th and 95th percentiles are 0.72 and 1.79 s, so the tail is short:
+        2.2's 1.5 s and 1.0 made stills of 4-6 s, which the real car never
+        has, and too many speed and throttle rows repeating at rest).
     spell_swing : float
         Log-odds of a dark spell per unit of the attack's log strength [-]:
         spells cluster in strong phases and flicker in weak ones, as on the
@@ -220,8 +224,8 @@ class LaserConfig:
     rest_hold: float = 0.6
     start_blinded: float = 0.2
     spell_share: float = 0.2
-    spell_median: float = 1.5
-    spell_sigma: float = 1.0
+    spell_median: float = 0.9
+    spell_sigma: float = 0.7
     spell_swing: float = 4.0
 
     def __post_init__(self) -> None:
@@ -602,10 +606,12 @@ class SteeringConfig:
         Steering command update period [s] (*measured*: 8.4 ms).
     track : tuple of (float, float)
         The testbed's closed track as segments (length [m], steering that
-        follows it [rad]); runs start at a random place on it. The default's
-        steering distribution matches the real log's (median 0.17 rad,
-        5th-95th percentile -0.13 to 0.26 rad): a blinded real car travels
-        0.1-2 m in a run, so each run sits on one or two segments.
+        follows it [rad]); runs start at stratified places on it (each block
+        of six runs one in each sixth of the loop). The default's steering
+        distribution matches the real log's (median 0.17 rad, 5th-95th
+        percentile -0.13 to 0.26 rad, 1st -0.23 rad: two left-hand stretches
+        hold 14 % of the loop): a blinded real car travels 0.1-2 m in a run,
+        so each run sits on one or two segments.
     steer_tau : float
         Time constant of the steering's approach to the curvature [s].
     steer_noise, steer_memory : float
@@ -629,8 +635,8 @@ class SteeringConfig:
 
     steer_period: float = 0.0084
     track: tuple[tuple[float, float], ...] = (
-        (1.5, 0.19), (1.0, 0.0), (1.5, 0.2), (0.8, -0.18), (1.5, 0.17), (1.0, 0.10), (1.5, 0.24),
-        (1.0, 0.21),
+        (1.5, 0.19), (1.0, 0.0), (1.5, 0.2), (0.9, -0.18), (1.5, 0.17), (0.6, -0.10), (1.0, 0.10),
+        (1.5, 0.24), (1.0, 0.21),
     )  # fmt: skip
     steer_tau: float = 0.25
     steer_noise: float = 0.003
@@ -825,6 +831,23 @@ def _lateral_lists(
 # --------------------------------------------------------------------------- one run
 
 
+#: Runs per block of stratified track positions: about the runs of one attack file (5 real).
+_STRATA = 6
+
+
+def _stratified(rng: np.random.Generator, m: int = _STRATA) -> Iterator[float]:
+    """Endless start positions of successive runs on the track, as shares of the loop.
+
+    Each block of ``m`` runs takes one position from each ``m``-th of the
+    loop, in random order: a file of a few runs then samples the whole track
+    rather than hinging on a few independent draws (a blinded car travels
+    0.1-2 m in a run, so each run's steering is that of one or two segments,
+    and the realism suite compares the quantiles of one whole file).
+    """
+    while True:
+        yield from ((rng.permutation(m) + rng.random(m)) / m).tolist()
+
+
 def _scenario_draw(rng: np.random.Generator, mix: tuple[tuple[str, float], ...]) -> str:
     names = [s for s, _ in mix]
     w = np.array([w for _, w in mix], dtype=float)
@@ -882,7 +905,11 @@ def _steer_jitter(rng: np.random.Generator, n: int, st: SteeringConfig) -> list:
 
 
 def _run_streams(
-    rng: np.random.Generator, n: int, duration: float, laser: LaserConfig | None, cfg: SimConfig
+    rng: np.random.Generator,
+    n: int,
+    duration: float,
+    laser: LaserConfig | None,
+    cfg: SimConfig,
 ) -> _Streams:
     """Draw every per-row, per-update and per-frame random number of a run of ``duration`` [s]."""
     u = rng.random((n, 4)).tolist()
@@ -906,6 +933,7 @@ def _simulate_run(  # noqa: C901, PLR0915  one run drawn from one rng in a fixed
     scenario: str,
     laser: LaserConfig | None,
     cfg: SimConfig,
+    place: float | None = None,
 ) -> dict[str, np.ndarray]:
     """Simulate one contiguous run; ``dt[k]`` is the step into row ``k`` (dt[0] unused).
 
@@ -961,7 +989,9 @@ def _simulate_run(  # noqa: C901, PLR0915  one run drawn from one rng in a fixed
     seg_ends = np.cumsum([s[0] for s in cfg.steering.track]).tolist()
     seg_steer = [s[1] for s in cfg.steering.track]
     loop = seg_ends[-1]
-    s0 = rng.uniform(0.0, loop)  # where on the track the run starts [m]
+    s0 = rng.uniform(0.0, loop)  # where on the track the run starts [m] ...
+    if place is not None:
+        s0 = place * loop  # ... unless given as a share of the loop (stratified)
     kp, ki, kff = cfg.drive.kp, cfg.drive.ki, cfg.drive.feedforward
     thr_lo, thr_hi = cfg.drive.throttle_range
     i_max = cfg.drive.integral_limit
@@ -1360,6 +1390,8 @@ def simulate_subset(
     parts: list[dict[str, np.ndarray]] = []
     starts: list[int] = []
     k = 0
+    # a stream of its own, so that the stratified draws leave the main one in place
+    places = _stratified(np.random.default_rng([int(seed), KINDS.index(kind), 1]))
     while k < rows:
         n = int(rng.uniform(*cfg.clock.run_seconds) / mean_dt)
         n = max(2, min(n, rows - k))
@@ -1374,7 +1406,9 @@ def simulate_subset(
             parts.append(_simulate_parked(rng, tau, cfg.parked, cfg, attacked=False))
         else:
             parts.append(
-                _simulate_run(rng, dt[k : k + n], dt_index[k : k + n], scenario, laser, cfg)
+                _simulate_run(
+                    rng, dt[k : k + n], dt_index[k : k + n], scenario, laser, cfg, next(places)
+                )
             )
         starts.append(k)
         k += n

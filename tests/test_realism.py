@@ -305,7 +305,7 @@ def test_compare_cli_bad_input(files, tmp_path, capsys):
 
 def test_bundled_parked_attack_passes_against_its_real_file():
     # The parked scenario meets the target (DATA.md); the moving one
-    # does not (54-59 of 60 metrics over seeds 0-4), see the next test.
+    # does not (50-59 of 60 metrics over seeds 0-4), see the next test.
     real = _real("attack2")
     sim = read_log(REPO_DATA / simulate.FILE_NAMES["attack2"])
     rows = realism.compare(sim, real)
@@ -313,14 +313,13 @@ def test_bundled_parked_attack_passes_against_its_real_file():
 
 
 def test_bundled_moving_attack_two_sample_auc_is_within_target():
-    # What DATA.md states for the bundled moving attack: the forest's AUC is at
-    # most AUC_MAX (0.605), while several metrics are not within tolerance: the
-    # speed change after a dropout, not (since simulator 2.2) the dropout length.
+    # What DATA.md states for the bundled moving attack (simulator 2.3): the
+    # forest's AUC is at most AUC_MAX and one metric only is out of tolerance,
+    # the autocorrelation of "valid reading" at 0.5 s (0.253 against 0.408,
+    # tolerance 0.15), so compare exits 1.
     real = _real("attack1")
     sim = read_log(REPO_DATA / simulate.FILE_NAMES["attack1"])
     rows = realism.compare(sim, real)
     assert rows[-1]["sim"] <= realism.AUC_MAX
     assert not realism.passed(rows)
-    missed = {r["metric"] for r in rows if not r["ok"]}
-    assert "speed change 0.5 s after a dropout" in missed
-    assert "0/empty stretch (median)" not in missed
+    assert {r["metric"] for r in rows if not r["ok"]} == {"valid reading, autocorrelation at 0.5 s"}

@@ -157,17 +157,13 @@ def test_cli_spread(one_run, tmp_path, capsys):
     assert len(err) == 1 and "at least 2 runs" in err[0]
 
 
-def test_bundled_moving_attack_beyond_the_real_runs_spread():
-    # What DATA.md states: the bundled moving subset is within the tolerance or
-    # the real runs' spread on 57 of 60 metrics; these three are beyond both.
+def test_bundled_moving_attack_within_the_real_runs_spread():
+    # What DATA.md states: the bundled moving subset's one metric out of
+    # tolerance is within the real runs' spread, so it is within either on all.
     real_path = REAL_DIR / "AVP-Abnormal-Dataset-1.csv"
     if not real_path.is_file():
         pytest.skip(f"real AVP file not present at {real_path}")
     sim = read_log(REPO / "data" / simulate.FILE_NAMES["attack1"])
     rows = realism.compare(sim, read_log(real_path), two_sample=False, spread=True)
-    beyond = {r["metric"] for r in rows if not r["within_spread"]}
-    assert beyond == {
-        "v_x repeats the previous row",
-        "speed max",
-        "speed change 0.5 s after a dropout",
-    }
+    assert [r["metric"] for r in rows if not r["ok"]] == ["valid reading, autocorrelation at 0.5 s"]
+    assert all(r["within_spread"] for r in rows)

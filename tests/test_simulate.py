@@ -74,7 +74,8 @@ def test_normal_mix_is_a_switchable_assumption(small):
 def test_cli_normal_mix(tmp_path):
     from avpviz import cli
 
-    rows = ["--normal-rows", "20000", "--attack1-rows", "100", "--attack2-rows", "100"]
+    # the paper's 45,001 normal rows: about 18 runs, so some of them park (35 % each)
+    rows = ["--normal-rows", "45001", "--attack1-rows", "100", "--attack2-rows", "100"]
     assert cli.main(["simulate", "--out", str(tmp_path), "--normal-mix", "with-parked", *rows]) == 0
     normal = read_log(tmp_path / simulate.FILE_NAMES["normal"])
     assert 0 < normal["armed"].mean() < 1

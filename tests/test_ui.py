@@ -794,3 +794,26 @@ def test_an_error_in_the_worker_is_the_same_one_line_message(small_state, tmp_pa
     assert messages[True] == messages[False]
     assert "cv: only 3 attack samples for 5 folds" in messages[True]
     assert panel.progress_text.value == "(stopped)"  # stopped before any model started
+
+
+def test_readme_behaviour_panel_figures_are_the_panels_on_the_bundled_data():
+    # README quotes what the Behaviour model panel shows on its default range of
+    # the bundled data; they went stale once when the data changed.
+    import re
+
+    from conftest import REPO
+
+    state = AppState(dataset=dataset.bundled_dataset(), dataset_label="bundled")
+    panel = ModelPanel(state)
+    assert panel.subset.value == "sim-normal"
+    cells = re.findall(r"<td>([^<]*)</td>", panel.residual.value)
+    v_y_one_step, v_y_previous = float(cells[1]), float(cells[2])
+    step = re.search(
+        r"the largest step here, ([0-9.]+) rad, reads as ([0-9.]+) rad/s", panel.spikes.value
+    )
+    readme = " ".join((REPO / "README.md").read_text().split())
+    assert f"v_y RMSE {v_y_one_step:.3g} m/s for the paper model's one-step estimate" in readme
+    assert (
+        f"{v_y_one_step:.3g}" == f"{v_y_previous:.3g}"
+    )  # "the same as the baseline's to three figures"
+    assert f"the largest step, {step.group(1)} rad, reads as {step.group(2)} rad/s" in readme
