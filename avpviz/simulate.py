@@ -607,7 +607,8 @@ class SteeringConfig:
     track : tuple of (float, float)
         The testbed's closed track as segments (length [m], steering that
         follows it [rad]); runs start at stratified places on it (each block
-        of six runs one in each sixth of the loop). The default's steering
+        of six runs one in each sixth of the loop; an assumption: where the
+        real runs started is not known). The default's steering
         distribution matches the real log's (median 0.17 rad, 5th-95th
         percentile -0.13 to 0.26 rad, 1st -0.23 rad: two left-hand stretches
         hold 14 % of the loop): a blinded real car travels 0.1-2 m in a run,
@@ -936,6 +937,9 @@ def _simulate_run(  # noqa: C901, PLR0915  one run drawn from one rng in a fixed
     place: float | None = None,
 ) -> dict[str, np.ndarray]:
     """Simulate one contiguous run; ``dt[k]`` is the step into row ``k`` (dt[0] unused).
+
+    ``place`` is where on the track the run starts, as a share of the loop
+    (None: drawn uniformly from ``rng``).
 
     A plain Python loop over rows with local floats: the closed loop (camera
     gate -> speed command -> throttle -> speed -> distance) cannot be

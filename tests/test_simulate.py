@@ -498,3 +498,15 @@ def test_default_data_is_not_trivially_separable():
     rf_scores = cross_val_score(rf, X, y, cv=folds, scoring="f1")
     assert 0.9 <= rf_scores.mean() < 0.999
     assert 0.5 <= nb < rf_scores.mean() - 0.1
+
+
+def test_run_starts_cover_the_track_in_blocks():
+    # Stratified starts: every block of six runs starts once in each sixth of the
+    # loop, so a file of a few runs samples the whole track (DATA.md); seeded.
+    a = simulate._stratified(np.random.default_rng(5))
+    places = [next(a) for _ in range(60)]
+    for block in range(10):
+        sixths = sorted(int(6 * p) for p in places[6 * block : 6 * block + 6])
+        assert sixths == [0, 1, 2, 3, 4, 5]
+    b = simulate._stratified(np.random.default_rng(5))
+    assert [next(b) for _ in range(60)] == places
