@@ -736,9 +736,9 @@ def compare_files(
 
 def format_comparison(rows: list[dict]) -> str:
     """A fixed-width text table of :func:`compare` rows (also valid Markdown)."""
-    header = ("metric", "unit", "simulated", "real", "tolerance", "ok")
+    header: tuple[str, ...] = ("metric", "unit", "simulated", "real", "tolerance", "ok")
     sign = {"abs": "±", "factor": "×", "max": "≤"}
-    body = [
+    body: list[tuple] = [
         (
             r["metric"],
             r["unit"],
