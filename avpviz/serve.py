@@ -455,6 +455,17 @@ def install_guards(max_kernels: int, allowed_hosts: Iterable[str]):  # noqa: C90
 
     TemplateStaticFileHandler.parse_url_path = parse_url_path
 
+    original_absolute = TemplateStaticFileHandler.get_absolute_path  # a classmethod, bound
+
+    def get_absolute_path(cls, root, path):
+        # the same unpacking again, on "<template>/static/" with no file after it
+        try:
+            return original_absolute(root, path)
+        except (ValueError, AssertionError):
+            raise web.HTTPError(404) from None
+
+    TemplateStaticFileHandler.get_absolute_path = classmethod(get_absolute_path)
+
     accept_shutdown_beacon()
 
     original_start = AsyncMappingKernelManager.start_kernel

@@ -384,6 +384,7 @@ def guards(monkeypatch):
         (VoilaHandler, "on_finish"),
         (AsyncMappingKernelManager, "start_kernel"),
         (TemplateStaticFileHandler, "parse_url_path"),
+        (TemplateStaticFileHandler, "get_absolute_path"),
         (VoilaShutdownKernelHandler, "check_xsrf_cookie"),
     ]:
         monkeypatch.setattr(cls, name, getattr(cls, name))

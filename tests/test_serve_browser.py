@@ -196,7 +196,11 @@ def test_kernel_limit_answers_server_full_and_security_checks_hold(browser, note
             urllib.request.urlopen(req, timeout=30)
         assert err.value.code in (403, 404, 405)
         # Malformed template-file paths are not found, not a server error.
-        for path in ("voila/templates/..%2F..", "voila/templates/avpviz/conf.json"):
+        for path in (
+            "voila/templates/..%2F..",
+            "voila/templates/avpviz/conf.json",
+            "voila/templates/avpviz/static/",
+        ):
             assert _get(url + path)[0] == 404, path
         for path in (
             "voila/files/pyproject.toml",
