@@ -110,11 +110,6 @@ class ForkRefused(RuntimeError):
     """The template did not fork a kernel (the reason in the message)."""
 
 
-def available() -> bool:
-    """Whether kernels can be forked here: Linux (``fork``, ``prctl``, ``/proc``)."""
-    return sys.platform.startswith("linux") and hasattr(os, "fork")
-
-
 # --------------------------------------------------------------------------- small helpers
 
 

@@ -444,27 +444,22 @@ def install_guards(max_kernels: int, allowed_hosts: Iterable[str]):  # noqa: C90
 
     from voila.static_file_handler import TemplateStaticFileHandler
 
-    original_parse = TemplateStaticFileHandler.parse_url_path
+    def not_found_if_malformed(call):
+        # Voila unpacks "<template>/static/<file>", in parse_url_path and again in
+        # get_absolute_path, and answers any other path with a 500.
+        @functools.wraps(call)
+        def wrapper(*args):
+            try:
+                return call(*args)
+            except (ValueError, AssertionError):
+                raise web.HTTPError(404) from None
 
-    def parse_url_path(self, path):
-        # Voila unpacks "<template>/static/<file>" and answers anything else with a 500.
-        try:
-            return original_parse(self, path)
-        except (ValueError, AssertionError):
-            raise web.HTTPError(404) from None
+        return wrapper
 
-    TemplateStaticFileHandler.parse_url_path = parse_url_path
-
-    original_absolute = TemplateStaticFileHandler.get_absolute_path  # a classmethod, bound
-
-    def get_absolute_path(cls, root, path):
-        # the same unpacking again, on "<template>/static/" with no file after it
-        try:
-            return original_absolute(root, path)
-        except (ValueError, AssertionError):
-            raise web.HTTPError(404) from None
-
-    TemplateStaticFileHandler.get_absolute_path = classmethod(get_absolute_path)
+    handler = TemplateStaticFileHandler
+    handler.parse_url_path = not_found_if_malformed(handler.parse_url_path)
+    # a classmethod, already bound to the class: kept as a static function of it
+    handler.get_absolute_path = staticmethod(not_found_if_malformed(handler.get_absolute_path))
 
     accept_shutdown_beacon()
 
@@ -763,7 +758,7 @@ def main(args) -> int:
 
 
 def fork_available() -> bool:
-    """Whether page kernels can be forked from a template here (Linux)."""
+    """Whether page kernels can be forked from a template here: Linux (``fork``, ``prctl``, ``/proc``)."""
     return sys.platform.startswith("linux") and hasattr(os, "fork")
 
 
