@@ -8,7 +8,7 @@ install:
 	$(PYTHON) -m pip install -q -e .
 
 app: install
-	@$(PYTHON) -c "from avpviz.ui.common import enable_offline; enable_offline()"  # cache the Vega bundle
+	@$(PYTHON) -c "from avpviz.ui.vega import enable_offline; enable_offline()"  # cache the Vega bundle
 	$(PYTHON) -m avpviz.cli app --port $(PORT) --no-browser
 
 install-test:

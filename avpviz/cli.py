@@ -110,9 +110,9 @@ def _cmd_reproduce(args) -> int:
 
 
 def _cmd_app(args) -> int:
-    from avpviz import serve
+    from avpviz.server import launch
 
-    return serve.main(args)
+    return launch.main(args)
 
 
 # --------------------------------------------------------------------------- parser

@@ -35,7 +35,7 @@ threshold, ROC AUC, PR AUC), fit and predict seconds. It works on the rows in
 a canonical order (subsets sorted by name, time order within each), so folds,
 fits and scores do not depend on the order the files were loaded in; the
 result's arrays are in the order of the data as given. Results are stored per
-model through :mod:`avpviz.results` (the disk cache and the shipped results),
+model through :mod:`avpviz.store` (the disk cache and the shipped results),
 keyed by the data's fingerprint, the feature set, the model and its
 parameters, the scheme, the number of folds and the seed.
 
@@ -45,7 +45,6 @@ stored scores, so a cached and a fresh result agree exactly.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import math
 import os
@@ -53,7 +52,6 @@ import time
 import warnings
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -61,11 +59,11 @@ import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
-from avpviz import _utils
+from avpviz import _utils, store
 from avpviz import catalog as _catalog
-from avpviz import results as _results
 from avpviz._imports import lazy_module
 from avpviz._utils import precision_recall_f1, run_ends, run_starts
+from avpviz.cvresult import N_SPLITS, CVResult, summarize
 from avpviz.dataset import Dataset, segment_runs
 from avpviz.errors import AVPDataError
 from avpviz.features import FEATURE_SETS, WINDOWS, build_features
@@ -75,27 +73,20 @@ from avpviz.features import FEATURE_SETS, WINDOWS, build_features
 _models = lazy_module("avpviz.models")
 
 __all__ = [
-    "CACHE_VERSION",
     "CV_SCHEMES",
     "DETECTOR_THRESHOLD",
     "METRICS",
     "N_SPLITS",
-    "CVResult",
     "CV_DESCRIPTIONS",
     "DETECTOR_FEATURES",
     "canonical_order",
     "cross_validate",
     "cv_key",
-    "default_cache_dir",
     "fold_coverage",
     "run_groups",
     "scheme_gap",
-    "summarize",
     "fold_metrics",
     "make_splits",
-    "merge_results",
-    "shipped_dir",
-    "shipped_results",
     "table_iii",
 ]
 
@@ -127,8 +118,6 @@ CV_DESCRIPTIONS: dict[str, tuple[str, str]] = {
     ),
 }
 
-#: Folds of every scheme (the paper's 5-fold cross-validation).
-N_SPLITS = 5
 
 #: Metrics per fold, in table order.
 METRICS: tuple[str, ...] = _utils.METRICS
@@ -141,9 +130,6 @@ CLASSIFIER_THRESHOLD = 0.5
 #: Alarm threshold of the normal-only detectors, ``T = 1 - a`` for a target
 #: false-alarm rate ``a`` of 1 % on normal data.
 DETECTOR_THRESHOLD = 0.99
-
-#: Bumped whenever features, models, metrics or the row order change what an entry holds.
-CACHE_VERSION = "3"
 
 #: Smallest blocked-CV gap [samples], even for features without a window: 0.1 s at
 #: 600 Hz, longer than the held steering (8.4 ms) and distance (10 ms) values, so one
@@ -429,235 +415,6 @@ def fold_metrics(
     }
 
 
-def summarize(per_fold: list[dict]) -> dict:
-    out = {}
-    for m in METRICS:
-        v = np.array([f[m] for f in per_fold], dtype=float)
-        v = v[np.isfinite(v)]
-        out[m] = {
-            "mean": float(v.mean()) if v.size else math.nan,
-            "std": float(v.std(ddof=1)) if v.size > 1 else (0.0 if v.size else math.nan),
-        }
-    return out
-
-
-# --------------------------------------------------------------------------- result
-
-
-@dataclass
-class CVResult:
-    """Out-of-fold results of one cross-validation run.
-
-    Attributes
-    ----------
-    scheme, feature_set : str
-    seed : int
-    models : list of str
-        Model keys, in the order run.
-    y, run, subset, t : numpy.ndarray, shape (n,)
-        Labels, run ids, subset names, timestamps [s].
-    laser : numpy.ndarray or None
-        Per-row laser ground truth (simulated data; -1 on rows of subsets
-        without it), else None.
-    fold : numpy.ndarray of int
-        Test fold of each sample (-1: never tested).
-    scores : dict of str -> numpy.ndarray
-        Out-of-fold attack scores in [0, 1] per model (NaN where not tested).
-    per_fold : dict of str -> list of dict
-        Metrics per fold (see :func:`fold_metrics`), with ``fit_seconds``,
-        ``predict_seconds`` and ``n_train``, ``n_test``.
-    summary : dict of str -> dict
-        ``model -> metric -> {"mean", "std"}`` over folds (std with ddof 1).
-    fit_seconds, predict_seconds : dict of str -> float
-        Totals over folds [s] (as measured when first computed; cached entries
-        keep the original figures).
-    notes : dict of str -> str
-        Honest label of each model's approximation ("" when exact).
-    thresholds : dict of str -> float
-        Alarm threshold behind precision, recall, F1 and accuracy.
-    n_splits : int
-    include_armed : bool
-    gap : int
-        Samples left out at block edges (blocked scheme) [samples].
-    fingerprint : str
-        Data fingerprint.
-    cached : dict of str -> bool
-        Whether each model came from the cache.
-    feature_names : list of str
-    """
-
-    scheme: str
-    feature_set: str
-    seed: int
-    models: list[str]
-    y: np.ndarray
-    run: np.ndarray
-    subset: np.ndarray
-    t: np.ndarray
-    laser: np.ndarray | None
-    fold: np.ndarray
-    scores: dict[str, np.ndarray]
-    per_fold: dict[str, list[dict]]
-    summary: dict[str, dict]
-    fit_seconds: dict[str, float]
-    predict_seconds: dict[str, float]
-    notes: dict[str, str]
-    thresholds: dict[str, float] = field(default_factory=dict)
-    n_splits: int = N_SPLITS
-    include_armed: bool = True
-    gap: int = 0
-    fingerprint: str = ""
-    cached: dict[str, bool] = field(default_factory=dict)
-    feature_names: list[str] = field(default_factory=list)
-    exact: bool = False
-    entries: dict[str, str] = field(default_factory=dict)
-
-    @property
-    def n(self) -> int:
-        """Number of samples."""
-        return int(self.y.size)
-
-    def scores_frame(self) -> pd.DataFrame:
-        """Out-of-fold scores with label, subset, run, t, fold (and laser) per sample."""
-        cols = {
-            "t": self.t,
-            "subset": self.subset,
-            "run": self.run,
-            "label": self.y,
-            "fold": self.fold,
-        }
-        if self.laser is not None:
-            cols["laser"] = self.laser
-        for m in self.models:
-            cols[f"score_{m}"] = self.scores[m]
-        return pd.DataFrame(cols)
-
-    def to_json(self, scores: bool = False) -> dict:
-        """JSON-serialisable dict of every figure (per-sample arrays only with ``scores``)."""
-        out = {
-            "scheme": self.scheme,
-            "feature_set": self.feature_set,
-            "seed": self.seed,
-            "n_splits": self.n_splits,
-            "include_armed": self.include_armed,
-            "exact": self.exact,
-            "gap": self.gap,
-            "fingerprint": self.fingerprint,
-            "n": self.n,
-            "n_attack": int(np.sum(self.y == 1)),
-            "feature_names": list(self.feature_names),
-            "models": list(self.models),
-            "model_names": {
-                m: _catalog.MODELS[m].name for m in self.models if m in _catalog.MODELS
-            },
-            "notes": dict(self.notes),
-            "thresholds": dict(self.thresholds),
-            "summary": self.summary,
-            "per_fold": self.per_fold,
-            "fit_seconds": self.fit_seconds,
-            "predict_seconds": self.predict_seconds,
-            "cached": self.cached,
-        }
-        if scores:
-            out["arrays"] = {
-                "y": self.y.tolist(),
-                "run": self.run.tolist(),
-                "subset": [str(s) for s in self.subset],
-                "t": self.t.tolist(),
-                "laser": None if self.laser is None else self.laser.tolist(),
-                "fold": self.fold.tolist(),
-                "scores": {
-                    m: [None if not np.isfinite(v) else float(v) for v in s]
-                    for m, s in self.scores.items()
-                },
-            }
-        return _clean(out)
-
-    @classmethod
-    def from_json(cls, d: dict) -> CVResult:
-        """Inverse of ``to_json(scores=True)``."""
-        try:
-            a = d["arrays"]
-            return cls(
-                scheme=d["scheme"],
-                feature_set=d["feature_set"],
-                seed=int(d["seed"]),
-                models=list(d["models"]),
-                y=np.asarray(a["y"], dtype=np.int8),
-                run=np.asarray(a["run"], dtype=np.int64),
-                subset=np.asarray(a["subset"], dtype=object),
-                t=np.asarray(a["t"], dtype=float),
-                laser=None if a.get("laser") is None else np.asarray(a["laser"], dtype=np.int8),
-                fold=np.asarray(a["fold"], dtype=np.int64),
-                scores={
-                    m: np.asarray([np.nan if v is None else v for v in s], dtype=float)
-                    for m, s in a["scores"].items()
-                },
-                per_fold=d["per_fold"],
-                summary=d["summary"],
-                fit_seconds=d["fit_seconds"],
-                predict_seconds=d["predict_seconds"],
-                notes=d["notes"],
-                thresholds=d.get("thresholds", {}),
-                n_splits=int(d.get("n_splits", 5)),
-                include_armed=bool(d.get("include_armed", True)),
-                gap=int(d.get("gap", 0)),
-                fingerprint=d.get("fingerprint", ""),
-                cached=d.get("cached", {}),
-                feature_names=d.get("feature_names", []),
-                exact=bool(d.get("exact", False)),
-            )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise AVPDataError(
-                f"not a saved CV result (missing or bad entry {exc})", "cv"
-            ) from None
-
-
-#: The per-model fields of a :class:`CVResult` (dicts keyed by model).
-_PER_MODEL_FIELDS: tuple[str, ...] = (
-    "scores",
-    "per_fold",
-    "summary",
-    "fit_seconds",
-    "predict_seconds",
-    "notes",
-    "thresholds",
-    "cached",
-    "entries",
-)
-
-
-def merge_results(old: CVResult, new: CVResult) -> CVResult:
-    """``old`` with the models of ``new`` added, or replaced where both have one.
-
-    The caller checks that both come from the same data and folds; the set-up
-    fields (scheme, folds, labels) are those of ``old``.
-    """
-    keys = list(dict.fromkeys([*old.models, *new.models]))
-    merged: dict[str, Any] = {n: {**getattr(old, n), **getattr(new, n)} for n in _PER_MODEL_FIELDS}
-    return dataclasses.replace(old, models=keys, **merged)
-
-
-# --------------------------------------------------------------------------- store
-
-# The store lives in avpviz.results; these names stay for callers of evaluate.
-default_cache_dir = _results.default_cache_dir
-shipped_dir = _results.shipped_dir
-_clean = _utils.json_clean
-_unclean = _utils.json_unclean
-_hash = _results.hash_key
-_fold_hash = _results.fold_hash
-_save_entry = _results.save_entry
-_load_entry = _results.load_entry
-
-
-def shipped_results(
-    directory: str | os.PathLike | None = None, fingerprint: str | None = None
-) -> dict[str, CVResult]:
-    """Precomputed results (see :func:`avpviz.results.shipped_results`)."""
-    return _results.shipped_results(directory, fingerprint=fingerprint)
-
-
 # --------------------------------------------------------------------------- run
 
 
@@ -729,9 +486,9 @@ def cv_key(
     n_splits: int,
 ) -> str:
     """Key of a cross-validation set-up: every input that changes a model's scores."""
-    return _hash(
+    return store.hash_key(
         {
-            "v": CACHE_VERSION,
+            "v": store.CACHE_VERSION,
             "data": fingerprint,
             "features": feature_set,
             "armed": bool(include_armed),
@@ -831,8 +588,8 @@ def cross_validate(
 
     Three steps per model: the key of the set-up (:func:`cv_key`), load the
     entry from the cache or the shipped results, or run the folds
-    (:func:`avpviz.results.find_entry`), then store a fresh entry
-    (:func:`avpviz.results.save_entry`).
+    (:func:`avpviz.store.find_entry`), then store a fresh entry
+    (:func:`avpviz.store.save_entry`).
 
     Parameters
     ----------
@@ -855,13 +612,13 @@ def cross_validate(
     cache : bool
         Read and write the on-disk cache.
     cache_dir : path, optional
-        Default :func:`avpviz.results.default_cache_dir`.
+        Default :func:`avpviz.store.default_cache_dir`.
     exact : bool
         The libraries' exact estimators instead of the fast variants.
     windows : (int, int)
         Feature windows (see :func:`avpviz.features.build_features`).
     use_shipped : bool
-        Also read entries from :func:`avpviz.results.shipped_dir` (read-only).
+        Also read entries from :func:`avpviz.store.shipped_dir` (read-only).
     n_jobs : int, optional
         Folds fitted side by side (threads) for single-threaded models; default
         the number of CPUs, at most 2. With ``n_jobs > 1``, ``progress`` reports
@@ -908,15 +665,15 @@ def cross_validate(
         fold[te] = k
 
     common = cv_key(fingerprint, feature_set, include_armed, windows, cv, gap, seed, n_splits)
-    where = Path(cache_dir) if cache_dir is not None else default_cache_dir()
-    readers = [where] + ([shipped_dir()] if use_shipped else [])
+    where = Path(cache_dir) if cache_dir is not None else store.default_cache_dir()
+    readers = [where] + ([store.shipped_dir()] if use_shipped else [])
 
     result_scores, per_fold, fit_s, pred_s, notes, thr, cached = {}, {}, {}, {}, {}, {}, {}
     entries: dict[str, str] = {}
     for key in keys:
         spec = _models.MODELS[key]
         proto = _models.make_model(key, seed=seed, exact=exact)
-        name = _results.entry_name(common, key, _models.model_params(proto))
+        name = store.entry_name(common, key, _models.model_params(proto))
         entries[key] = name
         thr[key] = DETECTOR_THRESHOLD if spec.normal_only else CLASSIFIER_THRESHOLD
         notes[key] = "" if (exact or spec.exact) and not spec.normal_only else spec.note
@@ -924,7 +681,7 @@ def cross_validate(
             notes[key] = "trained on normal samples only"
         # Entries hold scores in the caller's row order (what the app and the
         # shipped results index), so the fold hash is of that order too.
-        hit = _results.find_entry(name, fold[back], readers) if cache else None
+        hit = store.find_entry(name, fold[back], readers) if cache else None
         if hit is not None:
             scores_in, info = hit
             per_fold[key] = info["per_fold"]
@@ -945,7 +702,7 @@ def cross_validate(
         cached[key] = False
         if cache:
             try:
-                _results.save_entry(
+                store.save_entry(
                     where / name,
                     result_scores[key],
                     fold[back],

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from avpviz import catalog as models  # the registry: no scikit-learn import
+from avpviz import catalog  # the registry: no scikit-learn import
 from avpviz.dataset import Dataset
 from avpviz.errors import AVPDataError
 
@@ -126,7 +126,7 @@ def _kind(data) -> str:
 
 
 def _supervised(result) -> list[str]:
-    return [k for k in result.models if not models.MODELS[k].normal_only]
+    return [k for k in result.models if not catalog.MODELS[k].normal_only]
 
 
 def _best(result, supervised_only: bool = True) -> str:
@@ -477,7 +477,7 @@ def best_detector(grid, data) -> Finding | None:
         for (fs, s), r in sorted(grid.items())
         if s == "runs"
         for k in r.models
-        if models.MODELS[k].normal_only
+        if catalog.MODELS[k].normal_only
     ]
     if not det:
         return None

@@ -31,14 +31,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from avpviz import evaluate, events, threshold
+from avpviz import evaluate, events, store, threshold
 from avpviz import findings as _findings
 from avpviz import models as _models
-from avpviz import results as _results
 from avpviz._utils import json_clean
+from avpviz.cvresult import CVResult, merge_results
 from avpviz.dataset import Dataset, bundled_dataset, read_subset
 from avpviz.errors import AVPDataError
-from avpviz.evaluate import CV_SCHEMES, CVResult
+from avpviz.evaluate import CV_SCHEMES
 from avpviz.features import FEATURE_SETS
 
 __all__ = [
@@ -196,7 +196,7 @@ def _merge(a: CVResult, b: CVResult) -> CVResult:
     """The models of two results of the same set-up (same data, scheme, folds) in one."""
     if a.fingerprint != b.fingerprint or not np.array_equal(a.fold, b.fold):
         raise AVPDataError("cannot merge results of different data or folds", "reproduce")
-    return evaluate.merge_results(a, b)
+    return merge_results(a, b)
 
 
 def protocol_report(
@@ -629,7 +629,7 @@ def ship(
     """Compute and write the shipped results for the bundled dataset (``make results``).
 
     Runs the report's grid (every scheme with the paper's and the physics
-    features) and writes it with :func:`avpviz.results.write_shipped` into
+    features) and writes it with :func:`avpviz.store.write_shipped` into
     ``directory`` (default ``data/results``), with ``REPORT.md``.
     """
     ds = bundled_dataset(data_directory)
@@ -642,7 +642,7 @@ def ship(
         source="bundled simulated dataset",
     )
     mixes = normal_mix_table(rep["grid"], seed=seed, cache=cache, progress=_stderr_progress())
-    return _results.write_shipped(rep["grid"], directory, rep["markdown"] + "\n\n" + mixes)
+    return store.write_shipped(rep["grid"], directory, rep["markdown"] + "\n\n" + mixes)
 
 
 def normal_mix_table(

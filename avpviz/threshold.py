@@ -54,9 +54,11 @@ __all__ = [
     "RATE_NAMES",
     "Rates",
     "Sweep",
+    "ThresholdView",
     "fold_bands",
     "histograms",
     "margin_table",
+    "operating_xy",
     "pr_points",
     "roc_points",
     "sweep",
@@ -721,3 +723,37 @@ def __getattr__(name: str) -> Any:
 
         return getattr(events, name)
     raise AttributeError(f"module 'avpviz.threshold' has no attribute {name!r}")
+
+
+# --------------------------------------------------------------------------- one model's view
+
+
+def operating_xy(r: Rates) -> dict[str, tuple[float, float]]:
+    """ROC and PR coordinates of an operating point; -1 marks undefined precision."""
+    prec = r.precision if r.precision == r.precision else -1.0
+    return {"roc": (float(r.fpr), float(r.tpr)), "pr": (float(r.recall), float(prec))}
+
+
+class ThresholdView:
+    """Everything the panel shows for one model, computed once (the fit step).
+
+    Moving the threshold only indexes :attr:`sweep` and sets chart params.
+    """
+
+    def __init__(self, result, key: str, bins: int = 50):
+        mask = np.isfinite(result.scores[key])
+        self.key = key
+        self.y = result.y[mask]
+        self.scores = result.scores[key][mask]
+        self.folds = result.fold[mask]
+        self.sweep = sweep(self.y, self.scores)
+        self.hist = histograms(self.y, self.scores, bins=bins, range=(0.0, 1.0))
+        self.roc = roc_points(self.sweep)
+        self.pr = pr_points(self.sweep)
+        self.bands = fold_bands(self.y, self.scores, self.folds)
+
+    def margin_rows(self, lo: float, hi: float) -> list[dict]:
+        margins = list(PAPER_MARGINS)
+        if (lo, hi) not in margins:
+            margins.insert(0, (lo, hi))
+        return margin_table(self.y, self.scores, margins=margins)

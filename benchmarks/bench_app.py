@@ -262,7 +262,7 @@ def main():
     # A fresh results cache, so training really fits; the Vega bundle is copied over
     # (building it is a one-off 2 s per machine, not part of a page load).
     cache = Path(tempfile.mkdtemp(prefix="avpviz-bench-cache-"))
-    from avpviz.ui.common import _bundle_cache
+    from avpviz.ui.vega import _bundle_cache
 
     if _bundle_cache().is_file():
         shutil.copy(_bundle_cache(), cache / _bundle_cache().name)

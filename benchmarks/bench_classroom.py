@@ -13,7 +13,7 @@ reading the whole HTML. Server-side figures, without browsers:
   output-wait timeout in the page, or a client that gave up (``--timeout``);
 - kernel CPU time [s] and resident memory [MB] per page, read from /proc of
   each kernel process of the server once all pages are in; with kernels forked
-  from the template (``avpviz.forkserver``, the default on Linux) also each
+  from the template (``avpviz.server.kernel_fork``, the default on Linux) also each
   kernel's PSS (shared pages divided among the processes sharing them) and the
   template's own CPU, RSS and PSS, apart and spread over the N pages.
   ``--modes fork no-fork`` runs each N both ways (the default).
@@ -126,19 +126,19 @@ def _descendants(server_pid: int) -> dict[int, tuple[int, bytes]]:
 
 
 def voila_cpu(server_pid: int) -> float:
-    """CPU [s] of the server's Voila process (``avpviz.serve``), its own time only."""
+    """CPU [s] of the server's Voila process (``avpviz.server.launch``), its own time only."""
     for pid, (ppid, cmd) in _descendants(server_pid).items():
-        if ppid == server_pid and b"avpviz.serve" in cmd:
+        if ppid == server_pid and b"avpviz.server.launch" in cmd:
             with contextlib.suppress(OSError, ValueError, StopIteration):
                 return _usage(Path(f"/proc/{pid}"))["cpu_s"]
     return float("nan")
 
 
 def templates_of(server_pid: int) -> dict[int, dict]:
-    """The kernel template process(es) of the server (``avpviz.forkserver``): CPU, RSS, PSS."""
+    """The kernel template process(es) of the server (``avpviz.server.kernel_fork``): CPU, RSS, PSS."""
     out = {}
     for pid, (_, cmd) in _descendants(server_pid).items():
-        if b"avpviz.forkserver" in cmd:
+        if b"avpviz.server.kernel_fork" in cmd:
             try:
                 out[pid] = _usage(Path(f"/proc/{pid}"))
             except (OSError, ValueError, StopIteration):
@@ -152,11 +152,11 @@ def kernels_of(server_pid: int) -> dict[int, dict]:
     A kernel is a process descended from the server that is a child of its
     template (a forked kernel), or whose command line names ipykernel (one
     started the ordinary way). A forked kernel's command line reads as the
-    launcher's too (avpviz.forkserver.set_cmdline); the parent test does not
+    launcher's too (avpviz.server.kernel_fork.set_cmdline); the parent test does not
     depend on that. ``forked`` says which.
     """
     procs = _descendants(server_pid)
-    templates = {pid for pid, (_pp, cmd) in procs.items() if b"avpviz.forkserver" in cmd}
+    templates = {pid for pid, (_pp, cmd) in procs.items() if b"avpviz.server.kernel_fork" in cmd}
     out = {}
     for pid, (ppid, cmd) in procs.items():
         forked = ppid in templates

@@ -50,7 +50,7 @@ CLK = os.sysconf("SC_CLK_TCK")
 
 SETUP = r"""
 import gc, json, os, sys, time
-from avpviz.ui.common import Panel
+from avpviz.ui.panel import Panel
 # type() first: isinstance() on a lazy module object would import it
 panels = [o for o in gc.get_objects()
           if isinstance(type(o), type) and issubclass(type(o), Panel)]
@@ -62,8 +62,8 @@ for p in panels:
 """
 
 TRAIN = r"""
-from avpviz import isolate
-isolate.START_METHOD = {method!r}
+from avpviz.server import training_worker
+training_worker.START_METHOD = {method!r}
 train = next(p for p in panels if type(p).__name__ == "TrainPanel")
 train.isolated = {isolated}
 train.models.value = {models!r}

@@ -9,7 +9,7 @@ singleuser:
     tag: "0.1.0"
   # The student lands on the app, not on JupyterLab. Voila runs as a Jupyter Server
   # extension in the single-user server; binder/postBuild configured it (avpviz template,
-  # output waits, avpviz.serve extension: TCP_NODELAY and culling of orphaned kernels).
+  # output waits, avpviz.server.launch extension: TCP_NODELAY and culling of orphaned kernels).
   defaultUrl: /voila/render/app.ipynb
   cmd: jupyterhub-singleuser
   # Memory per student, from benchmarks/README.md (this machine, 2026-12-17): an app kernel

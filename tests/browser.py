@@ -136,7 +136,7 @@ def server_pid(url: str) -> int:
 
 
 #: The page is ready: every panel present, no lazy panel's placeholder (``avp-lazy``,
-#: see :class:`avpviz.ui.common.LazyGate`) left on screen, every chart's SVG drawn.
+#: see :class:`avpviz.ui.panel.LazyGate`) left on screen, every chart's SVG drawn.
 ALL_DRAWN_JS = """
 () => {
   const charts = document.querySelectorAll('.avp-chart').length;
@@ -149,7 +149,7 @@ ALL_DRAWN_JS = """
 
 #: The first screen is drawn: the Data panel is there and nothing inside the window
 #: waits (no lazy placeholder, every chart in view has its SVG). Panels below the window
-#: draw when scrolled near (avpviz.ui.common.LazyGate).
+#: draw when scrolled near (avpviz.ui.panel.LazyGate).
 FIRST_SCREEN_JS = """
 () => {
   const inView = (el) => {

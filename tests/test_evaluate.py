@@ -8,10 +8,11 @@ import numpy as np
 import pytest
 from sklearn.metrics import f1_score, precision_score, recall_score
 
-from avpviz import evaluate, simulate
+from avpviz import evaluate, simulate, store
+from avpviz.cvresult import CVResult
 from avpviz.dataset import bundled_dataset
 from avpviz.errors import AVPDataError
-from avpviz.evaluate import CVResult, cross_validate, fold_metrics, make_splits, table_iii
+from avpviz.evaluate import cross_validate, fold_metrics, make_splits, table_iii
 
 SMALL_ROWS = {"normal": 2400, "attack1": 1200, "attack2": 1200}
 FAST = ["lr", "nb"]
@@ -348,12 +349,12 @@ def test_shipped_results_round_trip(small_dir, tmp_path, monkeypatch):
     out = ship(models=FAST)
     assert out == data / "results"
     assert (out / "REPORT.md").read_text().startswith("# What the paper's protocol hides")
-    shipped = evaluate.shipped_results()
+    shipped = store.shipped_results()
     assert set(shipped) == {f"{fs}/{s}" for fs in ("paper", "physics") for s in evaluate.CV_SCHEMES}
     # checked against the data in use: another fingerprint gets nothing
-    same = evaluate.shipped_results(fingerprint=bundled_dataset().fingerprint())
+    same = store.shipped_results(fingerprint=bundled_dataset().fingerprint())
     assert set(same) == set(shipped)
-    assert evaluate.shipped_results(fingerprint="0" * 16) == {}
+    assert store.shipped_results(fingerprint="0" * 16) == {}
     ds = bundled_dataset()
     fresh = cross_validate(ds, FAST, "physics", "blocked", cache=False)
     got = shipped["physics/blocked"]
@@ -370,7 +371,7 @@ def test_shipped_results_round_trip(small_dir, tmp_path, monkeypatch):
 
 
 def test_shipped_results_empty_without_manifest(tmp_path):
-    assert evaluate.shipped_results(tmp_path) == {}
+    assert store.shipped_results(tmp_path) == {}
 
 
 def test_cache_key_includes_the_gap(small, tmp_path, monkeypatch):

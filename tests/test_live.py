@@ -6,8 +6,8 @@ import pytest
 
 W = pytest.importorskip("ipywidgets")
 
+from avpviz.threshold import operating_xy  # noqa: E402
 from avpviz.ui import AppState, ThresholdPanel  # noqa: E402
-from avpviz.ui.common import operating_xy  # noqa: E402
 from avpviz.ui.live import ParamBus, live_chart, live_chart_class  # noqa: E402
 
 
@@ -91,11 +91,11 @@ def test_rebuilt_charts_replace_the_old_ones_on_the_bus(panel):
 def test_live_chart_is_a_shared_bundle_chart_with_a_key():
     import altair as alt
 
-    from avpviz.ui import common
+    from avpviz.ui import vega
 
     spec = alt.Chart(alt.Data(values=[{"x": 1}])).mark_point().encode(x="x:Q")
     a, b = live_chart(spec, "avp-x"), live_chart(spec)
-    assert isinstance(a, common.shared_bundle_chart_class()) and isinstance(a, live_chart_class())
+    assert isinstance(a, vega.shared_bundle_chart_class()) and isinstance(a, live_chart_class())
     assert a.bus_key and a.bus_key != b.bus_key
     assert "avp-x" in a._dom_classes and "avp-chart" in b._dom_classes
     assert len(a._esm) < 4_000  # a shim, not the 0.9 MB bundle

@@ -17,7 +17,7 @@ from avpviz.ui.upload import UPLOAD_LIMIT
 @pytest.fixture(autouse=True)
 def _train_in_process(monkeypatch):
     """Panels train in this process here (a worker costs each training ~2 s of start);
-    the tests of the worker path pass ``isolated=True`` (and tests/test_isolate.py)."""
+    the tests of the worker path pass ``isolated=True`` (and tests/test_training_worker.py)."""
     monkeypatch.setenv("AVPVIZ_TRAIN_IN_PROCESS", "1")
 
 
@@ -163,17 +163,17 @@ def test_replay_follows_threshold_and_reports_episodes(small_state):
 def test_charts_share_one_copy_of_the_vega_bundle():
     import altair as alt
 
-    from avpviz.ui import common
+    from avpviz.ui import vega
 
     spec = alt.Chart(alt.Data(values=[{"x": 1}])).mark_point().encode(x="x:Q")
-    a, b = common.chart_widget(spec), common.chart_widget(spec, "avp-extra")
+    a, b = vega.chart_widget(spec), vega.chart_widget(spec, "avp-extra")
     assert isinstance(a, alt.JupyterChart) and "avp-extra" in b._dom_classes
     bundle = alt.JupyterChart._esm  # what enable_offline() put there
     assert len(bundle) > 100_000
     # each chart carries a small shim; the one loader widget carries the bundle
     assert len(a._esm) < 2_000 and len(b._esm) < 2_000
-    assert common._loader.source == bundle
-    assert isinstance(b, common.shared_bundle_chart_class())
+    assert vega._loader.source == bundle
+    assert isinstance(b, vega.shared_bundle_chart_class())
 
 
 def test_model_panel_draws_the_free_run_and_the_baseline(small_state):
@@ -670,7 +670,7 @@ def test_memory_is_handed_back_after_training_even_when_it_fails(small_state, mo
     import sys
 
     import avpviz.ui.train as train_module
-    from avpviz.ui.common import release_memory
+    from avpviz.server.process import release_memory
 
     if sys.platform.startswith("linux"):
         assert release_memory() is True  # glibc's malloc_trim ran
@@ -683,7 +683,7 @@ def test_memory_is_handed_back_after_training_even_when_it_fails(small_state, mo
         raise RuntimeError("fold exploded")
 
     monkeypatch.setattr(train_module.evaluate, "cross_validate", broken)
-    monkeypatch.setattr(train_module.isolate, "cross_validate_isolated", broken)
+    monkeypatch.setattr(train_module.training_worker, "cross_validate_isolated", broken)
     panel.button.click()  # guarded: the message in words
     assert "Something went wrong inside the app (RuntimeError)" in panel.error.value
     assert calls == [1] and panel.button.disabled is False
@@ -750,7 +750,7 @@ def test_a_worker_killed_mid_training_leaves_the_panel_usable(small_state, tmp_p
     import functools
 
     import avpviz.ui.train as train_module
-    from avpviz import isolate
+    from avpviz.server import training_worker
 
     monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path / "cache"))
     panel = TrainPanel(small_state, isolated=True)
@@ -761,8 +761,10 @@ def test_a_worker_killed_mid_training_leaves_the_panel_usable(small_state, tmp_p
     (label,) = before
     first = panel.last
     # SIGKILL, as the out-of-memory killer sends, while Logistic Regression fits fold 3
-    killed = functools.partial(isolate.cross_validate_isolated, _test={"kill_at": ("lr", 2)})
-    monkeypatch.setattr(train_module.isolate, "cross_validate_isolated", killed)
+    killed = functools.partial(
+        training_worker.cross_validate_isolated, _test={"kill_at": ("lr", 2)}
+    )
+    monkeypatch.setattr(train_module.training_worker, "cross_validate_isolated", killed)
     panel.models.value = ("nb", "lr")
     panel.recompute.click()
     shown = panel.error.value
@@ -796,8 +798,8 @@ def test_an_error_in_the_worker_is_the_same_one_line_message(small_state, tmp_pa
     assert panel.progress_text.value == "(stopped)"  # stopped before any model started
 
 
-def test_readme_behaviour_panel_figures_are_the_panels_on_the_bundled_data():
-    # README quotes what the Behaviour model panel shows on its default range of
+def test_docs_behaviour_panel_figures_are_the_panels_on_the_bundled_data():
+    # docs/behaviour.md quotes what the Behaviour model panel shows on its default range of
     # the bundled data; they went stale once when the data changed.
     import re
 
@@ -811,7 +813,7 @@ def test_readme_behaviour_panel_figures_are_the_panels_on_the_bundled_data():
     step = re.search(
         r"the largest step here, ([0-9.]+) rad, reads as ([0-9.]+) rad/s", panel.spikes.value
     )
-    readme = " ".join((REPO / "README.md").read_text().split())
+    readme = " ".join((REPO / "docs" / "behaviour.md").read_text().split())
     assert f"v_y RMSE {v_y_one_step:.3g} m/s for the paper model's one-step estimate" in readme
     assert (
         f"{v_y_one_step:.3g}" == f"{v_y_previous:.3g}"

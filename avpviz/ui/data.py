@@ -8,7 +8,9 @@ import ipywidgets as W
 
 from avpviz import dataset as ds
 from avpviz.errors import AVPDataError
-from avpviz.ui.common import STYLE, Panel, html_table
+from avpviz.ui.panel import Panel
+from avpviz.ui.style import STYLE
+from avpviz.ui.tables import html_table
 from avpviz.ui.upload import UPLOAD_LIMIT, Uploader
 
 

@@ -16,22 +16,16 @@ import anywidget
 import ipywidgets as W
 import numpy as np
 import pandas as pd
-import traitlets as T
+import traitlets
 
 from avpviz._imports import lazy_module
 from avpviz.errors import AVPDataError
-from avpviz.ui.common import (
-    STYLE,
-    ModelChooser,
-    Panel,
-    ThresholdView,
-    confusion_html,
-    fpfn_text,
-    html_table,
-    metrics_table,
-    model_name,
-    pretty_label,
-)
+from avpviz.threshold import ThresholdView
+from avpviz.ui.chooser import ModelChooser
+from avpviz.ui.labels import model_name, pretty_label
+from avpviz.ui.panel import Panel
+from avpviz.ui.style import STYLE
+from avpviz.ui.tables import confusion_html, fpfn_text, html_table, metrics_table
 
 # Altair is imported when the first chart is drawn (a lazy panel: when it is shown).
 charts = lazy_module("avpviz.charts")
@@ -108,9 +102,9 @@ class Download(anywidget.AnyWidget):
     }
     export default { render };
     """
-    filename = T.Unicode("").tag(sync=True)
-    mime = T.Unicode("application/octet-stream").tag(sync=True)
-    size = T.Unicode("").tag(sync=True)
+    filename = traitlets.Unicode("").tag(sync=True)
+    mime = traitlets.Unicode("application/octet-stream").tag(sync=True)
+    size = traitlets.Unicode("").tag(sync=True)
 
     def __init__(self, filename: str, data: bytes, mime: str, **kwargs):
         super().__init__(filename=filename, mime=mime, size=size_text(len(data)), **kwargs)

@@ -29,7 +29,7 @@ from typing import Any
 import anywidget
 import traitlets
 
-from avpviz.ui import common
+from avpviz.ui import vega
 
 # One registry per page, shared by the bus and every chart module (each widget's
 # ``_esm`` is its own module): chart key -> set of holders of a params callback.
@@ -125,13 +125,13 @@ def _quietly(widget, **state):
 
 
 def live_chart_class():
-    """The shared-bundle chart class of :mod:`avpviz.ui.common`, wired to a :class:`ParamBus`."""
+    """The shared-bundle chart class of :mod:`avpviz.ui.vega`, wired to a :class:`ParamBus`."""
     global _live_cls
     if _live_cls is None:
-        base = common.shared_bundle_chart_class()
+        base = vega.shared_bundle_chart_class()
 
         class LiveChart(base):
-            _esm = common._SLOT_JS + _REGISTRY_JS + _CHART_JS
+            _esm = vega.SLOT_JS + _REGISTRY_JS + _CHART_JS
             bus_key = traitlets.Unicode("").tag(sync=True)
 
         _live_cls = LiveChart
@@ -139,8 +139,8 @@ def live_chart_class():
 
 
 def live_chart(chart, css: str | None = None):
-    """As :func:`avpviz.ui.common.chart_widget`, for a chart moved by a :class:`ParamBus`."""
-    return common.chart_widget(chart, css, cls=live_chart_class(), bus_key=uuid.uuid4().hex)
+    """As :func:`avpviz.ui.vega.chart_widget`, for a chart moved by a :class:`ParamBus`."""
+    return vega.chart_widget(chart, css, cls=live_chart_class(), bus_key=uuid.uuid4().hex)
 
 
 class ParamBus(anywidget.AnyWidget):

@@ -12,7 +12,10 @@ import pandas as pd
 from avpviz import vehicle
 from avpviz._imports import lazy_module
 from avpviz.errors import AVPDataError
-from avpviz.ui.common import STYLE, Panel, chart_widget, html_table
+from avpviz.ui.panel import Panel
+from avpviz.ui.style import STYLE
+from avpviz.ui.tables import html_table
+from avpviz.ui.vega import chart_widget
 
 # Altair is imported when the first chart is drawn (a lazy panel: when it is shown).
 charts = lazy_module("avpviz.charts")

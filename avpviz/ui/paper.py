@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import ipywidgets as W
 
-from avpviz.ui.common import html_table
+from avpviz.ui.tables import html_table
 
 
 def paper_checks_widget(checks: list[dict] | None = None) -> W.HTML:

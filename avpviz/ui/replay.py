@@ -11,7 +11,11 @@ import numpy as np
 from avpviz import threshold as th
 from avpviz._imports import lazy_module
 from avpviz.errors import AVPDataError
-from avpviz.ui.common import STYLE, ModelChooser, Panel, chart_widget, error_line, html_table
+from avpviz.ui.chooser import ModelChooser
+from avpviz.ui.panel import Panel, error_line
+from avpviz.ui.style import STYLE
+from avpviz.ui.tables import html_table
+from avpviz.ui.vega import chart_widget
 
 # Altair is imported when the first chart is drawn (a lazy panel: when it is shown).
 charts = lazy_module("avpviz.charts")

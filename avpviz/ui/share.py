@@ -13,10 +13,11 @@ import html
 
 import anywidget
 import ipywidgets as W
-import traitlets as T
+import traitlets
 
-from avpviz.ui.common import STYLE, Panel
+from avpviz.ui.panel import Panel
 from avpviz.ui.state import page_query
+from avpviz.ui.style import STYLE
 
 
 class UrlSync(anywidget.AnyWidget):
@@ -66,8 +67,8 @@ class UrlSync(anywidget.AnyWidget):
     }
     export default { render };
     """
-    query = T.Unicode("").tag(sync=True)
-    mirror = T.Bool(True).tag(sync=True)
+    query = traitlets.Unicode("").tag(sync=True)
+    mirror = traitlets.Bool(True).tag(sync=True)
 
 
 class ShareBar(Panel):

@@ -6,7 +6,7 @@ import math
 import os
 import urllib.parse
 
-import traitlets as T
+import traitlets
 
 from avpviz import vehicle
 from avpviz.dataset import Dataset, bundled_dataset
@@ -16,36 +16,36 @@ URL_KEYS = ("model", "cv", "features", "T", "margin")
 DEFAULT_MARGIN = (0.4, 0.5)
 
 
-class AppState(T.HasTraits):
+class AppState(traitlets.HasTraits):
     """State shared by the panels; each panel observes the traits it shows.
 
     ``dataset`` is replaced (never mutated) only after a file loaded
     successfully, so a bad upload leaves the data in use untouched.
     ``results`` maps a label (e.g. ``"paper/stratified"``) to an
-    :class:`avpviz.evaluate.CVResult` of the data now loaded; results of other
+    :class:`avpviz.CVResult` of the data now loaded; results of other
     data are kept aside by dataset fingerprint and come back with that data.
     ``current`` is the ``(label, model key)`` every panel shows, ``compare`` an
     optional second one; ``threshold`` [-] and ``margin`` (lo, hi) [-] are the
     operating point.
     """
 
-    dataset = T.Instance(Dataset, args=())
-    dataset_label = T.Unicode("")
-    results = T.Dict()
-    params = T.Instance(vehicle.VehicleParams)
-    convention = T.Unicode("textbook")
-    threshold = T.Float(0.5)
-    margin = T.Tuple(T.Float(), T.Float(), default_value=DEFAULT_MARGIN)
-    current = T.Any(None, allow_none=True)
-    compare = T.Any(None, allow_none=True)
+    dataset = traitlets.Instance(Dataset, args=())
+    dataset_label = traitlets.Unicode("")
+    results = traitlets.Dict()
+    params = traitlets.Instance(vehicle.VehicleParams)
+    convention = traitlets.Unicode("textbook")
+    threshold = traitlets.Float(0.5)
+    margin = traitlets.Tuple(traitlets.Float(), traitlets.Float(), default_value=DEFAULT_MARGIN)
+    current = traitlets.Any(None, allow_none=True)
+    compare = traitlets.Any(None, allow_none=True)
     #: (model, features, cv) a link asked for that is not trained here.
-    requested = T.Any(None, allow_none=True)
+    requested = traitlets.Any(None, allow_none=True)
     #: Counts links applied: charts built before then are rebuilt (a chart widget
     #: takes its params from its spec when the browser draws it, so a param set
     #: before that is lost).
-    url_applied = T.Int(0)
+    url_applied = traitlets.Int(0)
     #: What happened to earlier results on the last dataset change (plain text).
-    results_note = T.Unicode("")
+    results_note = traitlets.Unicode("")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -53,14 +53,14 @@ class AppState(T.HasTraits):
         self._kept: dict[str, tuple] = {}
         self._fingerprint = self.dataset.fingerprint() if len(self.dataset) else ""
 
-    @T.default("params")
+    @traitlets.default("params")
     def _default_params(self):
         return vehicle.QCAR_PAPER
 
-    @T.observe("results")
+    @traitlets.observe("results")
     def _follow_results(self, change) -> None:
         # The current model stays while it exists; otherwise the best one takes over.
-        from avpviz.ui.common import best_model
+        from avpviz.ui.labels import best_model
 
         if self.current is None or self.current[0] not in self.results:
             self.current = best_model(self.results)
@@ -77,12 +77,10 @@ class AppState(T.HasTraits):
 
     def load_shipped_results(self) -> None:
         """Add the precomputed results for the bundled data (if they match it)."""
-        from avpviz import evaluate
+        from avpviz import store
 
         # Only results computed on exactly this data (its fingerprint) are offered.
-        shipped = (
-            evaluate.shipped_results(fingerprint=self._fingerprint) if self._fingerprint else {}
-        )
+        shipped = store.shipped_results(fingerprint=self._fingerprint) if self._fingerprint else {}
         if shipped:
             self.results = {**shipped, **self.results}
 
@@ -138,9 +136,12 @@ class AppState(T.HasTraits):
         Unknown keys are ignored; a bad or unknown value keeps the default and
         adds a message naming it.
         """
-        from avpviz import catalog as models  # the registry, without scikit-learn
-        from avpviz import evaluate, features
-        from avpviz.ui.common import result_label
+        from avpviz import (
+            catalog,  # the registry, without scikit-learn
+            evaluate,
+            features,
+        )
+        from avpviz.ui.labels import result_label
 
         q = urllib.parse.parse_qs((query or "").lstrip("?"), keep_blank_values=True)
         get = {k: v[-1] for k, v in q.items() if k in URL_KEYS}
@@ -156,8 +157,8 @@ class AppState(T.HasTraits):
             )
             fs = None
         key = get.get("model")
-        if key is not None and key not in models.MODELS:
-            messages.append(f"model={key!r} is not a model key ({', '.join(models.MODELS)}).")
+        if key is not None and key not in catalog.MODELS:
+            messages.append(f"model={key!r} is not a model key ({', '.join(catalog.MODELS)}).")
             key = None
         if key is not None or cv is not None or fs is not None:
             cur = self.current
@@ -170,7 +171,7 @@ class AppState(T.HasTraits):
                 self.current = (label, key)
             else:
                 messages.append(
-                    f"{models.MODELS[key].name} with {fs} features under {cv} CV is not trained "
+                    f"{catalog.MODELS[key].name} with {fs} features under {cv} CV is not trained "
                     "on the data loaded here yet: train it in panel 3 (its settings are chosen)."
                 )
                 self.requested = (key, fs, cv)

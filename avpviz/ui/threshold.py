@@ -10,20 +10,13 @@ import ipywidgets as W
 from avpviz import threshold as th
 from avpviz._imports import lazy_module
 from avpviz.errors import AVPDataError
-from avpviz.ui.common import (
-    STYLE,
-    ModelChooser,
-    Panel,
-    ThresholdView,
-    confusion_html,
-    error_line,
-    fpfn_note,
-    fpfn_text,
-    html_table,
-    model_name,
-    operating_xy,
-)
+from avpviz.threshold import ThresholdView, operating_xy
+from avpviz.ui.chooser import ModelChooser
+from avpviz.ui.labels import model_name
 from avpviz.ui.live import ParamBus, live_chart
+from avpviz.ui.panel import Panel, error_line
+from avpviz.ui.style import STYLE
+from avpviz.ui.tables import confusion_html, fpfn_note, fpfn_text, html_table
 
 
 def _fmt_t(t: float) -> str:

@@ -8,19 +8,15 @@ import time
 import ipywidgets as W
 import numpy as np
 
-from avpviz import catalog, evaluate, features, isolate
-from avpviz.ui.common import (  # noqa: F401  (METRICS, result_label: the panel's API too)
-    METRICS,
-    STYLE,
-    Panel,
-    chart_widget,
-    error_line,
-    metrics_table,
-    model_name,
-    pretty_label,
-    release_memory,
-    result_label,
-)
+from avpviz import catalog, cvresult, evaluate, features
+from avpviz.cvresult import CVResult
+from avpviz.server import training_worker
+from avpviz.server.process import release_memory
+from avpviz.ui.labels import model_name, pretty_label, result_label
+from avpviz.ui.panel import Panel, error_line
+from avpviz.ui.style import STYLE
+from avpviz.ui.tables import metrics_table
+from avpviz.ui.vega import chart_widget
 
 
 #: Menu text of each CV scheme of :data:`avpviz.evaluate.CV_SCHEMES` (others: the name).
@@ -33,7 +29,7 @@ def merge_results(old, new):
     """``old`` with the models of ``new`` added or replaced (same data, folds and settings)."""
     if old is None or not np.array_equal(old.fold, new.fold) or old.y.shape != new.y.shape:
         return new
-    return evaluate.merge_results(old, new)
+    return cvresult.merge_results(old, new)
 
 
 class TrainPanel(Panel):
@@ -46,7 +42,7 @@ class TrainPanel(Panel):
     Lazy (``lazy=True``): the metrics table and chart are drawn when the panel
     is first shown.
 
-    Training runs in a worker process (:mod:`avpviz.isolate`) unless
+    Training runs in a worker process (:mod:`avpviz.server.training_worker`) unless
     ``isolated=False`` (or ``$AVPVIZ_TRAIN_IN_PROCESS=1``): the kernel keeps
     the results only, and a worker killed out of memory leaves the page as it
     was, with a one-line message.
@@ -54,8 +50,8 @@ class TrainPanel(Panel):
 
     def __init__(self, state, isolated: bool | None = None, **kwargs):
         super().__init__(state, **kwargs)
-        #: Train in a worker process (see :mod:`avpviz.isolate`); False: in this kernel.
-        self.isolated = isolate.enabled() if isolated is None else bool(isolated)
+        #: Train in a worker process (see :mod:`avpviz.server.training_worker`); False: in this kernel.
+        self.isolated = training_worker.enabled() if isolated is None else bool(isolated)
         options = [(f"{spec.name} ({key})", key) for key, spec in catalog.MODELS.items()]
         self.models = W.SelectMultiple(
             options=options,
@@ -85,7 +81,7 @@ class TrainPanel(Panel):
         self.models_error = error_line()
         self.run_summary = W.HTML()
         self.run_summary.add_class("avp-run-summary")
-        self.last: evaluate.CVResult | None = None
+        self.last: CVResult | None = None
         self.progress = W.IntProgress(
             value=0, min=0, max=1, description="", layout=W.Layout(width="360px")
         )
@@ -197,7 +193,7 @@ class TrainPanel(Panel):
         self.progress_text.value = ""  # not the last run's "done": this one has not started
         self.button.disabled = self.recompute.disabled = True
         start = time.perf_counter()
-        run = isolate.cross_validate_isolated if self.isolated else evaluate.cross_validate
+        run = training_worker.cross_validate_isolated if self.isolated else evaluate.cross_validate
         try:
             result = run(
                 self.state.dataset,

@@ -9,7 +9,7 @@ comes back as a message the panel shows.
 from __future__ import annotations
 
 import anywidget
-import traitlets as T
+import traitlets
 
 #: Largest upload [bytes]: below Tornado's default 10 MiB websocket message
 #: limit (Voila, Jupyter Server, Binder), with room for the message envelope.
@@ -44,8 +44,8 @@ class Uploader(anywidget.AnyWidget):
     }
     export default { render };
     """
-    limit = T.Int(UPLOAD_LIMIT).tag(sync=True)
-    accept = T.Unicode(".csv,.gz,.txt,text/csv").tag(sync=True)
+    limit = traitlets.Int(UPLOAD_LIMIT).tag(sync=True)
+    accept = traitlets.Unicode(".csv,.gz,.txt,text/csv").tag(sync=True)
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)

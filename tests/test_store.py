@@ -7,38 +7,38 @@ import json
 import numpy as np
 import pytest
 
-from avpviz import results
+from avpviz import store
 
 
 def test_entry_round_trip_on_the_score_grid(tmp_path):
     scores = np.array([0.0, 0.25, np.nan, 1.0, 0.123456789])
     fold = np.array([0, 1, -1, 0, 1])
-    results.save_entry(tmp_path / "e.npz", scores, fold, {"per_fold": [{"f1": None}], "x": 1})
-    got, fh, info = results.load_entry(tmp_path / "e.npz")
+    store.save_entry(tmp_path / "e.npz", scores, fold, {"per_fold": [{"f1": None}], "x": 1})
+    got, fh, info = store.load_entry(tmp_path / "e.npz")
     np.testing.assert_allclose(got, np.round(scores * 65535) / 65535, equal_nan=True)
-    assert fh == results.fold_hash(fold)
+    assert fh == store.fold_hash(fold)
     assert info["x"] == 1 and np.isnan(info["per_fold"][0]["f1"])  # None comes back as NaN
-    hit = results.find_entry("e.npz", fold, [tmp_path / "missing", tmp_path])
+    hit = store.find_entry("e.npz", fold, [tmp_path / "missing", tmp_path])
     assert hit is not None and hit[1]["x"] == 1
     # other folds or another length: not this entry
-    assert results.find_entry("e.npz", fold[::-1], [tmp_path]) is None
-    assert results.find_entry("e.npz", np.zeros(4, int), [tmp_path]) is None
+    assert store.find_entry("e.npz", fold[::-1], [tmp_path]) is None
+    assert store.find_entry("e.npz", np.zeros(4, int), [tmp_path]) is None
 
 
 def test_damaged_entry_is_none(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
-    assert results.load_entry(tmp_path / "bad.npz") is None
-    assert results.load_entry(tmp_path / "absent.npz") is None
+    assert store.load_entry(tmp_path / "bad.npz") is None
+    assert store.load_entry(tmp_path / "absent.npz") is None
 
 
 def test_shipped_results_refuse_another_fingerprint_and_a_damaged_manifest(tmp_path):
     (tmp_path / "manifest.json").write_text("{not json")
-    assert results.shipped_results(tmp_path) == {}
+    assert store.shipped_results(tmp_path) == {}
     (tmp_path / "manifest.json").write_text(json.dumps({"fingerprint": "abc", "meta": "m.npz"}))
-    assert results.shipped_results(tmp_path, fingerprint="def") == {}
-    assert results.shipped_results(tmp_path, fingerprint="abc") == {}  # meta file missing
+    assert store.shipped_results(tmp_path, fingerprint="def") == {}
+    assert store.shipped_results(tmp_path, fingerprint="abc") == {}  # meta file missing
 
 
 def test_write_shipped_needs_one_dataset(tmp_path):
     with pytest.raises(ValueError, match="nothing to ship"):
-        results.write_shipped({}, tmp_path)
+        store.write_shipped({}, tmp_path)

@@ -1,4 +1,4 @@
-"""Training in a worker process (avpviz.isolate): same results, same errors, a safe death."""
+"""Training in a worker process (avpviz.server.training_worker): same results, same errors, a safe death."""
 
 from __future__ import annotations
 
@@ -13,9 +13,11 @@ import numpy as np
 import pytest
 from conftest import REPO, synthetic_log, to_real_csv
 
-from avpviz import dataset, evaluate, isolate
+from avpviz import dataset, evaluate
+from avpviz.cvresult import CVResult
 from avpviz.errors import AVPDataError
-from avpviz.isolate import TrainingStopped, cross_validate_isolated
+from avpviz.server import training_worker
+from avpviz.server.training_worker import TrainingStopped, cross_validate_isolated
 
 # What training imports, which the kernel should not keep.
 TRAINING_MODULES = [
@@ -36,7 +38,7 @@ def small(tmp_path_factory):
     return dataset.Dataset().load(d / "normal.csv").load(d / "attack.csv")
 
 
-def _same(a: evaluate.CVResult, b: evaluate.CVResult) -> None:
+def _same(a: CVResult, b: CVResult) -> None:
     assert a.models == b.models
     for name in ("y", "run", "subset", "t", "fold"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
@@ -125,10 +127,12 @@ def test_a_worker_that_does_not_start_in_time_is_stopped(small):
 
 
 def test_crash_and_exit_messages():
-    assert "crashed (SIGSEGV)" in str(isolate._stopped(-11, None, None))
-    assert "exited (code 3) without a result" in str(isolate._stopped(3, None, None))
-    assert "the server ran out of memory" in str(isolate._stopped(-9, 4, 3))  # oom_kill counted
-    assert "probably ran out of memory" in str(isolate._stopped(-9, None, None))
+    assert "crashed (SIGSEGV)" in str(training_worker._stopped(-11, None, None))
+    assert "exited (code 3) without a result" in str(training_worker._stopped(3, None, None))
+    assert "the server ran out of memory" in str(
+        training_worker._stopped(-9, 4, 3)
+    )  # oom_kill counted
+    assert "probably ran out of memory" in str(training_worker._stopped(-9, None, None))
 
 
 def test_no_process_is_left_behind_and_the_worker_goes_first(small):
@@ -147,7 +151,7 @@ def test_no_process_is_left_behind_and_the_worker_goes_first(small):
     assert set(seen) <= {1000} and (seen or not sys.platform.startswith("linux"))
     assert mp.active_children() == []
     # nor the resource tracker that starting a worker started
-    assert not isolate._tracker_running()
+    assert not training_worker._tracker_running()
 
 
 def _run_fresh(script: str, *args: str, timeout: float = 300) -> dict:
@@ -188,9 +192,9 @@ def test_training_in_a_worker_leaves_no_training_library_here(tmp_path, isolated
     libraries here; in-process (the control) they all are."""
     script = (
         "import json, sys\n"
-        "from avpviz import evaluate, isolate\n"
+        "from avpviz import evaluate\nfrom avpviz.server import training_worker\n"
         + _small_files(tmp_path)
-        + f"run = isolate.cross_validate_isolated if {isolated} else evaluate.cross_validate\n"
+        + f"run = training_worker.cross_validate_isolated if {isolated} else evaluate.cross_validate\n"
         "r = run(small, models=['lr', 'svc', 'xgb'], include_armed=False,\n"
         "        cache=False, use_shipped=False)\n"
         + _loaded_check()
@@ -250,13 +254,13 @@ def test_the_worker_dies_with_its_caller(small, tmp_path):
     data.write_bytes(pickle.dumps(small))
     script = (
         "import multiprocessing as mp, os, pickle, signal, sys\n"
-        "from avpviz import isolate\n"
+        "from avpviz.server import training_worker\n"
         f"data = pickle.loads(open({str(data)!r}, 'rb').read())\n"
         "def progress(model, fold, n):\n"
         "    if (model, fold) == ('lr', 1):\n"
         "        print(mp.active_children()[0].pid, flush=True)\n"
         "        os.kill(os.getpid(), signal.SIGKILL)\n"
-        "isolate.cross_validate_isolated(data, models=['nb', 'lr'], cache=False,"
+        "training_worker.cross_validate_isolated(data, models=['nb', 'lr'], cache=False,"
         " progress=progress)\n"
     )
     out = subprocess.run(

@@ -11,7 +11,7 @@ copy-on-write with the template and the other kernels until written.
 How it fits together:
 
 - the Voila child of ``avpviz app`` starts the template (:func:`start_template`,
-  ``python -m avpviz.forkserver``) before Voila starts; the template imports
+  ``python -m avpviz.server.kernel_fork``) before Voila starts; the template imports
   :data:`PRELOAD_MODULES`, reads the bundled data (:func:`_preload_data`), and
   waits on a Unix socket in a private (0700) folder for requests;
 - Voila's kernel manager launches kernels through :class:`ForkingProvisioner`
@@ -201,7 +201,7 @@ class _Handover:
     """The bundled data and shipped results read by the template, for one kernel's first use.
 
     The notebook's first cell builds ``AppState.default()``: ``bundled_dataset()``
-    then ``evaluate.shipped_results(fingerprint=...)``. In a forked kernel the
+    then ``store.shipped_results(fingerprint=...)``. In a forked kernel the
     first call of each (with the default folder, the data unchanged on disk)
     returns the template's copy and puts the original function back, so every
     later call reads the files as before. The kernel's copy is its own (fork),
@@ -231,12 +231,10 @@ class _Handover:
     def install(self) -> None:
         """Put the one-shot functions in place (in the forked kernel)."""
         import avpviz.dataset
-        import avpviz.evaluate
-        import avpviz.results
+        import avpviz.store
 
         original_dataset = avpviz.dataset.bundled_dataset
-        original_results = avpviz.results.shipped_results
-        original_eval_results = avpviz.evaluate.shipped_results
+        original_results = avpviz.store.shipped_results
         handover = self
 
         def bundled_dataset(directory=None):
@@ -262,8 +260,7 @@ class _Handover:
         if state is not None and getattr(state, "bundled_dataset", None) is original_dataset:
             targets.append((state, "bundled_dataset", "dataset", bundled_dataset))
         targets += [
-            (avpviz.evaluate, "shipped_results", "results", make_results(original_eval_results)),
-            (avpviz.results, "shipped_results", "results", make_results(original_results)),
+            (avpviz.store, "shipped_results", "results", make_results(original_results)),
         ]
         for module, name, kind, replacement in targets:
             self.originals[(module, name, kind)] = getattr(module, name)
@@ -284,14 +281,14 @@ def _stamp_of(directory: str) -> tuple:
 def _preload_data() -> _Handover | None:
     """Read the bundled data and the shipped results as the first cell would; None on failure."""
     try:
-        from avpviz import evaluate
+        from avpviz import store
         from avpviz.dataset import bundled_dataset, data_dir
 
         directory = str(data_dir())
         stamp = _stamp_of(directory)
         dataset = bundled_dataset()
         fingerprint = dataset.fingerprint() if len(dataset) else ""
-        results = evaluate.shipped_results(fingerprint=fingerprint) if fingerprint else {}
+        results = store.shipped_results(fingerprint=fingerprint) if fingerprint else {}
     except Exception as exc:  # the kernel reads the data itself, as without a template
         print(f"avpviz forkserver: bundled data not preloaded ({exc})", file=sys.stderr)
         return None
@@ -645,10 +642,10 @@ def _become_kernel(request: _KernelRequest) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m avpviz.forkserver SOCKET PARENT_PID [PADDING]``: the template process."""
+    """``python -m avpviz.server.kernel_fork SOCKET PARENT_PID [PADDING]``: the template process."""
     args = sys.argv[1:] if argv is None else argv
     if len(args) < 2:
-        print("usage: python -m avpviz.forkserver SOCKET PARENT_PID", file=sys.stderr)
+        print("usage: python -m avpviz.server.kernel_fork SOCKET PARENT_PID", file=sys.stderr)
         return 2
     sock_path, parent = args[0], int(args[1])
     # Die with the process that started this one (it may be SIGKILLed).
@@ -776,7 +773,7 @@ def start_template(cwd: str | None = None, env: dict | None = None) -> TemplateH
     folder = tempfile.mkdtemp(prefix="avpviz-fork-", dir=root)
     path = os.path.join(folder, "template.sock")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "avpviz.forkserver", path, str(os.getpid()), " " * 1024],
+        [sys.executable, "-m", "avpviz.server.kernel_fork", path, str(os.getpid()), " " * 1024],
         cwd=cwd,
         env=env,
         stdin=subprocess.DEVNULL,
@@ -802,7 +799,7 @@ def register_provisioner() -> None:
 
     KernelProvisionerFactory.provisioners[PROVISIONER_NAME] = EntryPoint(
         PROVISIONER_NAME,
-        "avpviz.forkserver:ForkingProvisioner",
+        "avpviz.server.kernel_fork:ForkingProvisioner",
         KernelProvisionerFactory.GROUP_NAME,
     )
 

@@ -19,7 +19,7 @@
   culled (both also a Jupyter Server extension for Binder);
 - on Linux, kernels forked from a template process that has imported ipykernel,
   numpy, pandas, ipywidgets and :mod:`avpviz.ui` and read the bundled data once
-  (:mod:`avpviz.forkserver`; ``--no-fork`` turns it off).
+  (:mod:`avpviz.server.kernel_fork`; ``--no-fork`` turns it off).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from pathlib import Path
 
 from avpviz.errors import AVPDataError
 
-# avpviz.forkserver.PROVISIONER_NAME (that module imports jupyter_client: imported when used).
+# avpviz.server.kernel_fork.PROVISIONER_NAME (that module imports jupyter_client: imported when used).
 FORK_PROVISIONER = "avpviz-fork"
 
 
@@ -216,7 +216,7 @@ class ServeOptions:
         Open the app in a browser on start.
     fork : bool
         Fork page kernels from a pre-imported template process
-        (:mod:`avpviz.forkserver`); Linux only, ignored elsewhere.
+        (:mod:`avpviz.server.kernel_fork`); Linux only, ignored elsewhere.
     """
 
     host: str = "127.0.0.1"
@@ -566,7 +566,7 @@ def accept_shutdown_beacon() -> bool:
 
 def _jupyter_server_extension_points():
     """The Jupyter Server extension (Binder's postBuild turns it on): the fixes below."""
-    return [{"module": "avpviz.serve"}]
+    return [{"module": "avpviz.server.launch"}]
 
 
 def _load_jupyter_server_extension(serverapp) -> None:
@@ -618,7 +618,7 @@ def voila_command(notebook: Path, options: ServeOptions | None = None) -> list[s
     cmd = [
         sys.executable,
         "-m",
-        "avpviz.serve",
+        "avpviz.server.launch",
         str(notebook),
         f"--port={options.port}",
         f"--Voila.ip={options.host}",
@@ -664,7 +664,7 @@ def voila_command(notebook: Path, options: ServeOptions | None = None) -> list[s
         ]
     if options.fork and fork_available():
         # Kernels forked from a template that has done the imports and read the data
-        # once (avpviz.forkserver): 0.7-0.8 s of kernel CPU per page instead of 2.3-2.8 s
+        # once (avpviz.server.kernel_fork): 0.7-0.8 s of kernel CPU per page instead of 2.3-2.8 s
         # (benchmarks/README.md).
         cmd += [f"--KernelProvisionerFactory.default_provisioner_name={FORK_PROVISIONER}"]
     if not options.open_browser:
@@ -763,7 +763,7 @@ def fork_available() -> bool:
 
 
 def start_fork_template():
-    """Start the kernel template (:mod:`avpviz.forkserver`) of this Voila process.
+    """Start the kernel template (:mod:`avpviz.server.kernel_fork`) of this Voila process.
 
     Started before Voila, after the token left the environment (the template's
     environment is the one its kernels are checked against). It imports while
@@ -773,15 +773,15 @@ def start_fork_template():
     """
     import atexit
 
-    from avpviz import forkserver
+    from avpviz.server import kernel_fork
 
-    forkserver.register_provisioner()
+    kernel_fork.register_provisioner()
     try:
-        template = forkserver.start_template(cwd=os.getcwd())
+        template = kernel_fork.start_template(cwd=os.getcwd())
     except OSError as exc:
         print(f"avpviz: no kernel template ({exc}): kernels start as usual", file=sys.stderr)
         return None
-    forkserver.use_template(template)
+    kernel_fork.use_template(template)
     atexit.register(template.stop)
     return template
 
@@ -819,13 +819,13 @@ def _child_main() -> int:
         # The server answers once kernels can be forked: a page request in the meantime
         # would wait for the template without a byte of answer (a client giving up after
         # 2 s and retrying started a second kernel).
-        from avpviz import forkserver
+        from avpviz.server import kernel_fork
 
         try:
             template.wait_ready()
-        except forkserver.ForkRefused as exc:
+        except kernel_fork.ForkRefused as exc:
             # No kernel waits for it again: every launch is the ordinary one.
-            forkserver.use_template(None)
+            kernel_fork.use_template(None)
             template.stop()
             print(f"avpviz: {exc}: kernels start as usual", file=sys.stderr)
     return voila.app.main()

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from avpviz import AVPDataError, cli, serve
+from avpviz import AVPDataError, cli
+from avpviz.server import launch
 
 pytest.importorskip("jupyter_server")
 
@@ -20,8 +21,8 @@ GiB = 1024**3
 
 
 def test_voila_command_preheats_one_kernel_by_default():
-    cmd = serve.voila_command(Path("app.ipynb"), serve.ServeOptions(port=9000))
-    assert cmd[1:3] == ["-m", "avpviz.serve"]  # Voila with the guards and websocket fix
+    cmd = launch.voila_command(Path("app.ipynb"), launch.ServeOptions(port=9000))
+    assert cmd[1:3] == ["-m", "avpviz.server.launch"]  # Voila with the guards and websocket fix
     assert "--port=9000" in cmd and "--no-browser" in cmd
     assert "--Voila.ip=127.0.0.1" in cmd
     assert "--preheat_kernel=True" in cmd and "--pool_size=1" in cmd
@@ -30,35 +31,35 @@ def test_voila_command_preheats_one_kernel_by_default():
     # no TCP port race between concurrent kernel starts; output waits for a loaded server
     assert "--KernelManager.transport=ipc" in cmd
     assert "--KernelRestarter.restart_limit=0" in cmd  # a dead page kernel is reported, not revived
-    assert f"--VoilaExecutor.iopub_timeout={serve.IOPUB_TIMEOUT_S}" in cmd
+    assert f"--VoilaExecutor.iopub_timeout={launch.IOPUB_TIMEOUT_S}" in cmd
     assert "--template=avpviz" in cmd
 
 
 def test_windows_keeps_tcp_kernels(monkeypatch):
     notebook = Path("app.ipynb")  # before os.name changes what Path builds
-    monkeypatch.setattr(serve.os, "name", "nt")  # ZeroMQ has no IPC transport there
-    cmd = serve.voila_command(notebook)
+    monkeypatch.setattr(launch.os, "name", "nt")  # ZeroMQ has no IPC transport there
+    cmd = launch.voila_command(notebook)
     assert not any("transport" in c or "connection_dir_root" in c for c in cmd)
 
 
 def test_voila_command_without_pool_keeps_no_kernel_ready():
-    cmd = serve.voila_command(Path("app.ipynb"), serve.ServeOptions(pool=0, open_browser=True))
+    cmd = launch.voila_command(Path("app.ipynb"), launch.ServeOptions(pool=0, open_browser=True))
     assert not any("preheat" in c or "pool_size" in c for c in cmd)
     assert "--no-browser" not in cmd
 
 
 def test_classroom_options_reach_the_command_and_the_token_stays_off_it():
-    options = serve.ServeOptions(
+    options = launch.ServeOptions(
         host="0.0.0.0", pool=4, max_kernels=31, allow_hosts=("lab.school",), token="s3cret-class"
     )
-    cmd = serve.voila_command(Path("app.ipynb"), options)
+    cmd = launch.voila_command(Path("app.ipynb"), options)
     assert "--Voila.ip=0.0.0.0" in cmd and "--pool_size=4" in cmd
     assert not any("s3cret" in c for c in cmd)  # `ps` shows a command line
-    env = serve.child_environment(options, base={"JUPYTER_PATH": "/x"})
+    env = launch.child_environment(options, base={"JUPYTER_PATH": "/x"})
     assert env["AVPVIZ_TOKEN"] == "s3cret-class"
     assert env["AVPVIZ_MAX_KERNELS"] == "31" and env["AVPVIZ_ALLOW_HOSTS"] == "lab.school"
-    assert env["JUPYTER_PATH"].split(":") == [str(serve.TEMPLATE_ROOT), "/x"]
-    no_token = serve.child_environment(serve.ServeOptions(), base={"AVPVIZ_TOKEN": "old-token"})
+    assert env["JUPYTER_PATH"].split(":") == [str(launch.TEMPLATE_ROOT), "/x"]
+    no_token = launch.child_environment(launch.ServeOptions(), base={"AVPVIZ_TOKEN": "old-token"})
     assert "AVPVIZ_TOKEN" not in no_token
 
 
@@ -85,7 +86,7 @@ def test_app_parser_takes_the_classroom_switches():
 )
 def test_bad_serve_options_raise_one_specific_error(kwargs, match):
     with pytest.raises(AVPDataError, match=match):
-        serve.ServeOptions(**kwargs)
+        launch.ServeOptions(**kwargs)
 
 
 def test_cli_app_bad_option_exits_2_with_one_line(capsys):
@@ -101,10 +102,10 @@ def _run_main(monkeypatch, argv, limit):
         def wait(self, timeout=None):
             return 0
 
-    monkeypatch.setattr(serve, "memory_limit", lambda: limit)
-    monkeypatch.setattr(serve.signal, "signal", lambda *_: None)  # keep pytest's handler
+    monkeypatch.setattr(launch, "memory_limit", lambda: limit)
+    monkeypatch.setattr(launch.signal, "signal", lambda *_: None)  # keep pytest's handler
     monkeypatch.setattr(
-        serve.subprocess, "Popen", lambda cmd, cwd, env: started.append((cmd, env)) or Proc()
+        launch.subprocess, "Popen", lambda cmd, cwd, env: started.append((cmd, env)) or Proc()
     )
     assert cli.main(["app", "--no-browser", *argv]) == 0
     (started,) = started
@@ -116,14 +117,14 @@ def test_app_keeps_no_ready_kernel_on_a_small_machine(monkeypatch, capsys, limit
     cmd, env = _run_main(monkeypatch, ["--port", "9002"], limit)
     assert ("--preheat_kernel=True" in cmd) is preheated
     assert ("no preheated kernel" in capsys.readouterr().err) is not preheated
-    assert env["AVPVIZ_MAX_KERNELS"] == str(serve.default_max_kernels(limit))
+    assert env["AVPVIZ_MAX_KERNELS"] == str(launch.default_max_kernels(limit))
 
 
 def test_app_bound_follows_the_cgroup_limit_not_the_machine(monkeypatch, tmp_path):
     """A 1 GiB container on a 24 GB machine: one kernel, none preheated."""
     proc, root = _fake_cgroup_v1(tmp_path, {"/": None, "/pod": 1 * GiB})
-    real = serve.memory_limit
-    monkeypatch.setattr(serve, "memory_limit", lambda: real(proc, root))
+    real = launch.memory_limit
+    monkeypatch.setattr(launch, "memory_limit", lambda: real(proc, root))
     limit = real(proc, root)
     assert limit == 1 * GiB
     cmd, env = _run_main(monkeypatch, [], limit)
@@ -161,40 +162,46 @@ def _fake_cgroup_v2(tmp_path, limits: dict, own: str):
 
 def test_cgroup_v1_limit_is_the_process_own_not_the_root(tmp_path):
     proc, root = _fake_cgroup_v1(tmp_path, {"/": None, "/kubepods/pod1": 1 * GiB})
-    assert serve.cgroup_memory_limit(proc, root) == 1 * GiB
+    assert launch.cgroup_memory_limit(proc, root) == 1 * GiB
 
 
 def test_cgroup_v2_limit_of_a_parent_binds_the_child(tmp_path):
     limits = {"/": None, "/user.slice": 3 * GiB, "/user.slice/app": None}
     proc, root = _fake_cgroup_v2(tmp_path, limits, own="/user.slice/app")
-    assert serve.cgroup_memory_limit(proc, root) == 3 * GiB
+    assert launch.cgroup_memory_limit(proc, root) == 3 * GiB
     limits["/user.slice/app"] = 2 * GiB
     proc, root = _fake_cgroup_v2(tmp_path, limits, own="/user.slice/app")
-    assert serve.cgroup_memory_limit(proc, root) == 2 * GiB
+    assert launch.cgroup_memory_limit(proc, root) == 2 * GiB
 
 
 def test_cgroup_namespace_root_is_read(tmp_path):
     proc, root = _fake_cgroup_v2(tmp_path, {"/": 1536 * 1024**2}, own="/")
-    assert serve.cgroup_memory_limit(proc, root) == 1536 * 1024**2
+    assert launch.cgroup_memory_limit(proc, root) == 1536 * 1024**2
 
 
 def test_no_cgroup_limit_falls_back_to_ram(tmp_path):
     proc, root = _fake_cgroup_v2(tmp_path, {"/": None, "/a": None}, own="/a")
-    assert serve.cgroup_memory_limit(proc, root) is None
-    assert serve.cgroup_memory_limit(tmp_path / "missing", root) is None
-    ram = serve.memory_limit(tmp_path / "missing", root)
+    assert launch.cgroup_memory_limit(proc, root) is None
+    assert launch.cgroup_memory_limit(tmp_path / "missing", root) is None
+    ram = launch.memory_limit(tmp_path / "missing", root)
     assert ram is not None and ram > 100 * 1024**2
     # a limit above the machine's RAM binds nothing
     proc, root = _fake_cgroup_v2(tmp_path, {"/": 2**50}, own="/")
-    assert serve.memory_limit(proc, root) == ram
+    assert launch.memory_limit(proc, root) == ram
 
 
 @pytest.mark.parametrize(
     ("limit", "expected"),
-    [(None, serve.MAX_KERNELS_CAP), (256 * 1024**2, 1), (1 * GiB, 1), (4 * GiB, 7), (64 * GiB, 40)],
+    [
+        (None, launch.MAX_KERNELS_CAP),
+        (256 * 1024**2, 1),
+        (1 * GiB, 1),
+        (4 * GiB, 7),
+        (64 * GiB, 40),
+    ],
 )
 def test_default_max_kernels_from_memory(limit, expected):
-    assert serve.default_max_kernels(limit) == expected
+    assert launch.default_max_kernels(limit) == expected
 
 
 # --------------------------------------------------------------------------- guards
@@ -215,7 +222,7 @@ def test_default_max_kernels_from_memory(limit, expected):
     ],
 )
 def test_host_header_allow_list(host, ok):
-    assert serve.host_allowed(host, ["teacher-pc"]) is ok
+    assert launch.host_allowed(host, ["teacher-pc"]) is ok
 
 
 @pytest.mark.parametrize(
@@ -255,7 +262,7 @@ def test_host_header_allow_list(host, ok):
     ],
 )
 def test_cross_site_subrequests_are_refused(headers, refused):
-    assert serve.cross_site_refused(headers) is refused
+    assert launch.cross_site_refused(headers) is refused
 
 
 class FakeKernels:
@@ -267,7 +274,7 @@ class FakeKernels:
 
 
 def test_kernel_budget_counts_a_rush_before_any_kernel_starts():
-    km, budget = FakeKernels(), serve.KernelBudget(2)
+    km, budget = FakeKernels(), launch.KernelBudget(2)
     tickets = [budget.admit(km) for _ in range(3)]
     assert tickets[0] and tickets[1] and tickets[2] is None  # the third is refused at once
     budget.claim(tickets[0])
@@ -280,7 +287,7 @@ def test_kernel_budget_counts_a_rush_before_any_kernel_starts():
 
 
 def test_kernel_budget_lets_a_request_take_a_preheated_kernel_when_full():
-    km, budget = FakeKernels(), serve.KernelBudget(2)
+    km, budget = FakeKernels(), launch.KernelBudget(2)
     km.ids += ["pool", "page"]
     assert budget.admit(km, pooled=0) is None
     assert budget.admit(km, pooled=1) is not None
@@ -288,7 +295,7 @@ def test_kernel_budget_lets_a_request_take_a_preheated_kernel_when_full():
 
 
 def test_server_full_page_asks_to_retry_and_starts_nothing():
-    page = serve.server_full_page(30)
+    page = launch.server_full_page(30)
     assert 'class="avp-server-full"' in page and "All 30 sessions" in page
     assert 'http-equiv="refresh" content="15"' in page and "avp-reload" in page
 
@@ -296,7 +303,7 @@ def test_server_full_page_asks_to_retry_and_starts_nothing():
 # --------------------------------------------------------------------------- template
 
 
-TEMPLATE = serve.TEMPLATE_ROOT / "voila" / "templates" / "avpviz"
+TEMPLATE = launch.TEMPLATE_ROOT / "voila" / "templates" / "avpviz"
 
 
 def test_template_loads_nothing_from_outside_the_server():
@@ -308,7 +315,7 @@ def test_template_loads_nothing_from_outside_the_server():
 
 
 def test_install_template_copies_it_where_jupyter_server_looks(tmp_path):
-    target = serve.install_template(tmp_path)
+    target = launch.install_template(tmp_path)
     assert target == tmp_path / "share/jupyter/voila/templates/avpviz"
     assert sorted(p.name for p in target.iterdir()) == sorted(p.name for p in TEMPLATE.iterdir())
 
@@ -325,8 +332,8 @@ def test_kernel_websocket_sets_nodelay_before_opening(monkeypatch):
         calls.append(("open", kernel_id))
 
     monkeypatch.setattr(KernelWebsocketHandler, "open", original_open)
-    assert serve.nodelay_kernel_websockets()
-    assert serve.nodelay_kernel_websockets()  # a second call does not wrap twice
+    assert launch.nodelay_kernel_websockets()
+    assert launch.nodelay_kernel_websockets()  # a second call does not wrap twice
 
     class Handler:
         def set_nodelay(self, value):
@@ -337,10 +344,10 @@ def test_kernel_websocket_sets_nodelay_before_opening(monkeypatch):
 
 
 def test_server_extension_points_at_this_module():
-    assert serve._jupyter_server_extension_points() == [{"module": "avpviz.serve"}]
+    assert launch._jupyter_server_extension_points() == [{"module": "avpviz.server.launch"}]
 
 
-@pytest.mark.parametrize(("configured", "expected"), [(0, serve.CULL_IDLE_S), (900, 900)])
+@pytest.mark.parametrize(("configured", "expected"), [(0, launch.CULL_IDLE_S), (900, 900)])
 def test_server_extension_culls_orphan_kernels_unless_configured(monkeypatch, configured, expected):
     from voila.shutdown_kernel_handler import VoilaShutdownKernelHandler
 
@@ -351,9 +358,9 @@ def test_server_extension_culls_orphan_kernels_unless_configured(monkeypatch, co
     )
     km = types.SimpleNamespace(cull_idle_timeout=configured, cull_interval=300)
     app = types.SimpleNamespace(kernel_manager=km, log=logging.getLogger("test"))
-    serve._load_jupyter_server_extension(app)
+    launch._load_jupyter_server_extension(app)
     assert km.cull_idle_timeout == expected
-    assert km.cull_interval == (serve.CULL_INTERVAL_S if configured == 0 else 300)
+    assert km.cull_interval == (launch.CULL_INTERVAL_S if configured == 0 else 300)
 
 
 # --------------------------------------------------------------------------- start-up
@@ -402,7 +409,7 @@ def test_kernel_start_is_retried_once(guards, monkeypatch, failures, started):
         return "k1"
 
     monkeypatch.setattr(guards, "start_kernel", flaky_start)
-    budget, _ = serve.install_guards(3, [])
+    budget, _ = launch.install_guards(3, [])
     km = types.SimpleNamespace(log=logging.getLogger("test"), list_kernel_ids=lambda: [])
     start = guards.start_kernel
     if started:
@@ -415,7 +422,7 @@ def test_kernel_start_is_retried_once(guards, monkeypatch, failures, started):
 
 
 def test_kernel_budget_refill_waits_when_full(guards):
-    budget, bound_fill = serve.install_guards(2, [])
+    budget, bound_fill = launch.install_guards(2, [])
     filled = []
 
     class Manager:
@@ -450,7 +457,7 @@ def test_shutdown_beacon_accepted_unless_cross_site(monkeypatch):
         "check_xsrf_cookie",
         VoilaShutdownKernelHandler.check_xsrf_cookie,
     )
-    assert serve.accept_shutdown_beacon()
+    assert launch.accept_shutdown_beacon()
 
     def handler(headers):
         return types.SimpleNamespace(request=types.SimpleNamespace(headers=headers))
@@ -464,19 +471,19 @@ def test_shutdown_beacon_accepted_unless_cross_site(monkeypatch):
 
 
 def test_voila_command_forks_kernels_on_linux_unless_no_fork(monkeypatch):
-    flag = f"--KernelProvisionerFactory.default_provisioner_name={serve.FORK_PROVISIONER}"
-    monkeypatch.setattr(serve.sys, "platform", "linux")
-    assert flag in serve.voila_command(Path("app.ipynb"))
-    assert flag not in serve.voila_command(Path("app.ipynb"), serve.ServeOptions(fork=False))
+    flag = f"--KernelProvisionerFactory.default_provisioner_name={launch.FORK_PROVISIONER}"
+    monkeypatch.setattr(launch.sys, "platform", "linux")
+    assert flag in launch.voila_command(Path("app.ipynb"))
+    assert flag not in launch.voila_command(Path("app.ipynb"), launch.ServeOptions(fork=False))
     for platform in ("win32", "darwin"):  # no fork template there: the ordinary launch
-        monkeypatch.setattr(serve.sys, "platform", platform)
-        assert flag not in serve.voila_command(Path("app.ipynb"))
+        monkeypatch.setattr(launch.sys, "platform", platform)
+        assert flag not in launch.voila_command(Path("app.ipynb"))
 
 
 def test_app_parser_no_fork_reaches_the_options():
     parser = cli.build_parser()
     args = parser.parse_args(["app", "--no-fork"])
-    assert serve.options_from_args(args, 8 * GiB)[0].fork is False
+    assert launch.options_from_args(args, 8 * GiB)[0].fork is False
     args = parser.parse_args(["app"])
-    assert serve.options_from_args(args, 8 * GiB)[0].fork is True
+    assert launch.options_from_args(args, 8 * GiB)[0].fork is True
     assert "--no-fork" in parser._subparsers._group_actions[0].choices["app"].format_help()

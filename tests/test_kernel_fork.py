@@ -1,4 +1,4 @@
-"""Kernels forked from a pre-imported template (``avpviz.forkserver``, ``avpviz app`` on Linux).
+"""Kernels forked from a pre-imported template (``avpviz.server.kernel_fork``, ``avpviz app`` on Linux).
 
 The forked kernel must be the kernel ``python -m ipykernel_launcher -f CONN`` would
 be (environment, folder, command line, ``sys.path``, widgets), independent of its
@@ -31,7 +31,7 @@ from browser import stop_group
 from jupyter_client.manager import AsyncKernelManager
 from jupyter_client.provisioning.factory import KernelProvisionerFactory
 
-from avpviz import forkserver, serve
+from avpviz.server import kernel_fork, launch
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
@@ -49,7 +49,7 @@ print(_j.dumps({"env": dict(_o.environ), "cwd": _o.getcwd(), "argv": _s.argv,
 
 def _gone(pid: int) -> bool:
     try:
-        state = forkserver._stat_fields(pid)[0]
+        state = kernel_fork._stat_fields(pid)[0]
     except (OSError, IndexError):
         return True
     return state == "Z"
@@ -66,23 +66,23 @@ def _wait_until(predicate, timeout: float = 30.0) -> bool:
 
 @pytest.fixture(scope="module")
 def template():
-    forkserver.register_provisioner()
-    handle = forkserver.start_template(cwd=str(REPO))
+    kernel_fork.register_provisioner()
+    handle = kernel_fork.start_template(cwd=str(REPO))
     handle.wait_ready()
     yield handle
-    forkserver.use_template(None)
+    kernel_fork.use_template(None)
     handle.stop()
 
 
 @pytest.fixture
 def forking(template):
-    forkserver.use_template(template)
+    kernel_fork.use_template(template)
     factory = KernelProvisionerFactory.instance()
     before = factory.default_provisioner_name
-    factory.default_provisioner_name = forkserver.PROVISIONER_NAME
+    factory.default_provisioner_name = kernel_fork.PROVISIONER_NAME
     yield template
     factory.default_provisioner_name = before
-    forkserver.use_template(None)
+    kernel_fork.use_template(None)
 
 
 class Kernel:
@@ -138,7 +138,7 @@ def test_forked_kernel_is_the_kernel_the_launcher_would_start(forking, tmp_path)
         forked = await _start(tmp_path, env, cwd)
         ordinary_dir = tmp_path / "o"
         ordinary_dir.mkdir()
-        forkserver.use_template(None)  # the provisioner's fallback: the ordinary launch
+        kernel_fork.use_template(None)  # the provisioner's fallback: the ordinary launch
         ordinary = await _start(ordinary_dir, env, cwd)
         try:
             assert forked.km.provisioner.forked and not ordinary.km.provisioner.forked
@@ -193,7 +193,7 @@ def test_two_forked_kernels_are_independent(forking, tmp_path):
 def test_first_cell_in_a_forked_kernel_sees_the_data_a_fresh_read_gives(forking, tmp_path):
     code = """\
 from avpviz.ui import AppState
-import avpviz.dataset as d, avpviz.evaluate as e
+import avpviz.dataset as d, avpviz.store as e
 s = AppState.default()
 fresh = d.bundled_dataset()
 print(s.dataset.fingerprint() == fresh.fingerprint(), s.dataset is not fresh,
@@ -211,16 +211,15 @@ print(s.dataset.fingerprint() == fresh.fingerprint(), s.dataset is not fresh,
     out, reply = _run(go())
     assert reply["status"] == "ok", reply
     # equal to a fresh read, and the original functions are back after the first use
-    assert out.split() == ["True", "True", "True", "avpviz.dataset", "avpviz.evaluate"]
+    assert out.split() == ["True", "True", "True", "avpviz.dataset", "avpviz.store"]
 
 
 def test_preloaded_data_is_handed_over_once_and_only_while_unchanged(tmp_path, monkeypatch):
     import avpviz.dataset
-    import avpviz.evaluate
-    import avpviz.results
+    import avpviz.store
 
-    originals = (avpviz.dataset.bundled_dataset, avpviz.evaluate.shipped_results)
-    handover = forkserver._preload_data()
+    originals = (avpviz.dataset.bundled_dataset, avpviz.store.shipped_results)
+    handover = kernel_fork._preload_data()
     assert handover is not None and handover.results  # the shipped results exist
     try:
         handover.install()
@@ -229,14 +228,14 @@ def test_preloaded_data_is_handed_over_once_and_only_while_unchanged(tmp_path, m
         assert avpviz.dataset.bundled_dataset is originals[0]  # then the original again
         again = avpviz.dataset.bundled_dataset()
         assert again is not first and again.fingerprint() == first.fingerprint()
-        other = avpviz.evaluate.shipped_results(fingerprint="0" * 16)
+        other = avpviz.store.shipped_results(fingerprint="0" * 16)
         assert other == {}  # another fingerprint: the ordinary answer, not the preloaded one
-        assert avpviz.evaluate.shipped_results is originals[1]
+        assert avpviz.store.shipped_results is originals[1]
     finally:
         for (module, name, _), original in list(handover.originals.items()):
             setattr(module, name, original)
     # a changed file on disk: the handover is refused and the files are read again
-    handover2 = forkserver._preload_data()
+    handover2 = kernel_fork._preload_data()
     assert handover2 is not None
     monkeypatch.setattr(handover2, "stamp", (("changed", 0),))
     try:
@@ -245,7 +244,7 @@ def test_preloaded_data_is_handed_over_once_and_only_while_unchanged(tmp_path, m
     finally:
         for (module, name, _), original in list(handover2.originals.items()):
             setattr(module, name, original)
-    assert (avpviz.dataset.bundled_dataset, avpviz.evaluate.shipped_results) == originals
+    assert (avpviz.dataset.bundled_dataset, avpviz.store.shipped_results) == originals
 
 
 def test_interrupt_shutdown_and_kill_through_the_provisioner(forking, tmp_path):
@@ -279,7 +278,7 @@ def test_interrupt_shutdown_and_kill_through_the_provisioner(forking, tmp_path):
         k.kc.stop_channels()
         await k.km.shutdown_kernel(now=True)
         assert not await k.km.is_alive()
-        assert isinstance(proc, forkserver.ForkedKernel) and proc.returncode == -signal.SIGKILL
+        assert isinstance(proc, kernel_fork.ForkedKernel) and proc.returncode == -signal.SIGKILL
         # shutdown: a second kernel asked politely
         (tmp_path / "2").mkdir()
         k2 = await _start(tmp_path / "2")
@@ -295,7 +294,7 @@ def test_interrupt_shutdown_and_kill_through_the_provisioner(forking, tmp_path):
 def test_forked_kernel_popen_like_without_a_template():
     """ForkedKernel watches a process it did not start: here a plain child."""
     proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
-    kernel = forkserver.ForkedKernel(proc.pid, template=None)
+    kernel = kernel_fork.ForkedKernel(proc.pid, template=None)
     try:
         assert kernel.poll() is None
         with pytest.raises(subprocess.TimeoutExpired, match="timed out after 0.1 seconds"):
@@ -315,34 +314,34 @@ def test_forked_kernel_popen_like_without_a_template():
 def test_template_refuses_what_it_cannot_fork_exactly(template, tmp_path):
     argv = [sys.executable, "-m", "ipykernel_launcher", "-f", str(tmp_path / "c.json")]
     env = dict(os.environ)
-    with pytest.raises(forkserver.ForkRefused, match=r"not an ipykernel launch: \['/bin/sh'"):
+    with pytest.raises(kernel_fork.ForkRefused, match=r"not an ipykernel launch: \['/bin/sh'"):
         template.fork(["/bin/sh", "-c", "true"], env, str(tmp_path))
-    with pytest.raises(forkserver.ForkRefused, match="another Python"):
+    with pytest.raises(kernel_fork.ForkRefused, match="another Python"):
         template.fork(["/usr/bin/python9", *argv[1:]], env, str(tmp_path))
-    with pytest.raises(forkserver.ForkRefused, match="start-up variable PYTHONHASHSEED differs"):
+    with pytest.raises(kernel_fork.ForkRefused, match="start-up variable PYTHONHASHSEED differs"):
         template.fork(argv, {**env, "PYTHONHASHSEED": "123"}, str(tmp_path))
-    with pytest.raises(forkserver.ForkRefused, match="start-up variable OPENBLAS_NUM_THREADS"):
+    with pytest.raises(kernel_fork.ForkRefused, match="start-up variable OPENBLAS_NUM_THREADS"):
         template.fork(argv, {**env, "OPENBLAS_NUM_THREADS": "7"}, str(tmp_path))
-    with pytest.raises(forkserver.ForkRefused, match="no such folder"):
+    with pytest.raises(kernel_fork.ForkRefused, match="no such folder"):
         template.fork(argv, env, str(tmp_path / "absent"))
     # a folder where '' on sys.path would import another numpy than the template's
     shadow = tmp_path / "shadow"
     (shadow / "numpy").mkdir(parents=True)
     (shadow / "numpy" / "__init__.py").write_text("")
-    with pytest.raises(forkserver.ForkRefused, match="numpy would be imported from another file"):
+    with pytest.raises(kernel_fork.ForkRefused, match="numpy would be imported from another file"):
         template.fork(argv, env, str(shadow))
     assert template.children() == []  # nothing was forked
 
 
 def test_bad_requests_get_an_error_and_the_template_keeps_serving(template):
-    assert forkserver._request(template.path, {"op": "status"}) == {
+    assert kernel_fork._request(template.path, {"op": "status"}) == {
         "ok": False,
         "error": "status needs a pid",
     }
-    assert forkserver._request(template.path, {"op": "nope"})["error"] == "unknown request 'nope'"
-    assert forkserver._request(template.path, ["not", "a", "dict"])["error"] == "malformed request"
-    with pytest.raises(forkserver.ForkRefused, match="request of .* bytes, more than"):
-        forkserver._request(template.path, {"op": "ping", "pad": "x" * forkserver.MAX_MESSAGE})
+    assert kernel_fork._request(template.path, {"op": "nope"})["error"] == "unknown request 'nope'"
+    assert kernel_fork._request(template.path, ["not", "a", "dict"])["error"] == "malformed request"
+    with pytest.raises(kernel_fork.ForkRefused, match="request of .* bytes, more than"):
+        kernel_fork._request(template.path, {"op": "ping", "pad": "x" * kernel_fork.MAX_MESSAGE})
     assert template.ping()["ok"] and template.ping()["threads"] == 1
 
 
@@ -355,20 +354,20 @@ def test_threaded_template_refuses_and_the_kernel_starts_as_usual(tmp_path, capl
     )
     env = {
         **os.environ,
-        forkserver.PRELOAD_ENV: "avpviz_test_thread",
+        kernel_fork.PRELOAD_ENV: "avpviz_test_thread",
         "PYTHONPATH": os.pathsep.join([str(helper), os.environ.get("PYTHONPATH", "")]),
     }
-    handle = forkserver.start_template(cwd=str(REPO), env=env)
+    handle = kernel_fork.start_template(cwd=str(REPO), env=env)
     try:
         handle.wait_ready()
         assert handle.ping()["threads"] == 2
         argv = [sys.executable, "-m", "ipykernel_launcher", "-f", str(tmp_path / "c.json")]
-        with pytest.raises(forkserver.ForkRefused, match="the template has 2 threads"):
+        with pytest.raises(kernel_fork.ForkRefused, match="the template has 2 threads"):
             handle.fork(argv, env, str(tmp_path))
-        forkserver.register_provisioner()
-        forkserver.use_template(handle)
+        kernel_fork.register_provisioner()
+        kernel_fork.use_template(handle)
         factory = KernelProvisionerFactory.instance()
-        factory.default_provisioner_name = forkserver.PROVISIONER_NAME
+        factory.default_provisioner_name = kernel_fork.PROVISIONER_NAME
 
         async def go():
             k = await _start(tmp_path, env)  # the template's own start-up variables
@@ -384,16 +383,16 @@ def test_threaded_template_refuses_and_the_kernel_starts_as_usual(tmp_path, capl
         lines = [r.getMessage() for r in caplog.records if "not forked" in r.getMessage()]
         assert lines == ["avpviz: kernel not forked (the template has 2 threads): ordinary launch"]
     finally:
-        forkserver.use_template(None)
+        kernel_fork.use_template(None)
         KernelProvisionerFactory.instance().default_provisioner_name = "local-provisioner"
         handle.stop()
 
 
 def test_absent_template_falls_back_with_one_line(tmp_path, caplog):
-    forkserver.register_provisioner()
-    forkserver.use_template(None)
+    kernel_fork.register_provisioner()
+    kernel_fork.use_template(None)
     factory = KernelProvisionerFactory.instance()
-    factory.default_provisioner_name = forkserver.PROVISIONER_NAME
+    factory.default_provisioner_name = kernel_fork.PROVISIONER_NAME
 
     async def go():
         k = await _start(tmp_path)
@@ -415,20 +414,23 @@ def test_absent_template_falls_back_with_one_line(tmp_path, caplog):
 
 
 def test_stopped_template_is_reported(tmp_path):
-    handle = forkserver.start_template(cwd=str(REPO))
+    handle = kernel_fork.start_template(cwd=str(REPO))
     handle.wait_ready()
     handle.stop()
     argv = [sys.executable, "-m", "ipykernel_launcher", "-f", str(tmp_path / "c.json")]
-    with pytest.raises(forkserver.ForkRefused, match=r"the template exited \(0\)"):
+    with pytest.raises(kernel_fork.ForkRefused, match=r"the template exited \(0\)"):
         handle.fork(argv, dict(os.environ), str(tmp_path))
     assert not Path(handle.folder).exists()
 
 
 def test_template_needs_its_socket_and_parent(tmp_path):
     # in a child process: main() sets its own parent-death signal
-    run = [sys.executable, "-m", "avpviz.forkserver"]
+    run = [sys.executable, "-m", "avpviz.server.kernel_fork"]
     usage = subprocess.run(run, capture_output=True, text=True, cwd=REPO, timeout=120)
-    assert usage.returncode == 2 and "usage: python -m avpviz.forkserver SOCKET" in usage.stderr
+    assert (
+        usage.returncode == 2
+        and "usage: python -m avpviz.server.kernel_fork SOCKET" in usage.stderr
+    )
     # a parent pid that is not its parent: it ends at once instead of serving as an orphan
     sock = tmp_path / "t.sock"
     wrong = subprocess.run([*run, str(sock), "1"], capture_output=True, cwd=REPO, timeout=120)
@@ -451,7 +453,7 @@ def _children(pid: int) -> list[int]:
     for proc in Path("/proc").iterdir():
         if proc.name.isdigit():
             with contextlib.suppress(OSError, ValueError, IndexError):
-                if forkserver.parent_pid(int(proc.name)) == pid:
+                if kernel_fork.parent_pid(int(proc.name)) == pid:
                     out.append(int(proc.name))
     return out
 
@@ -505,7 +507,7 @@ def _app(*args: str, notebook: Path | None = None):
 
 
 def _template_and_kernels(voila: int) -> tuple[int, list[int]]:
-    templates = [p for p in _children(voila) if "avpviz.forkserver" in _cmdline(p)]
+    templates = [p for p in _children(voila) if "avpviz.server.kernel_fork" in _cmdline(p)]
     assert len(templates) == 1
     return templates[0], _children(templates[0])
 
@@ -532,7 +534,7 @@ def test_app_page_is_the_same_with_forked_kernels(tmp_path):
         assert "ipykernel_launcher -f" in _cmdline(kernels[0])
     with _app("--pool", "0", "--no-fork") as (url, _proc, voila):
         plain_html = _get(url)
-        assert not any("avpviz.forkserver" in _cmdline(p) for p in _children(voila))
+        assert not any("avpviz.server.kernel_fork" in _cmdline(p) for p in _children(voila))
     for html in (forked_html, plain_html):
         assert "avpPageComplete = true" in html
         assert "There was an error when executing cell" not in html
@@ -565,7 +567,7 @@ def test_no_orphan_kernel_or_template_when_voila_stops(tmp_path, signum):
         # the preheated kernel is forked without any page request
         assert _wait_until(
             lambda: (
-                any("avpviz.forkserver" in _cmdline(p) for p in _children(voila))
+                any("avpviz.server.kernel_fork" in _cmdline(p) for p in _children(voila))
                 and _template_and_kernels(voila)[1]
             ),
             90,
@@ -585,6 +587,6 @@ def test_no_orphan_kernel_or_template_when_voila_stops(tmp_path, signum):
 
 
 def test_serve_starts_no_template_with_no_fork():
-    cmd = serve.voila_command(Path("app.ipynb"), serve.ServeOptions(fork=False))
+    cmd = launch.voila_command(Path("app.ipynb"), launch.ServeOptions(fork=False))
     assert not any("KernelProvisionerFactory" in c for c in cmd)
-    assert serve.FORK_PROVISIONER == forkserver.PROVISIONER_NAME
+    assert launch.FORK_PROVISIONER == kernel_fork.PROVISIONER_NAME

@@ -8,7 +8,7 @@ that runs out of memory kills the kernel and freezes the page. Here
 a fresh worker process (multiprocessing's ``"spawn"`` start method: the kernel
 runs ZeroMQ threads, which a plain ``fork`` could copy mid-operation) that
 exits after the one training, so its memory really goes back to the system.
-The worker sends its progress, then the :class:`~avpviz.evaluate.CVResult`
+The worker sends its progress, then the :class:`~avpviz.CVResult`
 (scores and out-of-fold probabilities; no fitted model: nothing in the app
 uses one after training). Errors come back as the same exceptions; a worker
 that is killed (out of memory) or crashes raises :class:`TrainingStopped`

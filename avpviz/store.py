@@ -32,6 +32,7 @@ import numpy as np
 from avpviz._utils import json_clean, json_unclean
 
 __all__ = [
+    "CACHE_VERSION",
     "SCORE_GRID",
     "Entry",
     "default_cache_dir",
@@ -45,6 +46,10 @@ __all__ = [
     "shipped_results",
     "write_shipped",
 ]
+
+#: Bumped whenever features, models, metrics, fold making or the row order change what an
+#: entry holds (old entries are then never read).
+CACHE_VERSION = "3"
 
 #: Scores are stored as integers ``round(s * SCORE_GRID)`` (16 bits); NaN as ``SCORE_GRID + 1``.
 SCORE_GRID = 65535.0
@@ -162,11 +167,11 @@ def shipped_results(
 
     Returns
     -------
-    dict of str -> avpviz.evaluate.CVResult
+    dict of str -> avpviz.cvresult.CVResult
         Keys ``"<feature_set>/<scheme>"`` (e.g. ``"paper/runs"``). Empty when
         nothing ships, the manifest is damaged, or the fingerprint differs.
     """
-    from avpviz.evaluate import CVResult, summarize
+    from avpviz.cvresult import CVResult, summarize
 
     d = Path(directory) if directory is not None else shipped_dir()
     manifest = d / "manifest.json"
@@ -239,7 +244,7 @@ def write_shipped(
 
     Parameters
     ----------
-    grid : dict of (feature_set, scheme) -> avpviz.evaluate.CVResult
+    grid : dict of (feature_set, scheme) -> avpviz.cvresult.CVResult
         All on the same data (one fingerprint).
     directory : path, optional
         Default :func:`shipped_dir`. Stale entries (not in the new manifest) are removed.
@@ -300,7 +305,6 @@ def write_shipped(
             }
         )
     np.savez_compressed(d / meta, **arrays)
-    from avpviz.evaluate import CACHE_VERSION
 
     manifest = {
         "fingerprint": any_r.fingerprint,

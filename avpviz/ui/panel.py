@@ -1,0 +1,223 @@
+"""The panel base: an error line, guarded callbacks, drawing when first shown."""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import html
+import logging
+from collections.abc import Callable
+
+import anywidget
+import ipywidgets as W
+
+from avpviz.errors import AVPDataError
+
+log = logging.getLogger("avpviz.ui")
+
+
+def one_line(exc: BaseException) -> str:
+    """A user-facing one-line message for an exception.
+
+    A user mistake (:class:`AVPDataError`) is its own plain sentence; anything
+    else is an internal error: a short message (the details go to the log).
+    """
+    text = " ".join(str(exc).split())
+    if isinstance(exc, AVPDataError):
+        return text
+    return (
+        f"Something went wrong inside the app ({type(exc).__name__}); it was logged. "
+        "Try again, or reload the page."
+    )
+
+
+# The placeholder of a lazy panel. It asks the kernel to draw the panel once it comes
+# within one screen of the visible area (IntersectionObserver, rootMargin 100 %), so the
+# drawing starts before the reader gets there. Voila scrolls an inner container, and a
+# root margin applies to the root only: the root is that container.
+# The button is the fallback when no observer fires (or none exists).
+_LAZY_JS = """
+function scrollRoot(el) {
+  // The outermost scrolling ancestor no taller than the window (Voila: #rendered_cells);
+  // widget boxes have overflow: auto too, but they grow with their content.
+  let root = null;
+  for (let p = el.parentElement; p && p !== document.body; p = p.parentElement) {
+    const s = getComputedStyle(p);
+    if (/(auto|scroll)/.test(s.overflowY) && p.clientHeight <= window.innerHeight + 1) root = p;
+  }
+  return root;
+}
+function render({ model, el }) {
+  el.classList.add("avp-lazy");
+  el.style.cssText = "padding: 12px 16px; margin: 6px 0; border: 1px dashed #bbb; " +
+    "background: #fafafa; color: #555; min-height: 48px;";
+  const text = document.createElement("div");
+  text.className = "avp-lazy-text";
+  text.textContent = "Drawing this panel\u2026";
+  const button = document.createElement("button");
+  button.className = "avp-lazy-show jupyter-button widget-button";
+  button.textContent = "Show this panel";
+  button.style.display = "none";
+  button.style.marginTop = "6px";
+  el.append(text, button);
+  let asked = false;
+  const ask = (why) => { asked = true; el.dataset.asked = why; model.send({ kind: "show" }); };
+  button.addEventListener("click", () => ask("button"));
+  let observer = null;
+  let timer = null;
+  const watch = () => {
+    if (!el.isConnected) { timer = setTimeout(watch, 50); return; }
+    if (typeof IntersectionObserver !== "function") { ask("no observer"); return; }
+    const root = scrollRoot(el);
+    el.dataset.root = root ? (root.id || root.className || root.tagName) : "viewport";
+    observer = new IntersectionObserver((entries) => {
+      if (!asked && entries.some((e) => e.isIntersecting)) { observer.disconnect(); ask("near"); }
+    }, { root, rootMargin: "100% 0px" });
+    observer.observe(el);
+  };
+  watch();
+  const fallback = setTimeout(() => { button.style.display = ""; }, 3000);
+  return () => { clearTimeout(timer); clearTimeout(fallback); if (observer) observer.disconnect(); };
+}
+export default { render };
+"""
+
+
+class LazyGate(anywidget.AnyWidget):
+    """Placeholder of a lazy panel (class ``avp-lazy``): 'Drawing this panel...'.
+
+    The browser sends ``{"kind": "show"}`` when the placeholder comes within
+    one screen of view, or when its 'Show this panel' button (class
+    ``avp-lazy-show``, shown after 3 s) is pressed; ``on_show`` is then called
+    (every time: the panel's :meth:`Panel.reveal` draws once). The element's
+    ``data-asked`` says what asked (``near``, ``button``, ``no observer``) and
+    ``data-root`` which scrolling container the observer watches.
+    """
+
+    _esm = _LAZY_JS
+
+    def __init__(self, on_show: Callable[[], object], **kwargs):
+        super().__init__(**kwargs)
+        self._on_show = on_show
+        self.on_msg(self._on_message)
+
+    def _on_message(self, _widget, content, _buffers) -> None:
+        # Anything else a client sends is ignored: a page must not be able to break it.
+        if isinstance(content, dict) and content.get("kind") == "show":
+            self._on_show()
+
+
+class Panel(W.VBox):
+    """A panel with an error line (class ``avp-error``), drawn now or when first shown.
+
+    Callbacks wrapped with :meth:`guard` never let an exception reach the
+    page: the message goes to an error line (the panel's, or one placed next
+    to the control), the traceback of an internal error to the log. The line
+    is cleared as soon as the same callback succeeds.
+
+    With ``lazy=True`` the panel's controls are built at once and follow the
+    state as usual, but its heavy part (charts, sweeps: :meth:`_draw`) waits
+    until the browser shows the panel: a :class:`LazyGate` placeholder stands
+    where the charts go, and :meth:`reveal` draws them from the state as it is
+    then. Without a browser (tests, scripts) call :meth:`reveal`.
+    """
+
+    def __init__(self, state, lazy: bool = False, **kwargs):
+        self.state = state
+        self.error = error_line()
+        self.status = W.HTML("")
+        self.status.add_class("avp-status")
+        self._quiet = False
+        self._lazy = bool(lazy)
+        #: True once the heavy part is drawn; the redraw methods do nothing before.
+        self._drawn = False
+        self.gate = LazyGate(self.guard(self.reveal)) if self._lazy else None
+        super().__init__(**kwargs)
+        self.add_class("avp-panel")
+
+    def _gate(self) -> list:
+        """The placeholder, as a list of children ([] for a panel drawn at once)."""
+        return [self.gate] if self.gate is not None else []
+
+    def _finish(self) -> None:
+        """End of a subclass's ``__init__``: draw now, unless lazy."""
+        if not self._lazy:
+            self.reveal()
+
+    def _draw(self) -> None:
+        """Draw the heavy part from the current state (what a lazy panel defers)."""
+
+    def reveal(self) -> Panel:
+        """Draw the heavy part now if it is not drawn yet; returns the panel.
+
+        Errors propagate (through :meth:`guard` when the browser asked), and the
+        panel stays undrawn so the next request tries again.
+        """
+        if self._drawn:
+            return self
+        self._drawn = True
+        try:
+            self._draw()
+        except BaseException:
+            self._drawn = False
+            raise
+        if self.gate is not None:
+            self.gate.layout.display = "none"
+        return self
+
+    @contextlib.contextmanager
+    def _quietly(self):
+        """Callbacks that check ``self._quiet`` skip their redraw inside this block."""
+        self._quiet = True
+        try:
+            yield
+        finally:
+            self._quiet = False
+
+    def show_error(self, message: str, line: W.HTML | None = None) -> None:
+        show_error(line or self.error, message)
+
+    def clear_error(self, line: W.HTML | None = None) -> None:
+        clear_error(line or self.error)
+
+    def guard(self, fn: Callable, line: W.HTML | None = None) -> Callable:
+        """Wrap a widget callback: errors become a one-line message on ``line``.
+
+        ``line`` defaults to the panel's error line; on success it is cleared.
+        """
+        target = line if line is not None else self.error
+
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            try:
+                result = fn(*args, **kwargs)
+            except Exception as exc:  # the UI never shows a traceback
+                if not isinstance(exc, AVPDataError):
+                    log.exception("panel callback failed")
+                show_error(target, one_line(exc))
+                target._avp_owner = "guard"
+                return None
+            # Clear what a guarded callback said on this line; a message shown by hand stays.
+            if getattr(target, "_avp_owner", None) == "guard":
+                clear_error(target)
+            return result
+
+        return wrapper
+
+
+def error_line() -> W.HTML:
+    """A hidden error line (class ``avp-error``), shown by :func:`show_error`."""
+    line = W.HTML("", layout=W.Layout(display="none"))
+    line.add_class("avp-error")
+    return line
+
+
+def show_error(line: W.HTML, message: str) -> None:
+    line._avp_owner = None
+    line.value = f'<div class="avp-error-text" role="alert">{html.escape(message)}</div>'
+    line.layout.display = None
+
+
+def clear_error(line: W.HTML) -> None:
+    line.value = ""
+    line.layout.display = "none"
