@@ -191,3 +191,23 @@ def json_unclean(obj: Any) -> Any:
     if isinstance(obj, list):
         return [json_unclean(v) for v in obj]
     return math.nan if obj is None else obj
+
+
+def files_stamp(paths) -> tuple:
+    """(path, size, mtime [ns], inode) of each file, sorted: equal while no file changed.
+
+    A missing file reads ``(path, None)``. What the readers that keep what they read
+    (:func:`avpviz.dataset.bundled_dataset`, :func:`avpviz.store.shipped_results`)
+    compare before using their copy.
+    """
+    import os
+
+    out: list[tuple] = []
+    for path in sorted(str(p) for p in paths):
+        try:
+            st = os.stat(path)
+        except OSError:
+            out.append((path, None))
+            continue
+        out.append((path, st.st_size, st.st_mtime_ns, st.st_ino))
+    return tuple(out)

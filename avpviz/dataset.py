@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from avpviz import schema
+from avpviz import _utils, schema
 from avpviz.errors import AVPDataError
 
 #: Largest file the loader reads [bytes] (after decompression). The real
@@ -661,8 +661,26 @@ def data_dir() -> Path:
 
 
 def bundled_dataset(directory: str | os.PathLike | None = None) -> Dataset:
-    """The default dataset: the simulated QCar subsets shipped in ``data/``."""
+    """The default dataset: the simulated QCar subsets shipped in ``data/``.
+
+    Read once per process while the files are unchanged (size, time and inode of each):
+    a :class:`Dataset` is immutable, so every caller can share one. Kernels forked from
+    the server's fork parent find it read already.
+    """
     directory = Path(directory) if directory else data_dir()
+    paths = [directory / file for file, _ in BUNDLED.values()]
+    key = (str(directory), _utils.files_stamp(paths))
+    if _BUNDLED_READ.get("key") != key:
+        _BUNDLED_READ.clear()
+        _BUNDLED_READ.update(key=key, dataset=_read_bundled(directory))
+    return _BUNDLED_READ["dataset"]
+
+
+# The last bundled dataset read, with the stamp of its files (one entry: the app reads one).
+_BUNDLED_READ: dict = {}
+
+
+def _read_bundled(directory: Path) -> Dataset:
     ds = Dataset()
     for name, (file, label) in BUNDLED.items():
         path = directory / file

@@ -29,7 +29,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from avpviz._utils import json_clean, json_unclean
+from avpviz._utils import files_stamp, json_clean, json_unclean
 
 __all__ = [
     "CACHE_VERSION",
@@ -170,10 +170,27 @@ def shipped_results(
     dict of str -> avpviz.cvresult.CVResult
         Keys ``"<feature_set>/<scheme>"`` (e.g. ``"paper/runs"``). Empty when
         nothing ships, the manifest is damaged, or the fingerprint differs.
+
+    Read once per process while the folder's files are unchanged (size, time and
+    inode of each); every call returns a new dict of the same results. Kernels forked
+    from the server's fork parent find them read already.
     """
+    d = Path(directory) if directory is not None else shipped_dir()
+    files = [p for p in d.rglob("*") if p.is_file()] if d.is_dir() else []
+    key = (str(d), fingerprint, files_stamp(files))
+    if _SHIPPED_READ.get("key") != key:
+        _SHIPPED_READ.clear()
+        _SHIPPED_READ.update(key=key, results=_read_shipped(d, fingerprint))
+    return dict(_SHIPPED_READ["results"])
+
+
+# The last shipped results read, with the stamp of their files.
+_SHIPPED_READ: dict = {}
+
+
+def _read_shipped(d: Path, fingerprint: str | None) -> dict:
     from avpviz.cvresult import CVResult, summarize
 
-    d = Path(directory) if directory is not None else shipped_dir()
     manifest = d / "manifest.json"
     if not manifest.is_file():
         return {}

@@ -31,7 +31,7 @@ from browser import stop_group
 from jupyter_client.manager import AsyncKernelManager
 from jupyter_client.provisioning.factory import KernelProvisionerFactory
 
-from avpviz.server import kernel_fork, launch
+from avpviz.server import kernel_fork, launch, process
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.slow
@@ -49,7 +49,7 @@ print(_j.dumps({"env": dict(_o.environ), "cwd": _o.getcwd(), "argv": _s.argv,
 
 def _gone(pid: int) -> bool:
     try:
-        state = kernel_fork._stat_fields(pid)[0]
+        state = process.stat_fields(pid)[0]
     except (OSError, IndexError):
         return True
     return state == "Z"
@@ -195,10 +195,10 @@ def test_first_cell_in_a_forked_kernel_sees_the_data_a_fresh_read_gives(forking,
 from avpviz.ui import AppState
 import avpviz.dataset as d, avpviz.store as e
 s = AppState.default()
-fresh = d.bundled_dataset()
-print(s.dataset.fingerprint() == fresh.fingerprint(), s.dataset is not fresh,
-      sorted(s.results) == sorted(e.shipped_results(fingerprint=fresh.fingerprint())),
-      d.bundled_dataset.__module__, e.shipped_results.__module__)
+fresh = d._read_bundled(d.data_dir())
+print(s.dataset.fingerprint() == fresh.fingerprint(),
+      sorted(s.results) == sorted(e._read_shipped(e.shipped_dir(), fresh.fingerprint())),
+      len(s.results) > 0)
 """
 
     async def go():
@@ -210,41 +210,35 @@ print(s.dataset.fingerprint() == fresh.fingerprint(), s.dataset is not fresh,
 
     out, reply = _run(go())
     assert reply["status"] == "ok", reply
-    # equal to a fresh read, and the original functions are back after the first use
-    assert out.split() == ["True", "True", "True", "avpviz.dataset", "avpviz.store"]
+    # the data the fork parent read are the data a fresh read of the files gives
+    assert out.split() == ["True", "True", "True"]
 
 
-def test_preloaded_data_is_handed_over_once_and_only_while_unchanged(tmp_path, monkeypatch):
+def test_preloaded_data_are_kept_only_while_the_files_are_unchanged(tmp_path, monkeypatch):
+    import shutil
+
     import avpviz.dataset
     import avpviz.store
 
-    originals = (avpviz.dataset.bundled_dataset, avpviz.store.shipped_results)
-    handover = kernel_fork._preload_data()
-    assert handover is not None and handover.results  # the shipped results exist
-    try:
-        handover.install()
-        first = avpviz.dataset.bundled_dataset()
-        assert first is handover.dataset  # the template's copy, once
-        assert avpviz.dataset.bundled_dataset is originals[0]  # then the original again
-        again = avpviz.dataset.bundled_dataset()
-        assert again is not first and again.fingerprint() == first.fingerprint()
-        other = avpviz.store.shipped_results(fingerprint="0" * 16)
-        assert other == {}  # another fingerprint: the ordinary answer, not the preloaded one
-        assert avpviz.store.shipped_results is originals[1]
-    finally:
-        for (module, name, _), original in list(handover.originals.items()):
-            setattr(module, name, original)
-    # a changed file on disk: the handover is refused and the files are read again
-    handover2 = kernel_fork._preload_data()
-    assert handover2 is not None
-    monkeypatch.setattr(handover2, "stamp", (("changed", 0),))
-    try:
-        handover2.install()
-        assert avpviz.dataset.bundled_dataset() is not handover2.dataset
-    finally:
-        for (module, name, _), original in list(handover2.originals.items()):
-            setattr(module, name, original)
-    assert (avpviz.dataset.bundled_dataset, avpviz.store.shipped_results) == originals
+    data = tmp_path / "data"
+    shutil.copytree(avpviz.dataset.data_dir(), data)
+    monkeypatch.setattr(avpviz.dataset, "data_dir", lambda: data)
+    monkeypatch.setattr(avpviz.store, "shipped_dir", lambda: data / "results")
+    assert kernel_fork._preload_data()
+    first = avpviz.dataset.bundled_dataset()
+    assert avpviz.dataset.bundled_dataset() is first  # read once, kept
+    fingerprint = first.fingerprint()
+    results = avpviz.store.shipped_results(fingerprint=fingerprint)
+    assert results and avpviz.store.shipped_results(fingerprint=fingerprint) == results
+    assert avpviz.store.shipped_results(fingerprint="0" * 16) == {}  # another fingerprint
+    # a changed file on disk is read again, not served from what was kept
+    (file, _), *_ = avpviz.dataset.BUNDLED.values()
+    (data / file).write_bytes((data / file).read_bytes())
+    again = avpviz.dataset.bundled_dataset()
+    assert again is not first and again.fingerprint() == fingerprint
+    manifest = data / "results" / "manifest.json"
+    manifest.write_text(manifest.read_text().replace(fingerprint, "f" * 16))
+    assert avpviz.store.shipped_results(fingerprint=fingerprint) == {}
 
 
 def test_interrupt_shutdown_and_kill_through_the_provisioner(forking, tmp_path):
@@ -254,7 +248,11 @@ def test_interrupt_shutdown_and_kill_through_the_provisioner(forking, tmp_path):
         assert pid in forking.children()
         # interrupt: SIGINT to the kernel's group stops a running cell (sent once the cell
         # is running: an idle kernel ignores SIGINT)
-        msg_id = k.kc.execute("import time\nprint('started', flush=True)\ntime.sleep(60)")
+        # stop_on_error=False: ipykernel aborts requests that arrive just after a failed
+        # cell otherwise, and the check below would race with that window under load
+        msg_id = k.kc.execute(
+            "import time\nprint('started', flush=True)\ntime.sleep(60)", stop_on_error=False
+        )
         while True:
             msg = await k.kc.get_iopub_msg(timeout=60)
             if msg["parent_header"].get("msg_id") == msg_id and msg["msg_type"] == "stream":
@@ -453,7 +451,7 @@ def _children(pid: int) -> list[int]:
     for proc in Path("/proc").iterdir():
         if proc.name.isdigit():
             with contextlib.suppress(OSError, ValueError, IndexError):
-                if kernel_fork.parent_pid(int(proc.name)) == pid:
+                if process.parent_pid(int(proc.name)) == pid:
                     out.append(int(proc.name))
     return out
 

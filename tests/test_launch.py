@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from avpviz import AVPDataError, cli
-from avpviz.server import launch
+from avpviz.server import guards, launch, process
 
 pytest.importorskip("jupyter_server")
 
@@ -102,7 +102,7 @@ def _run_main(monkeypatch, argv, limit):
         def wait(self, timeout=None):
             return 0
 
-    monkeypatch.setattr(launch, "memory_limit", lambda: limit)
+    monkeypatch.setattr(process, "memory_limit", lambda: limit)
     monkeypatch.setattr(launch.signal, "signal", lambda *_: None)  # keep pytest's handler
     monkeypatch.setattr(
         launch.subprocess, "Popen", lambda cmd, cwd, env: started.append((cmd, env)) or Proc()
@@ -123,8 +123,8 @@ def test_app_keeps_no_ready_kernel_on_a_small_machine(monkeypatch, capsys, limit
 def test_app_bound_follows_the_cgroup_limit_not_the_machine(monkeypatch, tmp_path):
     """A 1 GiB container on a 24 GB machine: one kernel, none preheated."""
     proc, root = _fake_cgroup_v1(tmp_path, {"/": None, "/pod": 1 * GiB})
-    real = launch.memory_limit
-    monkeypatch.setattr(launch, "memory_limit", lambda: real(proc, root))
+    real = process.memory_limit
+    monkeypatch.setattr(process, "memory_limit", lambda: real(proc, root))
     limit = real(proc, root)
     assert limit == 1 * GiB
     cmd, env = _run_main(monkeypatch, [], limit)
@@ -162,32 +162,32 @@ def _fake_cgroup_v2(tmp_path, limits: dict, own: str):
 
 def test_cgroup_v1_limit_is_the_process_own_not_the_root(tmp_path):
     proc, root = _fake_cgroup_v1(tmp_path, {"/": None, "/kubepods/pod1": 1 * GiB})
-    assert launch.cgroup_memory_limit(proc, root) == 1 * GiB
+    assert process.cgroup_memory_limit(proc, root) == 1 * GiB
 
 
 def test_cgroup_v2_limit_of_a_parent_binds_the_child(tmp_path):
     limits = {"/": None, "/user.slice": 3 * GiB, "/user.slice/app": None}
     proc, root = _fake_cgroup_v2(tmp_path, limits, own="/user.slice/app")
-    assert launch.cgroup_memory_limit(proc, root) == 3 * GiB
+    assert process.cgroup_memory_limit(proc, root) == 3 * GiB
     limits["/user.slice/app"] = 2 * GiB
     proc, root = _fake_cgroup_v2(tmp_path, limits, own="/user.slice/app")
-    assert launch.cgroup_memory_limit(proc, root) == 2 * GiB
+    assert process.cgroup_memory_limit(proc, root) == 2 * GiB
 
 
 def test_cgroup_namespace_root_is_read(tmp_path):
     proc, root = _fake_cgroup_v2(tmp_path, {"/": 1536 * 1024**2}, own="/")
-    assert launch.cgroup_memory_limit(proc, root) == 1536 * 1024**2
+    assert process.cgroup_memory_limit(proc, root) == 1536 * 1024**2
 
 
 def test_no_cgroup_limit_falls_back_to_ram(tmp_path):
     proc, root = _fake_cgroup_v2(tmp_path, {"/": None, "/a": None}, own="/a")
-    assert launch.cgroup_memory_limit(proc, root) is None
-    assert launch.cgroup_memory_limit(tmp_path / "missing", root) is None
-    ram = launch.memory_limit(tmp_path / "missing", root)
+    assert process.cgroup_memory_limit(proc, root) is None
+    assert process.cgroup_memory_limit(tmp_path / "missing", root) is None
+    ram = process.memory_limit(tmp_path / "missing", root)
     assert ram is not None and ram > 100 * 1024**2
     # a limit above the machine's RAM binds nothing
     proc, root = _fake_cgroup_v2(tmp_path, {"/": 2**50}, own="/")
-    assert launch.memory_limit(proc, root) == ram
+    assert process.memory_limit(proc, root) == ram
 
 
 @pytest.mark.parametrize(
@@ -222,7 +222,7 @@ def test_default_max_kernels_from_memory(limit, expected):
     ],
 )
 def test_host_header_allow_list(host, ok):
-    assert launch.host_allowed(host, ["teacher-pc"]) is ok
+    assert guards.host_allowed(host, ["teacher-pc"]) is ok
 
 
 @pytest.mark.parametrize(
@@ -262,7 +262,7 @@ def test_host_header_allow_list(host, ok):
     ],
 )
 def test_cross_site_subrequests_are_refused(headers, refused):
-    assert launch.cross_site_refused(headers) is refused
+    assert guards.cross_site_refused(headers) is refused
 
 
 class FakeKernels:
@@ -274,7 +274,7 @@ class FakeKernels:
 
 
 def test_kernel_budget_counts_a_rush_before_any_kernel_starts():
-    km, budget = FakeKernels(), launch.KernelBudget(2)
+    km, budget = FakeKernels(), guards.KernelBudget(2)
     tickets = [budget.admit(km) for _ in range(3)]
     assert tickets[0] and tickets[1] and tickets[2] is None  # the third is refused at once
     budget.claim(tickets[0])
@@ -287,7 +287,7 @@ def test_kernel_budget_counts_a_rush_before_any_kernel_starts():
 
 
 def test_kernel_budget_lets_a_request_take_a_preheated_kernel_when_full():
-    km, budget = FakeKernels(), launch.KernelBudget(2)
+    km, budget = FakeKernels(), guards.KernelBudget(2)
     km.ids += ["pool", "page"]
     assert budget.admit(km, pooled=0) is None
     assert budget.admit(km, pooled=1) is not None
@@ -295,7 +295,7 @@ def test_kernel_budget_lets_a_request_take_a_preheated_kernel_when_full():
 
 
 def test_server_full_page_asks_to_retry_and_starts_nothing():
-    page = launch.server_full_page(30)
+    page = guards.server_full_page(30)
     assert 'class="avp-server-full"' in page and "All 30 sessions" in page
     assert 'http-equiv="refresh" content="15"' in page and "avp-reload" in page
 
@@ -332,8 +332,8 @@ def test_kernel_websocket_sets_nodelay_before_opening(monkeypatch):
         calls.append(("open", kernel_id))
 
     monkeypatch.setattr(KernelWebsocketHandler, "open", original_open)
-    assert launch.nodelay_kernel_websockets()
-    assert launch.nodelay_kernel_websockets()  # a second call does not wrap twice
+    assert guards.nodelay_kernel_websockets()
+    assert guards.nodelay_kernel_websockets()  # a second call does not wrap twice
 
     class Handler:
         def set_nodelay(self, value):
@@ -377,10 +377,11 @@ def test_page_kernel_start_does_not_import_xgboost():
 
 
 @pytest.fixture
-def guards(monkeypatch):
+def patched(monkeypatch):
     """install_guards on this process's classes, put back after the test."""
     from jupyter_server.base.handlers import JupyterHandler
     from jupyter_server.services.kernels.kernelmanager import AsyncMappingKernelManager
+    from jupyter_server.services.kernels.websocket import KernelWebsocketHandler
     from voila.handler import VoilaHandler
     from voila.shutdown_kernel_handler import VoilaShutdownKernelHandler
     from voila.static_file_handler import TemplateStaticFileHandler
@@ -389,17 +390,18 @@ def guards(monkeypatch):
         (JupyterHandler, "check_host"),
         (VoilaHandler, "prepare"),
         (VoilaHandler, "on_finish"),
-        (AsyncMappingKernelManager, "start_kernel"),
         (TemplateStaticFileHandler, "parse_url_path"),
         (TemplateStaticFileHandler, "get_absolute_path"),
         (VoilaShutdownKernelHandler, "check_xsrf_cookie"),
+        (KernelWebsocketHandler, "open"),
+        (guards.BoundedKernelManager, "budget"),
     ]:
         monkeypatch.setattr(cls, name, getattr(cls, name))
     return AsyncMappingKernelManager
 
 
 @pytest.mark.parametrize(("failures", "started"), [(0, True), (1, True), (2, False)])
-def test_kernel_start_is_retried_once(guards, monkeypatch, failures, started):
+def test_kernel_start_is_retried_once(patched, monkeypatch, failures, started):
     calls = []
 
     async def flaky_start(self, *args, **kwargs):
@@ -408,21 +410,28 @@ def test_kernel_start_is_retried_once(guards, monkeypatch, failures, started):
             raise RuntimeError("zmq.error.ZMQError: Address already in use")
         return "k1"
 
-    monkeypatch.setattr(guards, "start_kernel", flaky_start)
-    budget, _ = launch.install_guards(3, [])
-    km = types.SimpleNamespace(log=logging.getLogger("test"), list_kernel_ids=lambda: [])
-    start = guards.start_kernel
+    monkeypatch.setattr(patched, "start_kernel", flaky_start)  # the base class's start
+    budget = guards.install_guards(3, [])
+    km = guards.BoundedKernelManager()
     if started:
-        assert asyncio.run(start(km, kernel_name="python3")) == "k1"
+        assert asyncio.run(km.start_kernel(kernel_name="python3")) == "k1"
     else:
         with pytest.raises(RuntimeError, match="Address already in use"):
-            asyncio.run(start(km, kernel_name="python3"))
+            asyncio.run(km.start_kernel(kernel_name="python3"))
     assert len(calls) == min(failures, 1) + 1
     assert budget.starting == 0  # counted while starting, not after
 
 
-def test_kernel_budget_refill_waits_when_full(guards):
-    budget, bound_fill = launch.install_guards(2, [])
+def test_voila_is_given_the_bounded_kernel_manager():
+    cmd = launch.voila_command(Path("app.ipynb"))
+    assert (
+        "--VoilaConfiguration.multi_kernel_manager_class="
+        "avpviz.server.guards.BoundedKernelManager" in cmd
+    )
+
+
+def test_kernel_budget_refill_waits_when_full(patched):
+    budget = guards.install_guards(2, [])
     filled = []
 
     class Manager:
@@ -438,7 +447,7 @@ def test_kernel_budget_refill_waits_when_full(guards):
         def fill_if_needed(self, delay=None, notebook_name=None, **kwargs):
             filled.append(notebook_name)
 
-    bound_fill(Manager)
+    guards.bound_pool_refill(Manager, budget)
 
     async def run():
         Manager(["a"]).fill_if_needed(notebook_name="app.ipynb")  # room for one: filled
@@ -457,7 +466,7 @@ def test_shutdown_beacon_accepted_unless_cross_site(monkeypatch):
         "check_xsrf_cookie",
         VoilaShutdownKernelHandler.check_xsrf_cookie,
     )
-    assert launch.accept_shutdown_beacon()
+    assert guards.accept_shutdown_beacon()
 
     def handler(headers):
         return types.SimpleNamespace(request=types.SimpleNamespace(headers=headers))

@@ -56,9 +56,11 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from avpviz.server import process
 
 #: The provisioner's name (the ``jupyter_client.kernel_provisioners`` entry point).
 PROVISIONER_NAME = "avpviz-fork"
@@ -103,59 +105,12 @@ REQUEST_TIMEOUT_S = 30.0
 #: adds is a few KiB).
 MAX_MESSAGE = 1 << 20
 
-_PR_SET_PDEATHSIG = 1
-
 
 class ForkRefused(RuntimeError):
     """The template did not fork a kernel (the reason in the message)."""
 
 
 # --------------------------------------------------------------------------- small helpers
-
-
-def thread_count() -> int:
-    """Threads of this process [count], from ``/proc/self/task``."""
-    return len(os.listdir("/proc/self/task"))
-
-
-def _set_pdeathsig(signum: int) -> bool:
-    """Ask Linux to send ``signum`` to this process when its parent thread ends."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        return libc.prctl(_PR_SET_PDEATHSIG, int(signum), 0, 0, 0) == 0
-    except (OSError, AttributeError):
-        return False
-
-
-def _stat_fields(pid: int | str = "self") -> list[str]:
-    """Fields of ``/proc/<pid>/stat`` from the state on (field 3 is index 0)."""
-    text = Path(f"/proc/{pid}/stat").read_text()
-    return text.rsplit(")", 1)[1].split()
-
-
-def parent_pid(pid: int) -> int:
-    """The parent of process ``pid`` (from ``/proc``)."""
-    return int(_stat_fields(pid)[1])
-
-
-def set_cmdline(argv: list[str]) -> bool:
-    """Make ``/proc/self/cmdline`` (what ``ps`` shows) read ``argv``.
-
-    Writes into the process's original argument area (its bounds are fields 48
-    and 49 of ``/proc/self/stat``), as ``setproctitle`` does; the template is
-    started with a long padding argument so that a kernel's command line fits.
-    Returns False (nothing written) when it does not fit.
-    """
-    try:
-        fields = _stat_fields()
-        start, end = int(fields[45]), int(fields[46])
-    except (OSError, ValueError, IndexError):
-        return False
-    data = b"\0".join(os.fsencode(a) for a in argv) + b"\0"
-    if start <= 0 or len(data) > end - start:
-        return False
-    ctypes.memmove(start, data.ljust(end - start, b"\0"), end - start)
-    return True
 
 
 def _shutdown_blas_threads() -> None:
@@ -180,121 +135,29 @@ def _shutdown_blas_threads() -> None:
         shutdown()
 
 
-def _files_stamp(paths) -> tuple:
-    """(path, size, mtime, inode) of each file: a preloaded copy is used only while unchanged."""
-    out: list[tuple] = []
-    for path in sorted(str(p) for p in paths):
-        try:
-            st = os.stat(path)
-        except OSError:
-            out.append((path, None))
-            continue
-        out.append((path, st.st_size, st.st_mtime_ns, st.st_ino))
-    return tuple(out)
-
-
 # --------------------------------------------------------------------------- preloaded data
 
 
-@dataclass
-class _Handover:
-    """The bundled data and shipped results read by the template, for one kernel's first use.
+def _preload_data() -> bool:
+    """Read the bundled data and its shipped results as the first cell would.
 
-    The notebook's first cell builds ``AppState.default()``: ``bundled_dataset()``
-    then ``store.shipped_results(fingerprint=...)``. In a forked kernel the
-    first call of each (with the default folder, the data unchanged on disk)
-    returns the template's copy and puts the original function back, so every
-    later call reads the files as before. The kernel's copy is its own (fork),
-    so a kernel that modified it could not affect another kernel.
+    Both readers keep what they read while the files are unchanged
+    (:func:`avpviz.dataset.bundled_dataset`, :func:`avpviz.store.shipped_results`), so
+    a forked kernel finds them read already, in memory pages it shares with the fork
+    parent until it writes to them. False when reading failed: each kernel then reads
+    the files itself (and reports what is wrong), as without a fork parent.
     """
-
-    directory: str
-    stamp: tuple
-    dataset: Any
-    fingerprint: str
-    results: dict
-    originals: dict = field(default_factory=dict)
-    used: set = field(default_factory=set)
-
-    def valid(self) -> bool:
-        from avpviz.dataset import data_dir
-
-        return str(data_dir()) == self.directory and _stamp_of(self.directory) == self.stamp
-
-    def restore(self, what: str) -> None:
-        self.used.add(what)
-        for (module, name, kind), original in list(self.originals.items()):
-            if kind == what:
-                setattr(module, name, original)
-                del self.originals[(module, name, kind)]
-
-    def install(self) -> None:
-        """Put the one-shot functions in place (in the forked kernel)."""
-        import avpviz.dataset
-        import avpviz.store
-
-        original_dataset = avpviz.dataset.bundled_dataset
-        original_results = avpviz.store.shipped_results
-        handover = self
-
-        def bundled_dataset(directory=None):
-            ok = directory is None and "dataset" not in handover.used and handover.valid()
-            handover.restore("dataset")
-            return handover.dataset if ok else original_dataset(directory)
-
-        def make_results(original):
-            def shipped_results(directory=None, fingerprint=None):
-                ok = (
-                    directory is None
-                    and fingerprint == handover.fingerprint
-                    and "results" not in handover.used
-                    and handover.valid()
-                )
-                handover.restore("results")
-                return handover.results if ok else original(directory, fingerprint=fingerprint)
-
-            return shipped_results
-
-        targets = [(avpviz.dataset, "bundled_dataset", "dataset", bundled_dataset)]
-        state = sys.modules.get("avpviz.ui.state")
-        if state is not None and getattr(state, "bundled_dataset", None) is original_dataset:
-            targets.append((state, "bundled_dataset", "dataset", bundled_dataset))
-        targets += [
-            (avpviz.store, "shipped_results", "results", make_results(original_results)),
-        ]
-        for module, name, kind, replacement in targets:
-            self.originals[(module, name, kind)] = getattr(module, name)
-            setattr(module, name, replacement)
-
-
-def _stamp_of(directory: str) -> tuple:
-    from avpviz.dataset import BUNDLED
-
-    base = Path(directory)
-    files = [base / file for file, _ in BUNDLED.values()]
-    results = base / "results"
-    if results.is_dir():
-        files += [p for p in results.rglob("*") if p.is_file()]
-    return _files_stamp(files)
-
-
-def _preload_data() -> _Handover | None:
-    """Read the bundled data and the shipped results as the first cell would; None on failure."""
     try:
         from avpviz import store
-        from avpviz.dataset import bundled_dataset, data_dir
+        from avpviz.dataset import bundled_dataset
 
-        directory = str(data_dir())
-        stamp = _stamp_of(directory)
         dataset = bundled_dataset()
-        fingerprint = dataset.fingerprint() if len(dataset) else ""
-        results = store.shipped_results(fingerprint=fingerprint) if fingerprint else {}
-    except Exception as exc:  # the kernel reads the data itself, as without a template
-        print(f"avpviz forkserver: bundled data not preloaded ({exc})", file=sys.stderr)
-        return None
-    if _stamp_of(directory) != stamp:  # changed while being read
-        return None
-    return _Handover(directory, stamp, dataset, fingerprint, results)
+        if len(dataset):
+            store.shipped_results(fingerprint=dataset.fingerprint())
+    except Exception as exc:
+        print(f"avpviz kernel fork: bundled data not preloaded ({exc})", file=sys.stderr)
+        return False
+    return True
 
 
 # --------------------------------------------------------------------------- template
@@ -319,7 +182,7 @@ class _Template:
         self.returncodes: dict[int, int] = {}  # ended, not yet asked for
         self.env = dict(os.environ)
         self.cwd = os.getcwd()
-        self.handover: _Handover | None = None
+        self.preloaded = False
 
     # signals -------------------------------------------------------------
 
@@ -413,7 +276,7 @@ class _Template:
                 self._reply(conn, {"ok": False, "error": "malformed request"})
                 return None
             if op == "ping":
-                self._reply(conn, {"ok": True, "pid": self.pid, "threads": thread_count()})
+                self._reply(conn, {"ok": True, "pid": self.pid, "threads": process.thread_count()})
             elif op == "children":
                 self.reap()
                 self._reply(conn, {"ok": True, "pids": sorted(self.children)})
@@ -452,7 +315,7 @@ class _Template:
         reason = self.refusal(argv, env, cwd)
         if reason is None and len(fds) != 3:
             reason = "standard streams not passed"
-        threads = thread_count()
+        threads = process.thread_count()
         if reason is None and threads != 1:
             # fork copies only the calling thread; a lock another thread held would
             # stay held in the child for ever.
@@ -495,7 +358,7 @@ class _Template:
             signal.signal(signum, handler)
         signal.pthread_sigmask(signal.SIG_SETMASK, _ORIGINAL_MASK)
         os.setsid()  # as Popen(start_new_session=True): interrupts reach the kernel's group
-        _set_pdeathsig(signal.SIGKILL)
+        process.set_pdeathsig(signal.SIGKILL)
         if os.getppid() != self.pid:  # the template died before the line above
             os._exit(1)
         for target, fd in enumerate(fds):
@@ -537,10 +400,8 @@ def _serve(sock_path: str, parent: int) -> _KernelRequest | None:
             print(f"avpviz forkserver: {name} not preloaded ({exc})", file=sys.stderr)
         if name.startswith("ipykernel."):
             _KERNEL_MODULES.update(sys.modules)
-    template.handover = _preload_data()
+    template.preloaded = _preload_data()
     _PRELOADED_MODULES.update(sys.modules)
-    global _HANDOVER
-    _HANDOVER = template.handover
     _shutdown_blas_threads()
     gc.collect()
     gc.freeze()
@@ -575,9 +436,6 @@ def _serve(sock_path: str, parent: int) -> _KernelRequest | None:
                 _remove(sock_path)
 
 
-_HANDOVER: _Handover | None = None
-
-
 def _remove(sock_path: str) -> None:
     """Remove the socket and its private folder (when nothing else is in it)."""
     with contextlib.suppress(OSError):
@@ -596,15 +454,13 @@ def _become_kernel(request: _KernelRequest) -> None:
 
     sys.argv = [ipykernel_launcher.__file__, *request.argv[3:]]
     sys.orig_argv = list(request.argv)
-    set_cmdline(request.argv)
+    process.set_cmdline(request.argv)
     try:
         import numpy
 
         numpy.random.seed()  # noqa: NPY002  the legacy global one, seeded from the OS in a fresh kernel
     except ImportError:
         pass
-    if _HANDOVER is not None:
-        _HANDOVER.install()
     from ipykernel.kernelapp import IPKernelApp
 
     # IPKernelApp's defaults for these two are read from the environment when ipykernel is
@@ -649,7 +505,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     sock_path, parent = args[0], int(args[1])
     # Die with the process that started this one (it may be SIGKILLed).
-    _set_pdeathsig(signal.SIGTERM)
+    process.set_pdeathsig(signal.SIGTERM)
     if os.getppid() != parent:
         return 1
     # As ipykernel_launcher: the script's folder off sys.path while importing; then ''
@@ -831,7 +687,7 @@ class ForkedKernel:
             return not readable
         try:
             os.kill(self.pid, 0)
-            return _stat_fields(self.pid)[0] != "Z"  # ended, not yet reaped by the template
+            return process.stat_fields(self.pid)[0] != "Z"  # ended, not yet reaped by the template
         except (ProcessLookupError, FileNotFoundError):
             return False
         except PermissionError:

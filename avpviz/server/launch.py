@@ -24,21 +24,18 @@
 
 from __future__ import annotations
 
-import asyncio
-import contextvars
-import functools
-import ipaddress
 import os
 import shutil
 import signal
 import socket
 import subprocess
 import sys
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 from avpviz.errors import AVPDataError
+from avpviz.server import process
 
 # avpviz.server.kernel_fork.PROVISIONER_NAME (that module imports jupyter_client: imported when used).
 FORK_PROVISIONER = "avpviz-fork"
@@ -87,92 +84,6 @@ RETRY_AFTER_S = 15
 # The Voila template shipped with avpviz (package data): <root>/voila/templates/avpviz.
 TEMPLATE_NAME = "avpviz"
 TEMPLATE_ROOT = Path(__file__).resolve().parent / "templates"
-
-
-# --------------------------------------------------------------------------- memory
-
-
-def _read_limit(path: Path) -> int | None:
-    """A cgroup memory limit file [bytes]; None when unreadable or unlimited."""
-    try:
-        text = path.read_text().strip()
-    except OSError:
-        return None
-    # cgroup v2 says "max"; v1 says a huge number (about 2**63) when unlimited.
-    if text.isdigit() and int(text) < 2**60:
-        return int(text)
-    return None
-
-
-def cgroup_memory_limit(
-    proc_cgroup: str | os.PathLike = "/proc/self/cgroup",
-    cgroup_root: str | os.PathLike = "/sys/fs/cgroup",
-) -> int | None:
-    """The memory limit of this process's own cgroup [bytes], v1 or v2.
-
-    Reads the process's cgroup path from ``proc_cgroup`` (``0::/path`` for v2,
-    ``N:memory:/path`` or ``N:...,memory,...:/path`` for v1) and takes the
-    smallest limit set on that cgroup or any of its ancestors
-    (``memory.max`` for v2, ``memory/.../memory.limit_in_bytes`` for v1): a
-    parent's limit binds its children. A container that hides the host's
-    cgroup tree (its cgroup namespace shows ``/``) is read at the root.
-
-    Parameters
-    ----------
-    proc_cgroup : path-like
-        The ``/proc/<pid>/cgroup`` file to read.
-    cgroup_root : path-like
-        Where the cgroup file systems are mounted.
-
-    Returns
-    -------
-    int or None
-        The limit [bytes], or None when no limit is set or none can be read.
-    """
-    root = Path(cgroup_root)
-    try:
-        lines = Path(proc_cgroup).read_text().splitlines()
-    except OSError:
-        return None
-    limits = []
-    for line in lines:
-        parts = line.split(":", 2)
-        if len(parts) != 3:
-            continue
-        _, controllers, rel = parts
-        if controllers == "":  # v2: one unified hierarchy
-            base, name = root, "memory.max"
-        elif "memory" in controllers.split(","):
-            base, name = root / "memory", "memory.limit_in_bytes"
-        else:
-            continue
-        rel_path = Path(rel.strip() or "/")
-        # The cgroup and each ancestor up to the mount point.
-        chain = [rel_path, *rel_path.parents] if rel_path != Path("/") else [rel_path]
-        for part in chain:
-            directory = base / str(part).lstrip("/")
-            limit = _read_limit(directory / name)
-            if limit is not None:
-                limits.append(limit)
-    return min(limits) if limits else None
-
-
-def memory_limit(
-    proc_cgroup: str | os.PathLike = "/proc/self/cgroup",
-    cgroup_root: str | os.PathLike = "/sys/fs/cgroup",
-) -> int | None:
-    """The memory this process may use [bytes]: its own cgroup's limit, else physical RAM.
-
-    The smaller of the two when both are known (a limit above the machine's RAM
-    binds nothing). None when neither can be read. See :func:`cgroup_memory_limit`.
-    """
-    try:
-        ram = os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-    except (ValueError, OSError, AttributeError):
-        ram = None
-    limit = cgroup_memory_limit(proc_cgroup, cgroup_root)
-    known = [v for v in (limit, ram) if v is not None]
-    return min(known) if known else None
 
 
 def default_max_kernels(limit: int | None) -> int:
@@ -255,315 +166,6 @@ class ServeOptions:
             raise AVPDataError("--token must be at least 8 printable characters", "app")
 
 
-# --------------------------------------------------------------------------- guards
-
-
-def host_allowed(host_header: str, allowed: Iterable[str]) -> bool:
-    """Whether a request's ``Host`` header names this server.
-
-    IP addresses are always accepted (a DNS-rebinding page reaches the server
-    under its own domain name, never an address); names must be ``localhost``
-    or in ``allowed`` (case-insensitive).
-
-    Parameters
-    ----------
-    host_header : str
-        The header's value, with or without ``:port``; IPv6 in brackets.
-    allowed : iterable of str
-        Accepted host names.
-    """
-    host = host_header.strip().lower()
-    if host.startswith("["):
-        host = host[1:].split("]", 1)[0]
-    elif host.count(":") == 1:
-        host = host.rsplit(":", 1)[0]
-    if not host:
-        return False
-    try:
-        ipaddress.ip_address(host)
-    except ValueError:
-        names = {"localhost", *(a.lower() for a in allowed)}
-        return host.rstrip(".") in names
-    return True
-
-
-def machine_hostnames() -> tuple[str, ...]:
-    """This machine's own names (host name and fully qualified name)."""
-    names = {socket.gethostname()}
-    try:
-        names.add(socket.getfqdn())
-    except OSError:
-        pass
-    return tuple(sorted(n.lower() for n in names if n))
-
-
-def cross_site_refused(headers: Mapping[str, str]) -> bool:
-    """Whether a page request was made by another site's page, not by a person.
-
-    Browsers label each request (``Sec-Fetch-*`` headers): a student following a
-    link from a course page is a cross-site top-level navigation, and allowed;
-    an image, script, frame or ``fetch`` that another site's page makes a
-    visitor's browser send is refused, because each would start a kernel.
-    Requests without the headers (older browsers, scripts) are allowed.
-    """
-    site = headers.get("Sec-Fetch-Site", "").lower()
-    if site != "cross-site":
-        return False
-    mode = headers.get("Sec-Fetch-Mode", "").lower()
-    dest = headers.get("Sec-Fetch-Dest", "").lower()
-    return not (mode == "navigate" and dest in ("document", ""))
-
-
-class KernelBudget:
-    """The bound on the kernels one server runs, with admission of page requests.
-
-    A page request is admitted while the kernels running, starting, or promised
-    to admitted requests that have not started theirs yet, are fewer than
-    ``max_kernels`` (or a preheated kernel is waiting for it). Requests admitted
-    together are counted at once, so a rush of thirty cannot all pass before
-    the first kernel starts.
-
-    Parameters
-    ----------
-    max_kernels : int
-        The bound [count].
-    """
-
-    def __init__(self, max_kernels: int):
-        self.max_kernels = max_kernels
-        self.starting = 0  # kernel starts under way (not yet listed by the manager)
-        self.unclaimed = 0  # admitted page requests that have no kernel yet
-
-    def in_use(self, kernel_manager) -> int:
-        """Kernels counted against the bound [count]."""
-        return len(kernel_manager.list_kernel_ids()) + self.starting + self.unclaimed
-
-    def admit(self, kernel_manager, pooled: int = 0) -> dict | None:
-        """An admission ticket for one page request, or None when the server is full.
-
-        ``pooled`` preheated kernels are waiting; a request that takes one adds
-        no kernel of its own (the pool's refill is bounded separately).
-        """
-        if pooled <= 0 and self.in_use(kernel_manager) >= self.max_kernels:
-            return None
-        self.unclaimed += 1
-        return {"claimed": False}
-
-    def claim(self, ticket: dict | None) -> None:
-        """The ticket's request has its kernel (or gave up): stop counting the promise."""
-        if ticket is not None and not ticket["claimed"]:
-            ticket["claimed"] = True
-            self.unclaimed -= 1
-
-    def room(self, kernel_manager, pending: int = 0) -> int:
-        """Kernels that may still be started, ``pending`` ones already promised [count]."""
-        return self.max_kernels - self.in_use(kernel_manager) - pending
-
-
-def server_full_page(max_kernels: int, retry_after: int = RETRY_AFTER_S) -> str:
-    """The HTML answer to a page request beyond the kernel bound (no kernel started)."""
-    return f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8">
-<meta name="viewport" content="width=device-width, initial-scale=1.0">
-<meta http-equiv="refresh" content="{int(retry_after)}">
-<title>avpviz: server full</title>
-<style>body {{ font: 16px/1.5 system-ui, sans-serif; max-width: 40em; margin: 4em auto;
-padding: 0 1em; }} button {{ font: inherit; padding: 4px 14px; cursor: pointer; }}</style>
-</head><body><div class="avp-server-full" role="alert">
-<h1>The server is full</h1>
-<p>All {int(max_kernels)} sessions this server runs at once are in use. Retry in a moment:
-this page tries again by itself in {int(retry_after)} s. A session is freed when its tab
-closes, or {CULL_IDLE_S // 60} minutes after its page was lost.</p>
-<p><button type="button" class="avp-reload" onclick="window.location.reload()">Retry now</button></p>
-</div></body></html>
-"""
-
-
-_TICKET: contextvars.ContextVar[dict | None] = contextvars.ContextVar("avpviz_ticket", default=None)
-
-
-def install_guards(max_kernels: int, allowed_hosts: Iterable[str]):  # noqa: C901, PLR0915  one closure per patched Voila/Jupyter handler, sharing the counters; split when a guard is added
-    """Patch Voila's handlers and kernel manager in this process (the child ``avpviz app`` runs).
-
-    Host check on every Jupyter handler, cross-site refusal and the kernel
-    bound on the page handler, 404 (not 500) for malformed template-file paths, the
-    closing tab's shutdown request accepted, kernel start counted, retried once and bounded,
-    the preheated pool's refill bounded. Returns the budget and the function
-    that bounds a Voila kernel manager class's pool refill.
-    """
-    from jupyter_server.base.handlers import JupyterHandler
-    from jupyter_server.services.kernels.kernelmanager import AsyncMappingKernelManager
-    from tornado import web
-    from voila.handler import VoilaHandler
-
-    budget = KernelBudget(max_kernels)
-    allowed = (*allowed_hosts, *machine_hostnames())
-
-    def check_host(self) -> bool:
-        ok = host_allowed(self.request.host or "", allowed)
-        if not ok:
-            self.log.warning(
-                "avpviz: refused Host %r (add it with --allow-host)", self.request.host
-            )
-        return ok
-
-    JupyterHandler.check_host = check_host  # type: ignore[method-assign]  # the guard, on purpose
-
-    original_prepare = VoilaHandler.prepare
-
-    async def prepare(self, *args, **kwargs):
-        await original_prepare(self, *args, **kwargs)
-        if self._finished or self.request.method != "GET":
-            return
-        if cross_site_refused(self.request.headers):
-            raise web.HTTPError(403)
-        km = self.kernel_manager
-        pools = getattr(km, "_pools", {})
-        pooled = sum(len(p) for p in pools.values())
-        ticket = budget.admit(km, pooled)
-        if ticket is None:
-            self.log.warning("avpviz: server full (%d kernels), page refused", max_kernels)
-            self.set_status(503)
-            self.set_header("Retry-After", str(RETRY_AFTER_S))
-            self.set_header("Content-Type", "text/html; charset=utf-8")
-            self.set_header("Cache-Control", "no-store")
-            self.finish(server_full_page(max_kernels))
-            return
-        self._avpviz_ticket = ticket
-        _TICKET.set(ticket)  # read by start_kernel below, in this request's task
-
-    VoilaHandler.prepare = prepare
-
-    original_on_finish = VoilaHandler.on_finish
-
-    def on_finish(self):
-        budget.claim(getattr(self, "_avpviz_ticket", None))
-        return original_on_finish(self)
-
-    VoilaHandler.on_finish = on_finish
-
-    from voila.static_file_handler import TemplateStaticFileHandler
-
-    def not_found_if_malformed(call):
-        # Voila unpacks "<template>/static/<file>", in parse_url_path and again in
-        # get_absolute_path, and answers any other path with a 500.
-        @functools.wraps(call)
-        def wrapper(*args):
-            try:
-                return call(*args)
-            except (ValueError, AssertionError):
-                raise web.HTTPError(404) from None
-
-        return wrapper
-
-    handler = TemplateStaticFileHandler
-    handler.parse_url_path = not_found_if_malformed(handler.parse_url_path)
-    # a classmethod, already bound to the class: kept as a static function of it
-    handler.get_absolute_path = staticmethod(not_found_if_malformed(handler.get_absolute_path))
-
-    accept_shutdown_beacon()
-
-    original_start = AsyncMappingKernelManager.start_kernel
-
-    async def start_kernel(self, *args, **kwargs):
-        budget.claim(_TICKET.get())
-        budget.starting += 1
-        try:
-            try:
-                return await original_start(self, *args, **kwargs)
-            except Exception as exc:  # e.g. zmq "Address already in use" under a rush
-                if kwargs.get("kernel_id") is not None:
-                    raise
-                self.log.warning("avpviz: kernel start failed (%s), retrying once", exc)
-                await asyncio.sleep(0.5)
-                return await original_start(self, *args, **kwargs)
-        finally:
-            budget.starting -= 1
-
-    AsyncMappingKernelManager.start_kernel = start_kernel
-
-    def bound_fill(cls):
-        original_fill = cls.fill_if_needed
-
-        def fill_if_needed(self, delay=None, notebook_name=None, **kwargs):
-            pool = self._pools.get(notebook_name, [])
-            config = self.kernel_pools_config.get(
-                notebook_name, self.kernel_pools_config.get("default", {})
-            )
-            wanted = config.get("pool_size", 1) - len(pool)
-            pending = sum(1 for t in pool if not t.done())
-            if wanted > 0 and budget.room(self, pending) < wanted:
-                # Full: look again later rather than start kernels past the bound.
-                asyncio.get_event_loop().call_later(
-                    RETRY_AFTER_S,
-                    functools.partial(fill_if_needed, self, delay, notebook_name, **kwargs),
-                )
-                return None
-            return original_fill(self, delay=delay, notebook_name=notebook_name, **kwargs)
-
-        cls.fill_if_needed = fill_if_needed
-
-    return budget, bound_fill
-
-
-# --------------------------------------------------------------------------- websockets
-
-
-def nodelay_kernel_websockets() -> bool:
-    """Send kernel messages to the browser at once: ``TCP_NODELAY`` on kernel websockets.
-
-    Tornado leaves Nagle's algorithm on for websockets (see
-    ``tornado.websocket.WebSocketHandler.set_nodelay``) and Jupyter Server does
-    not turn it off. A widget update is several small messages; with Nagle each
-    one after the first waits for the browser's delayed ACK (40 ms on Linux), so
-    a slider -> kernel -> text round trip measured 50 ms on localhost instead of
-    13 ms. Tornado's documented remedy is ``set_nodelay(True)`` once the socket
-    is open, which this adds to the kernel websocket handler (Voila's subclasses
-    it). Returns False when that handler is not found (other Jupyter Server).
-    """
-    try:
-        from jupyter_server.services.kernels.websocket import KernelWebsocketHandler
-    except ImportError:
-        return False
-    original = KernelWebsocketHandler.open
-    if getattr(original, "_avpviz_nodelay", False):
-        return True
-
-    @functools.wraps(original)
-    async def open(self, *args, **kwargs):
-        self.set_nodelay(True)
-        return await original(self, *args, **kwargs)
-
-    open._avpviz_nodelay = True  # type: ignore[attr-defined]  # marks the patch as applied
-    KernelWebsocketHandler.open = open  # type: ignore[method-assign]  # the patch, on purpose
-    return True
-
-
-def accept_shutdown_beacon() -> bool:
-    """Let a closing Voila tab shut its kernel down at once.
-
-    Voila's page asks for its kernel's shutdown (``POST /voila/api/shutdown/<id>``)
-    when the tab closes, with a beacon that carries no ``_xsrf`` token, so
-    Jupyter Server refuses it (voila-dashboards/voila#1458) and each closed tab
-    held its kernel (about 300 MB, and a place under the kernel bound) until
-    culled. The kernel id in the URL is a random UUID only that page knows; a
-    request another site's page sends is still refused. Returns False when
-    Voila's handler is not found.
-    """
-    try:
-        from tornado import web
-        from voila.shutdown_kernel_handler import VoilaShutdownKernelHandler
-    except ImportError:
-        return False
-
-    def check_xsrf_cookie(self):
-        if self.request.headers.get("Sec-Fetch-Site", "").lower() == "cross-site":
-            raise web.HTTPError(403)
-
-    VoilaShutdownKernelHandler.check_xsrf_cookie = check_xsrf_cookie
-    return True
-
-
 def _jupyter_server_extension_points():
     """The Jupyter Server extension (Binder's postBuild turns it on): the fixes below."""
     return [{"module": "avpviz.server.launch"}]
@@ -572,6 +174,8 @@ def _jupyter_server_extension_points():
 def _load_jupyter_server_extension(serverapp) -> None:
     """The fixes of ``avpviz app`` under Jupyter Server (Binder): no Nagle, closed tabs'
     kernels shut down, culling of the rest."""
+    from avpviz.server.guards import accept_shutdown_beacon, nodelay_kernel_websockets
+
     if nodelay_kernel_websockets():
         serverapp.log.info("avpviz: kernel websockets send without Nagle delay (TCP_NODELAY)")
     if accept_shutdown_beacon():
@@ -636,6 +240,8 @@ def voila_command(notebook: Path, options: ServeOptions | None = None) -> list[s
         # a notebook run waiting on it would wait for ever (the page half-drawn, no word).
         # The server reports it dead instead, which the page's watcher shows.
         "--KernelRestarter.restart_limit=0",
+        # Kernel starts counted against the bound and retried once (avpviz.server.guards).
+        "--VoilaConfiguration.multi_kernel_manager_class=avpviz.server.guards.BoundedKernelManager",
     ]
     if os.name == "posix":
         # Kernels over Unix sockets in Voila's private connection folder: concurrent TCP
@@ -718,7 +324,7 @@ def options_from_args(args, limit: int | None) -> tuple[ServeOptions, list[str]]
 def main(args) -> int:
     """Entry point of ``avpviz app``: blocks until Voila stops."""
     notebook = find_notebook()
-    limit = memory_limit()
+    limit = process.memory_limit()
     options, notes = options_from_args(args, limit)
     for note in notes:
         print(note, file=sys.stderr)
@@ -798,18 +404,19 @@ def _child_main() -> int:
     if f"--KernelProvisionerFactory.default_provisioner_name={FORK_PROVISIONER}" in sys.argv:
         # First, so that it imports while this process imports Voila and Jupyter Server.
         template = start_fork_template()
-    nodelay_kernel_websockets()
-    _, bound_fill = install_guards(max_kernels, hosts)
+    from avpviz.server import guards
 
+    budget = guards.install_guards(max_kernels, hosts)
+
+    # The preheated pool's refill is bounded too: Voila builds its kernel manager class
+    # with voila_kernel_manager_factory, and the pool's fill_if_needed is defined there.
     from voila import voila_kernel_manager
 
     original_factory = voila_kernel_manager.voila_kernel_manager_factory
 
     def factory(*args, **kwargs):
         cls = original_factory(*args, **kwargs)
-        if hasattr(cls, "fill_if_needed"):
-            bound_fill(cls)
-        return cls
+        return guards.bound_pool_refill(cls, budget) if hasattr(cls, "fill_if_needed") else cls
 
     voila_kernel_manager.voila_kernel_manager_factory = factory
     import voila.app

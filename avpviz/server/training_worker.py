@@ -34,6 +34,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from avpviz.errors import AVPDataError
+from avpviz.server import process
 
 if TYPE_CHECKING:
     from avpviz.evaluate import CVResult
@@ -151,7 +152,7 @@ def cross_validate_isolated(
     """
     ctx: Any = mp.get_context(START_METHOD)
     tracker_was_running = _tracker_running()
-    oom_before = _oom_kills()
+    oom_before = process.oom_kills()
     receive, send = ctx.Pipe(duplex=False)
     worker = ctx.Process(
         target=_worker,
@@ -200,7 +201,7 @@ def _receive(
             message = conn.recv()
         except (EOFError, OSError):
             worker.join(30)
-            raise _stopped(worker.exitcode, _oom_kills(), oom_before) from None
+            raise _stopped(worker.exitcode, process.oom_kills(), oom_before) from None
         kind = message[0]
         started = True
         if kind == "progress":
@@ -273,7 +274,7 @@ def _rebuild(
 def _worker(conn, data, kwargs: dict, test: dict, caller: int | None) -> None:
     """The child process: train, send progress and the result, exit."""
     _watch_parent(caller)
-    _first_to_go()
+    process.raise_oom_score(1000)
     lock = threading.Lock()  # progress may come from the folds' threads
 
     def send(*message) -> None:
@@ -313,30 +314,11 @@ def _worker(conn, data, kwargs: dict, test: dict, caller: int | None) -> None:
         conn.close()
 
 
-def _first_to_go() -> None:
-    """Make this worker the out-of-memory killer's first choice, before any kernel.
-
-    Raising one's own ``oom_score_adj`` needs no privilege (Linux); elsewhere, or
-    where ``/proc`` is read-only, nothing changes.
-    """
-    try:
-        with open("/proc/self/oom_score_adj", "w") as f:
-            f.write("1000")
-    except OSError:
-        pass
-
-
 def _watch_parent(caller: int | None) -> None:
     """Exit when the caller (the kernel) goes away, even if it was killed."""
     parent = mp.parent_process()
     if sys.platform.startswith("linux") and caller is not None:
-        try:  # the kernel delivers SIGKILL to this process when its parent dies
-            import ctypes
-
-            pr_set_pdeathsig = 1
-            ctypes.CDLL(None, use_errno=True).prctl(pr_set_pdeathsig, signal.SIGKILL)
-        except (OSError, AttributeError):
-            pass
+        process.set_pdeathsig(signal.SIGKILL)  # sent by Linux when the kernel dies
     if caller is not None and caller != os.getppid():
         os._exit(1)  # the parent died before the signal was asked for
     if parent is None:
@@ -381,36 +363,3 @@ def _stop_tracker() -> None:
             stop()
         except Exception:  # pragma: no cover - best effort
             log.debug("resource tracker not stopped", exc_info=True)
-
-
-def _oom_kills() -> int | None:
-    """Out-of-memory kills counted in this process's memory cgroup, or None (unreadable).
-
-    cgroup v2: ``oom_kill`` of ``memory.events``; v1: of ``memory.oom_control``. A
-    container sees its own cgroup at the root of ``/sys/fs/cgroup``, so the file
-    there is tried too.
-    """
-    try:
-        with open("/proc/self/cgroup") as f:
-            lines = [line.split(":", 2) for line in f.read().splitlines()]
-    except OSError:
-        return None
-    where = []
-    for _n, controllers, rel in (p for p in lines if len(p) == 3):
-        if controllers == "":
-            where += [os.path.join("/sys/fs/cgroup", rel.lstrip("/"), "memory.events")]
-        elif "memory" in controllers.split(","):
-            base = "/sys/fs/cgroup/memory"
-            where += [os.path.join(base, rel.lstrip("/"), "memory.oom_control")]
-            where += [os.path.join(base, "memory.oom_control")]
-    where += ["/sys/fs/cgroup/memory.events"]
-    for path in where:
-        try:
-            with open(path) as f:
-                for line in f:
-                    key, _, value = line.partition(" ")
-                    if key == "oom_kill":
-                        return int(value)
-        except (OSError, ValueError):
-            continue
-    return None
