@@ -94,6 +94,47 @@ def _cmd_compare(args) -> int:
     return 0 if ok else 1
 
 
+def _fit_params(args):
+    import dataclasses
+
+    from avpviz import vehicle
+
+    presets = {"physical": vehicle.QCAR_PHYSICAL, "paper": vehicle.QCAR_PAPER}
+    params = presets[args.preset]
+    given = {k: getattr(args, k) for k in ("m", "Iz", "lf", "lr") if getattr(args, k) is not None}
+    if args.preset == "paper":  # the fit's start: the paper's 1 N/rad is far off
+        given.setdefault("Cf", vehicle.QCAR_PHYSICAL.Cf)
+        given.setdefault("Cr", vehicle.QCAR_PHYSICAL.Cr)
+    return dataclasses.replace(params, **given)
+
+
+def _cmd_fit(args) -> int:
+    from avpviz import fit, sensed
+
+    tables = [sensed.read_table(path) for path in args.logs]
+    if args.map:
+        maps = [sensed.parse_map(m) for m in args.map]
+    else:
+        maps = sensed.guess_maps([(t.attrs["name"], list(t.columns)) for t in tables])
+    log = sensed.join(tables, maps, rate=args.rate)
+    res = fit.fit_sensed(
+        log,
+        _fit_params(args),
+        train=args.train,
+        window=args.window,
+        max_delay=args.max_delay,
+        steering_gain=args.steering_gain,
+        correct=not args.strict,
+    )
+    if args.json:
+        _print_json({"mapping": [m.describe() for m in maps], **res.to_dict()})
+    else:
+        if not args.map:
+            print("mapping guessed from the headers: " + "; ".join(m.describe() for m in maps))
+        print(fit.format_fit(res))
+    return 0
+
+
 def _cmd_fetch(args) -> int:
     from avpviz import fetch
 
@@ -172,6 +213,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_compare)
 
+    _add_fit_parser(sub)
+
     p = sub.add_parser("fetch", help="download the real AVP-Dataset files")
     p.add_argument("--dir", type=Path, default=None, help="target folder (default: user cache)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -229,6 +272,48 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_app)
     return parser
+
+
+def _add_fit_parser(sub) -> None:
+    p = sub.add_parser(
+        "fit",
+        help="fit the behaviour model (delay, tyre stiffnesses) to a car's own sensed log",
+        description="Join one or more CSV files of a sensed log on their timestamps, fit the "
+        "command delay and the tyre stiffnesses on the first part and judge the models on the "
+        "rest. Roles: time, speed, steering, yaw_rate, lateral_speed (optional); units: s, ms, "
+        "us, ns; m/s, km/h; rad, deg; rad/s, deg/s. A leading - flips a column's sign; "
+        "time=SEC+NSEC reads a ROS stamp.",
+    )
+    p.add_argument("logs", nargs="+", metavar="LOG", help="CSV files (plain or .gz)")
+    p.add_argument(
+        "--map",
+        action="append",
+        metavar="ROLE=COLUMN[:UNIT]",
+        help="which column plays which role (repeatable; time may be given once per file); "
+        "default: guessed from the headers",
+    )
+    p.add_argument(
+        "--preset",
+        choices=("physical", "paper"),
+        default="physical",
+        help="mass, inertia and lengths: the QCar of the paper's Table II (both presets share "
+        "them; the fit starts from 65 N/rad)",
+    )
+    for name, unit in (("m", "kg"), ("Iz", "kg m^2"), ("lf", "m"), ("lr", "m")):
+        p.add_argument(f"--{name}", type=float, default=None, help=f"override [{unit}]")
+    p.add_argument("--rate", type=float, default=100.0, help="grid rate [Hz] (default 100)")
+    p.add_argument("--train", type=float, default=0.7, help="share fitted on (default 0.7)")
+    p.add_argument("--window", type=float, default=4.0, help="free-run window [s] (default 4)")
+    p.add_argument("--max-delay", type=float, default=0.5, help="largest delay tried [s]")
+    p.add_argument("--steering-gain", action="store_true", help="also fit a steering gain")
+    p.add_argument(
+        "--strict",
+        action="store_true",
+        help="refuse a yaw rate that looks like deg/s or sign-flipped (default: correct it "
+        "and say so)",
+    )
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=_cmd_fit)
 
 
 def _add_reproduce_args(p: argparse.ArgumentParser) -> None:

@@ -146,7 +146,7 @@ def check_yaw_rate(gain: float, corr: float) -> list[tuple[str, float]]:
         )
     problems = []
     g = gain
-    if abs(g) > 15:
+    if abs(g) > math.sqrt(_DEG):  # 7.57: halfway (geometrically) between 1 and 57.3
         problems.append(
             (
                 f"yaw rate looks like deg/s (gain {abs(g):.1f} against v tan(delta)/L; 57.3 is deg/s)",
@@ -596,11 +596,13 @@ def _step_preds(series, p, conv, st, sx, rate, given, what):
     gap = np.r_[np.inf, np.diff(st)]
     run = np.cumsum(~(good & np.r_[False, good[:-1]] & (gap <= 0.5)))
     vs, us = np.interp(st, t, v), u[k]
+    good = good & np.isfinite(vs) & np.isfinite(us)
+    vs, us = np.where(good, vs, 1.0), np.where(good, us, 0.0)
     if what == "r":
         rs = sx
-        vys = np.interp(st, t, vy) if vy is not None else None
+        vys = np.nan_to_num(np.interp(st, t, vy)) if vy is not None else None
     else:
-        rs, vys = np.interp(st, t, r), sx
+        rs, vys = np.nan_to_num(np.interp(st, t, r)), sx
     if p is None:  # kinematic
         pred = _kinematic(vs, us, given.wheelbase) * (1.0 if what == "r" else given.lr)
         pred = np.r_[np.nan, pred[:-1]]
