@@ -549,7 +549,7 @@ def fit_sensed(
     table, runs = _judge((t, v, u, r, vy, ok), log, r_factor, n_fit, width, burn, fitted, params)
     return FitResult(
         params=fitted,
-        delay=float(th[2]),
+        delay=min(float(th[2]), max_delay),
         delay_xcorr=float(d_x),
         steering_gain=gain,
         steering_offset=float(th[3]),

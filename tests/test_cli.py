@@ -10,7 +10,7 @@ import pytest
 
 from avpviz import cli
 
-COMMANDS = ["audit", "model", "simulate", "compare", "fetch", "reproduce", "app"]
+COMMANDS = ["audit", "model", "simulate", "compare", "fit", "fetch", "reproduce", "app"]
 
 
 @pytest.mark.parametrize("command", COMMANDS)

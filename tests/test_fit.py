@@ -1,0 +1,360 @@
+"""Sensed logs and the model fit: known answers on simulated logs, errors, one real log.
+
+The simulated logs (:func:`avpviz.sensed.simulate_sensed`) come from the textbook
+model with known stiffnesses and a 0.12 s command delay, two files on separate
+clocks (commands at ~33 Hz, a gyroscope at ~30 Hz), with noise. The real log
+(FrictionMaps, MIT licence, an F1TENTH car) is read from a fetched copy and the
+test skips without it; none of its data is committed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from avpviz import cli, fit, sensed, vehicle
+from avpviz.errors import AVPDataError
+
+MAPS = ["time=stamp", "speed=speed", "steering=steering", "yaw_rate=gz"]
+TRUTH_A = dataclasses.replace(vehicle.QCAR_PHYSICAL, Cf=40.0, Cr=60.0)  # understeer
+TRUTH_B = dataclasses.replace(vehicle.QCAR_PHYSICAL, Cf=25.0, Cr=90.0)
+
+
+def _tables(files: dict[str, pd.DataFrame]) -> list[pd.DataFrame]:
+    out = []
+    for name, frame in files.items():
+        frame = frame.copy()
+        frame.attrs["name"] = name
+        out.append(frame)
+    return out
+
+
+def _log(files, maps=MAPS, rate=100.0) -> sensed.SensedLog:
+    return sensed.join(_tables(files), [sensed.parse_map(m) for m in maps], rate=rate)
+
+
+@pytest.fixture(scope="module")
+def broken_files(tmp_path_factory) -> tuple[Path, Path]:
+    """TRUTH_A, yaw rate in deg/s and sign-flipped, written as two CSV files."""
+    files = sensed.simulate_sensed(TRUTH_A, duration=180, seed=1, yaw_unit="deg/s", yaw_sign=-1)
+    folder = tmp_path_factory.mktemp("sensed")
+    paths = []
+    for name, frame in files.items():
+        frame.to_csv(folder / name, index=False)
+        paths.append(folder / name)
+    return paths[0], paths[1]
+
+
+@pytest.fixture(scope="module")
+def broken_fit(broken_files) -> fit.FitResult:
+    return fit.fit_sensed(sensed.load_sensed(list(broken_files), MAPS))
+
+
+@pytest.fixture(scope="module")
+def clean_fit() -> fit.FitResult:
+    files = sensed.simulate_sensed(TRUTH_B, duration=180, seed=2)
+    return fit.fit_sensed(_log(files))
+
+
+# --------------------------------------------------------------------------- known answers
+
+
+@pytest.mark.parametrize("which, truth", [("broken", TRUTH_A), ("clean", TRUTH_B)])
+def test_fit_recovers_delay_and_stiffness(which, truth, broken_fit, clean_fit):
+    res = broken_fit if which == "broken" else clean_fit
+    assert abs(res.delay - 0.12) < 0.02
+    assert res.params.Cf == pytest.approx(truth.Cf, rel=0.10)
+    assert res.params.Cr == pytest.approx(truth.Cr, rel=0.10)
+    # mass, inertia and lengths are given, not fitted
+    assert (res.params.m, res.params.Iz, res.params.lf) == (truth.m, truth.Iz, truth.lf)
+    assert res.steering_offset == pytest.approx(0.0, abs=0.01)
+    assert all(np.isfinite(v) and v > 0 for v in res.stderr.values())
+
+
+def test_unit_and_sign_problems_are_caught(broken_fit, clean_fit):
+    msgs = " | ".join(broken_fit.problems)
+    assert "yaw rate looks like deg/s" in msgs
+    assert "yaw rate sign looks flipped" in msgs
+    assert clean_fit.problems == []  # a right log is not flagged
+    assert 0.5 < clean_fit.kinematic_gain < 1.2
+
+
+@pytest.mark.parametrize(
+    "unit, sign, match",
+    [("deg/s", 1, "yaw rate looks like deg/s"), ("rad/s", -1, "yaw rate sign looks flipped")],
+)
+def test_strict_refuses_unit_and_sign(unit, sign, match):
+    files = sensed.simulate_sensed(TRUTH_A, duration=40, seed=3, yaw_unit=unit, yaw_sign=sign)
+    with pytest.raises(AVPDataError, match=match):
+        fit.fit_sensed(_log(files), correct=False)
+
+
+def test_mapping_fixes_what_the_check_found():
+    """Mapped with :deg/s and a '-' the same log has no problem left."""
+    files = sensed.simulate_sensed(TRUTH_A, duration=40, seed=3, yaw_unit="deg/s", yaw_sign=-1)
+    maps = [*MAPS[:3], "yaw_rate=-gz:deg/s"]
+    res = fit.fit_sensed(_log(files, maps), correct=False, window=2.0)
+    assert res.problems == []
+
+
+def test_held_out_table_and_sentence(clean_fit):
+    table = clean_fit.table
+    assert list(table.index) == list(fit.MODELS)
+    assert {"free_rmse_r", "free_corr_r", "step_rmse_r", "step_corr_r"} <= set(table.columns)
+    free = table["free_rmse_r"]
+    fitted = free["textbook (fitted)"]
+    # the fitted model beats every other model in free run, and is near the noise (0.03)
+    assert fitted < 0.06
+    assert all(fitted < free[m] for m in fit.MODELS[1:])
+    assert table.loc["textbook (fitted)", "free_corr_r"] > 0.99
+    # the unstable paper model in free run is worse than predicting zero
+    assert free["paper (eq. 15)"] > free["zero"]
+    s = clean_fit.sentence
+    assert s.startswith("On the held-out")
+    assert f"textbook (fitted) predicts the yaw rate best in free run (RMSE {fitted:.3g}" in s
+    ratio = free["kinematic"] / fitted
+    assert f"kinematic {free['kinematic']:.3g} ({ratio:.1f}x)" in s
+    assert clean_fit.test_span[0] == pytest.approx(0.7 * 180, abs=1.0)
+
+
+def test_delay_matters():
+    """The same fit with the delay held at 0 (max_delay 0) predicts worse: the delay is real."""
+    files = sensed.simulate_sensed(TRUTH_B, duration=60, seed=4)
+    log = _log(files)
+    with_delay = fit.fit_sensed(log, window=2.0)
+    without = fit.fit_sensed(log, window=2.0, max_delay=0.0)
+    assert without.delay == 0.0
+    free = "free_rmse_r"
+    assert (
+        with_delay.table.loc["textbook (fitted)", free]
+        < 0.5 * without.table.loc["textbook (fitted)", free]
+    )
+
+
+def test_lateral_speed_is_judged_where_sensed():
+    files = sensed.simulate_sensed(TRUTH_B, duration=40, seed=5)
+    # a lateral speed from the kinematic relation, on the command clock (a stand-in sensor)
+    cmd = files["commands.csv"]
+    cmd["vy"] = TRUTH_B.lr * cmd["speed"] * np.tan(cmd["steering"]) / TRUTH_B.wheelbase
+    res = fit.fit_sensed(_log(files, [*MAPS, "lateral_speed=vy"]), window=2.0)
+    assert "free_rmse_v_y" in res.table and "step_corr_v_y" in res.table
+    assert np.isfinite(res.table["free_rmse_v_y"]).all()
+
+
+def test_free_runs_for_the_chart(clean_fit):
+    runs = clean_fit.free_runs
+    assert {"t", "r", "window", *fit.MODELS} <= set(runs.columns)
+    assert runs["t"].min() >= clean_fit.test_span[0] - 1e-9
+    # each window starts from the measured yaw rate
+    starts = runs.groupby("window").head(1)
+    assert np.allclose(starts["textbook (fitted)"], starts["r"])
+
+
+# --------------------------------------------------------------------------- mapping and joining
+
+
+def test_parse_map():
+    m = sensed.parse_map("yaw_rate=-gz:deg/s")
+    assert (m.role, m.column, m.unit, m.sign) == ("yaw_rate", "gz", "deg/s", -1)
+    assert m.factor == pytest.approx(-np.pi / 180)
+    t = sensed.parse_map("time=s+ns")
+    assert (t.column, t.ns_column) == ("s", "ns")
+    assert sensed.parse_map("speed=v:km/h").factor == pytest.approx(1 / 3.6)
+    assert sensed.parse_map("YawRate=wz").role == "yaw_rate"
+
+
+@pytest.mark.parametrize(
+    "spec, match",
+    [
+        ("gz", "wants ROLE=COLUMN"),
+        ("pitch=gz", "unknown role 'pitch'"),
+        ("yaw_rate=gz:furlongs", "unknown unit 'furlongs'"),
+        ("yaw_rate=gz:km/h", "does not fit role yaw_rate"),
+        ("time=-t", "cannot be negated"),
+        ("speed=", "column name is empty"),
+    ],
+)
+def test_parse_map_errors(spec, match):
+    with pytest.raises(AVPDataError, match=match):
+        sensed.parse_map(spec)
+
+
+def test_guess_maps_from_headers():
+    tables = [
+        ("a.csv", ["Time [ms]", "Speed (km/h)", "Steering angle [deg]"]),
+        ("b.csv", ["s", "ns", "Yaw rate [deg/s]"]),
+    ]
+    got = {m.role: m for m in sensed.guess_maps(tables) if m.role != "time"}
+    times = [m for m in sensed.guess_maps(tables) if m.role == "time"]
+    assert [(m.column, m.unit, m.ns_column) for m in times] == [
+        ("Time [ms]", "ms", None),
+        ("s", "s", "ns"),
+    ]
+    assert (got["speed"].column, got["speed"].unit) == ("Speed (km/h)", "km/h")
+    assert (got["steering"].column, got["steering"].unit) == ("Steering angle [deg]", "deg")
+    assert (got["yaw_rate"].column, got["yaw_rate"].unit) == ("Yaw rate [deg/s]", "deg/s")
+
+
+def _two(cmd_t, imu_t, steer, gz):
+    a = pd.DataFrame({"stamp": cmd_t, "speed": np.ones(len(cmd_t)), "steering": steer})
+    b = pd.DataFrame({"clock": imu_t, "gz": gz})
+    a.attrs["name"], b.attrs["name"] = "cmd.csv", "imu.csv"
+    return [a, b]
+
+
+def test_join_holds_commands_and_interpolates_measurements():
+    cmd_t = np.arange(0.0, 3.01, 0.25) + 0.02  # 20 ms after the grid times
+    imu_t = np.array([0.0, 0.25, 3.0])
+    steer = np.where((cmd_t >= 1.0) & (cmd_t < 2.0), 0.2, 0.0)
+    tables = _two(cmd_t, imu_t, steer, [0.0, 0.5, 0.5])
+    maps = [sensed.parse_map(m) for m in ("time=stamp", "time=clock", *MAPS[1:])]
+    log = sensed.join(tables, maps, rate=10.0)
+    f = log.frame
+    assert log.rate == 10.0 and len(f) == 30  # the span all files share: 0.02-2.92 s
+    # the command sent at 1.02 s is in force from the grid time nearest to it (1.02)
+    assert f.loc[f["t"].round(3) == 0.9, "delta"].item() == 0.0
+    assert f.loc[f["t"].round(3) == 1.0, "delta"].item() == 0.2
+    assert f.loc[f["t"].round(3) == 1.9, "delta"].item() == 0.2
+    assert f.loc[f["t"].round(3) == 2.0, "delta"].item() == 0.0
+    # linear interpolation between the gyroscope's samples; a 2.75 s gap is left empty
+    assert f.loc[f["t"].round(3) == 0.1, "r"].item() == pytest.approx(0.5 * 0.12 / 0.25)
+    assert np.isnan(f.loc[f["t"].round(3) == 1.0, "r"].item())
+    assert "10 Hz grid" in log.describe()
+    assert list(log.samples["r"]["x"]) == [0.5]  # the samples inside the span
+
+
+def test_join_errors():
+    tables = _two(np.arange(5.0), np.arange(5.0), np.zeros(5), np.zeros(5))
+    ok = [sensed.parse_map(m) for m in ("time=stamp", "time=clock", *MAPS[1:])]
+    cases = [
+        (ok[:3] + ok[4:], "map the role steering"),
+        (ok + [sensed.parse_map("speed=gz")], "role speed is mapped twice"),
+        ([*ok[:2], *ok[2:4], sensed.parse_map("yaw_rate=wz")], "no file has the column 'wz'"),
+        ([ok[0], *ok[2:]], r"imu.csv: has none of the mapped time columns \('stamp'\)"),
+    ]
+    for maps, match in cases:
+        with pytest.raises(AVPDataError, match=match):
+            sensed.join(tables, maps)
+    late = _two(np.arange(5.0), 1e9 + np.arange(5.0), np.zeros(5), np.zeros(5))
+    with pytest.raises(AVPDataError, match="times do not overlap"):
+        sensed.join(late, ok)
+    with pytest.raises(AVPDataError, match="grid rate must be above 0"):
+        sensed.join(tables, ok, rate=0)
+    with pytest.raises(AVPDataError, match="no files given"):
+        sensed.join([], ok)
+    few = _two(np.arange(5.0), np.arange(5.0), np.zeros(5), [np.nan] * 4 + [1.0])
+    with pytest.raises(AVPDataError, match="fewer than two numeric samples"):
+        sensed.join(few, ok)
+
+
+def test_read_table_errors(tmp_path):
+    (tmp_path / "empty.csv").write_text("")
+    (tmp_path / "one.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(AVPDataError, match="empty.csv: file is empty"):
+        sensed.read_table(tmp_path / "empty.csv")
+    with pytest.raises(AVPDataError, match="fewer than two rows"):
+        sensed.read_table(tmp_path / "one.csv")
+    with pytest.raises(AVPDataError, match="file not found"):
+        sensed.read_table(tmp_path / "nope.csv")
+
+
+def test_fit_errors():
+    files = sensed.simulate_sensed(TRUTH_A, duration=40, seed=6)
+    log = _log(files)
+    with pytest.raises(AVPDataError, match="train must be a number"):
+        fit.fit_sensed(log, train=1.5)
+    with pytest.raises(AVPDataError, match="needs a SensedLog"):
+        fit.fit_sensed(log.frame)
+    noise = {k: v.copy() for k, v in files.items()}
+    noise["imu.csv"]["gz"] = np.random.default_rng(0).standard_normal(len(noise["imu.csv"]))
+    with pytest.raises(AVPDataError, match="does not follow v tan"):
+        fit.fit_sensed(_log(noise))
+    small = {k: v.copy() for k, v in files.items()}
+    small["imu.csv"]["gz"] *= 0.02
+    with pytest.raises(AVPDataError, match="is the steering in deg"):
+        fit.fit_sensed(_log(small))
+    slow = {k: v.copy() for k, v in files.items()}
+    slow["commands.csv"]["speed"] = 0.1
+    with pytest.raises(AVPDataError, match="moving samples"):
+        fit.fit_sensed(_log(slow))
+    with pytest.raises(AVPDataError, match="fewer than two 30 s windows"):
+        fit.fit_sensed(log, window=30.0)
+
+
+# --------------------------------------------------------------------------- CLI
+
+
+def test_cli_fit_json(broken_files, capsys):
+    args = ["fit", *map(str, broken_files), *sum((["--map", m] for m in MAPS), []), "--json"]
+    assert cli.main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert abs(out["delay"] - 0.12) < 0.02
+    assert out["params"]["Cf"] == pytest.approx(40.0, rel=0.1)
+    assert any("deg/s" in p for p in out["problems"])
+    assert set(out["table"]) == set(fit.MODELS)
+
+
+def test_cli_fit_text_and_errors(broken_files, capsys):
+    assert cli.main(["fit", *map(str, broken_files)]) == 0  # mapping guessed
+    text = capsys.readouterr().out
+    assert "mapping guessed from the headers" in text
+    assert "PROBLEM: yaw rate looks like deg/s" in text
+    assert "textbook (fitted)" in text and "On the held-out" in text
+    assert cli.main(["fit", *map(str, broken_files), "--strict"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("avpviz fit: yaw rate looks like deg/s") and "\n" not in err
+    assert cli.main(["fit", str(broken_files[1]), "--map", "yaw_rate=gz"]) == 2
+    assert "map the roles time, speed, steering" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- a real log
+
+#: FrictionMaps (github.com/AhmadAmine998/FrictionMaps, MIT licence): an F1TENTH car's
+#: logs, steering commands and a VESC IMU in separate files. Read from a fetched copy:
+#: $AVPVIZ_FRICTIONMAPS (a checkout or the bare mirror), never committed.
+FRICTIONMAPS = Path(
+    os.environ.get("AVPVIZ_FRICTIONMAPS", "/work/.mirror/AhmadAmine998+FrictionMaps/repo")
+)
+#: The log authors' own vehicle (stateEstimator.py defaults): 3.3325 kg, 0.0687 kg m^2,
+#: wheelbase 0.32 m split 35:65.
+F1TENTH = dataclasses.replace(vehicle.QCAR_PHYSICAL, m=3.3325, Iz=0.0687, lf=0.112, lr=0.208)
+
+
+def _real_file(name: str) -> bytes:
+    checkout = FRICTIONMAPS / "DataSets" / "DS3" / name
+    if checkout.is_file():
+        return checkout.read_bytes()
+    try:
+        return subprocess.run(
+            ["git", "--git-dir", str(FRICTIONMAPS), "show", f"HEAD:DataSets/DS3/{name}"],
+            capture_output=True,
+            check=True,
+            timeout=30,
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        pytest.skip(f"FrictionMaps logs not present at {FRICTIONMAPS}")
+        raise  # unreachable
+
+
+def test_real_f1tenth_log():
+    names = ("commandData.csv", "imuData.csv", "odomData.csv")
+    log = sensed.load_sensed(
+        [_real_file(n) for n in names],
+        ["time=s+ns", "speed=vx", "steering=delta", "yaw_rate=wz"],
+        names=names,
+    )
+    res = fit.fit_sensed(log, F1TENTH, window=2.0)
+    # the README says rad/s; the numbers are deg/s, and the check says so
+    assert any("yaw rate looks like deg/s" in p for p in res.problems)
+    free = res.table["free_rmse_r"]
+    assert free.idxmin() == "textbook (fitted)"
+    assert res.table.loc["textbook (fitted)", "free_corr_r"] > 0.95
+    assert res.table.loc["paper (eq. 15)", "free_corr_r"] < 0.5
+    assert 0.02 < res.delay < 0.2
