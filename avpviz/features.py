@@ -110,11 +110,15 @@ class Features:
     window : int
         Longest look-back of any feature [samples] (0: one sample at a time).
         Blocked cross-validation leaves this many samples out at block edges.
+    vehicle : str
+        Which vehicle parameters the model residuals use (a preset or a fit;
+        empty when no physics feature is built).
     """
 
     X: np.ndarray
     names: list[str]
     window: int
+    vehicle: str = ""
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -279,11 +283,34 @@ def _physics(
     return cols, names
 
 
+def _vehicle(params) -> tuple[vehicle.VehicleParams, str]:
+    """The parameters to use and a sentence saying which they are."""
+    if params is None:
+        return vehicle.QCAR_PHYSICAL, "preset QCAR_PHYSICAL (Cf = Cr = 65 N/rad, an assumption)"
+    if isinstance(params, vehicle.VehicleParams):
+        for name in ("QCAR_PHYSICAL", "QCAR_PAPER"):
+            if params == getattr(vehicle, name):
+                return params, f"preset {name} (Cf {params.Cf:g}, Cr {params.Cr:g} N/rad)"
+        return params, f"given parameters (Cf {params.Cf:g}, Cr {params.Cr:g} N/rad)"
+    from avpviz.fit import FitResult  # only when a fit is passed (scipy.optimize)
+
+    if isinstance(params, FitResult):
+        p = params.params
+        return p, (
+            f"fitted on a sensed log (Cf {p.Cf:.1f} +/- {params.stderr['Cf']:.1f}, "
+            f"Cr {p.Cr:.1f} +/- {params.stderr['Cr']:.1f} N/rad; {params.log.split(':')[0]}); "
+            f"its delay ({params.delay:.3f} s) and steering offset are not applied"
+        )
+    raise AVPDataError(
+        f"params must be a VehicleParams or a fit result, got {type(params).__name__}", "features"
+    )
+
+
 def build_features(
     frame: pd.DataFrame,
     feature_set: str = "paper",
     include_armed: bool = True,
-    params: vehicle.VehicleParams | None = None,
+    params=None,
     windows: tuple[int, int] = WINDOWS,
 ) -> Features:
     """Build a feature matrix from a log.
@@ -299,9 +326,11 @@ def build_features(
         Recipe, see the module docstring.
     include_armed : bool, default True
         Keep the ``ArmDisarm`` flag in the paper columns.
-    params : VehicleParams, optional
+    params : VehicleParams or avpviz.fit.FitResult, optional
         Vehicle for the model residuals (default :data:`avpviz.vehicle.QCAR_PHYSICAL`,
-        the stable textbook model with realistic tyre stiffness).
+        the stable textbook model with realistic tyre stiffness); a fit's
+        parameters (:func:`avpviz.fit.fit_sensed`) may be given instead.
+        :attr:`Features.vehicle` says which were used.
     windows : (int, int)
         Short and long trailing windows [samples], ``1 <= short <= long``.
 
@@ -329,7 +358,7 @@ def build_features(
         ) from None
     if not 1 <= short <= long:
         raise AVPDataError(f"windows must satisfy 1 <= short <= long, got {windows!r}", "features")
-    params = vehicle.QCAR_PHYSICAL if params is None else params
+    params, source = _vehicle(params)
     needed: list[str] = []
     if feature_set in ("paper", "all"):
         needed += [c for c in PAPER_COLUMNS if include_armed or c != "armed"]
@@ -363,4 +392,5 @@ def build_features(
     # Guard against overflow to inf in float32 (yaw-rate spikes of the released files are
     # hundreds of rad/s, far from the float32 range, but uploaded files may hold anything).
     np.nan_to_num(X, copy=False, nan=0.0, posinf=0.0, neginf=0.0)
-    return Features(X=X, names=names, window=window)
+    uses_model = feature_set in ("physics", "all")
+    return Features(X=X, names=names, window=window, vehicle=source if uses_model else "")

@@ -358,3 +358,30 @@ def test_real_f1tenth_log():
     assert res.table.loc["textbook (fitted)", "free_corr_r"] > 0.95
     assert res.table.loc["paper (eq. 15)", "free_corr_r"] < 0.5
     assert 0.02 < res.delay < 0.2
+
+
+# --------------------------------------------------------------------------- physics features
+
+
+def test_physics_features_use_fitted_params(clean_fit):
+    from conftest import synthetic_log
+
+    from avpviz.features import build_features
+
+    frame = synthetic_log(400)
+    preset = build_features(frame, "physics")
+    fitted = build_features(frame, "physics", params=clean_fit)
+    assert preset.vehicle.startswith("preset QCAR_PHYSICAL")
+    assert fitted.vehicle.startswith(f"fitted on a sensed log (Cf {clean_fit.params.Cf:.1f}")
+    assert "delay" in fitted.vehicle and "not applied" in fitted.vehicle
+    # the residual columns change with the parameters; the other columns do not
+    res = preset.names.index("res_r")
+    assert not np.allclose(preset.X[:, res], fitted.X[:, res])
+    d_jump = preset.names.index(f"d_jump_{60}")
+    assert np.array_equal(preset.X[:, d_jump], fitted.X[:, d_jump])
+    # the same parameters given directly give the same features
+    direct = build_features(frame, "physics", params=clean_fit.params)
+    assert np.array_equal(direct.X, fitted.X)
+    assert build_features(frame, "paper").vehicle == ""
+    with pytest.raises(AVPDataError, match="params must be a VehicleParams or a fit result"):
+        build_features(frame, "physics", params={"Cf": 1})
