@@ -36,6 +36,7 @@ from avpviz.errors import AVPDataError
 __all__ = [
     "HEIGHT",
     "MAX_ROWS",
+    "sensed_free_run_chart",
     "OPERATING_POINT_FILTER",
     "PALETTE",
     "WIDTH",
@@ -1329,6 +1330,94 @@ def free_run_chart(
                 scale=alt.Scale(domain=domain, range=colours[: len(domain)]),
                 legend=alt.Legend(labelLimit=0, titleLimit=0),
             ),
+        )
+        .properties(**_size(width, height))
+    )
+    return _titled(chart, title)
+
+
+def sensed_free_run_chart(
+    runs: pd.DataFrame,
+    models: Sequence[str] | None = None,
+    seconds: float = 40.0,
+    limit: float | None = None,
+    title: str | None = None,
+    width: int = 2 * WIDTH,
+    height: int = HEIGHT,
+    max_rows: int = 4000,
+) -> alt.Chart:
+    """Free runs of the models over a sensed log's measured yaw rate (held-out windows).
+
+    Parameters
+    ----------
+    runs : DataFrame
+        :attr:`avpviz.fit.FitResult.free_runs`: ``t`` [s], ``r`` (measured
+        yaw rate [rad/s]), ``window`` (each free run restarts from the measured
+        state at its window's start) and one column per model.
+    models : sequence of str, optional
+        Model columns drawn (default: every column but ``t``, ``r``, ``window``).
+    seconds : float
+        Span drawn from the start of the held-out part [s].
+    limit : float, optional
+        Clip to ``[-limit, limit]`` [rad/s] (default 3 x the largest measured
+        ``|r|``), so a diverging model does not flatten the others.
+    width, height : int
+    max_rows : int
+        Most rows embedded (every ``k``-th sample is kept; below :data:`MAX_ROWS`).
+
+    Returns
+    -------
+    alt.Chart
+        Lines in long form (``t``, ``value``, ``series``, ``window``), one line
+        per series and window.
+    """
+    need = {"t", "r", "window"}
+    if not isinstance(runs, pd.DataFrame) or not need <= set(runs.columns) or len(runs) == 0:
+        raise AVPDataError("runs need columns t [s], r [rad/s], window and at least one row")
+    models = [c for c in runs.columns if c not in need] if models is None else list(models)
+    missing = [m for m in models if m not in runs]
+    if missing or not models:
+        raise AVPDataError(f"runs have no model column {missing or '(none given)'}")
+    part = runs[runs["t"] <= runs["t"].iloc[0] + _number(seconds, "seconds")]
+    series = ["measured", *models]
+    per_series = max(int(max_rows) // len(series), 2)
+    step = max(1, int(np.ceil(len(part) / per_series)))
+    part = part.iloc[::step]
+    measured = part["r"].to_numpy(float)
+    if limit is None:
+        peak = float(np.nanmax(np.abs(measured))) if np.isfinite(measured).any() else 1.0
+        limit = 3.0 * max(peak, 1e-3)
+    frames = []
+    for name in series:
+        v = part["r" if name == "measured" else name].to_numpy(float)
+        frames.append(
+            pd.DataFrame(
+                {
+                    "t": part["t"].to_numpy(float),
+                    "value": np.clip(v, -limit, limit),
+                    "series": name,
+                    "window": part["window"].to_numpy(),
+                }
+            )
+        )
+    long = pd.concat(frames, ignore_index=True)
+    check_rows(long, "sensed_free_run_chart", max_rows=MAX_ROWS)
+    colours = [PALETTE["black"], PALETTE["normal"], PALETTE["attack"], PALETTE["true"],
+               PALETTE["orange"], PALETTE["grey"]]  # fmt: skip
+    chart = (
+        _chart(long, "sensed_free_run_chart")
+        .mark_line(strokeWidth=1.4)
+        .encode(
+            x=alt.X("t:Q", title=TIME_TITLE, scale=alt.Scale(nice=False, zero=False)),
+            y=alt.Y("value:Q", title="Yaw rate [rad/s]"),
+            color=alt.Color(
+                "series:N",
+                title="Yaw rate",
+                sort=series,
+                scale=alt.Scale(domain=series, range=colours[: len(series)]),
+                legend=alt.Legend(labelLimit=0, titleLimit=0),
+            ),
+            detail="window:N",
         )
         .properties(**_size(width, height))
     )

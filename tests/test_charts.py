@@ -697,3 +697,32 @@ def test_legends_sit_below_the_plot_inside_the_chart_width():
     assert '"orient": "bottom"' in json.dumps(spec)
     # T label flips to the left of the rule near the right edge
     assert "threshold > 0.75 ? 'right' : 'left'" in json.dumps(spec)
+
+
+def test_sensed_free_run_chart_rows_and_clip():
+    import numpy as np
+    import pandas as pd
+
+    from avpviz.charts import sensed_free_run_chart
+
+    n = 4000
+    t = np.arange(n) / 100.0
+    runs = pd.DataFrame(
+        {
+            "t": t,
+            "r": np.sin(t),
+            "window": np.repeat(np.arange(10), 400),
+            "good": np.sin(t) + 0.01,
+            "diverging": np.exp(t),
+        }
+    )
+    chart = sensed_free_run_chart(runs, seconds=40.0)
+    data = chart.data
+    assert len(data) <= 4000  # under the embedded-row limit, every series kept
+    assert set(data["series"]) == {"measured", "good", "diverging"}
+    assert data["value"].max() <= 3.0 * 1.0 + 1e-9  # clipped at 3 x the measured peak
+    assert data["t"].max() <= 40.0
+    with pytest.raises(AVPDataError, match="no model column"):
+        sensed_free_run_chart(runs, models=["missing"])
+    with pytest.raises(AVPDataError, match="runs need columns"):
+        sensed_free_run_chart(runs.drop(columns="window"))

@@ -819,3 +819,77 @@ def test_docs_behaviour_panel_figures_are_the_panels_on_the_bundled_data():
         f"{v_y_one_step:.3g}" == f"{v_y_previous:.3g}"
     )  # "the same as the baseline's to three figures"
     assert f"the largest step, {step.group(1)} rad, reads as {step.group(2)} rad/s" in readme
+
+
+# --------------------------------------------------------------------------- sensed logs
+
+
+def _sensed_files(yaw_unit="deg/s", seed=7):
+    import dataclasses
+
+    from avpviz import sensed, vehicle
+
+    truth = dataclasses.replace(vehicle.QCAR_PHYSICAL, Cf=40.0, Cr=60.0)
+    files = sensed.simulate_sensed(truth, duration=60, seed=seed, yaw_unit=yaw_unit)
+    return {k: v.to_csv(index=False).encode() for k, v in files.items()}
+
+
+def test_sensed_section_upload_map_fit(small_state):
+    from avpviz import fit
+
+    panel = ModelPanel(small_state)
+    sec = panel.sensed
+    assert "avp-sensed" in sec._dom_classes
+    for name, data in _sensed_files().items():
+        sec.upload.simulate_upload(name, data)
+    assert "imu.csv" in sec.files.value and "commands.csv" in sec.files.value
+    # guessed from the headers, one line per role
+    assert sec.maps.value.splitlines() == [
+        "time=stamp:s",
+        "speed=speed:m/s",
+        "steering=steering:rad",
+        "yaw_rate=gz:rad/s",
+    ]
+    sec.window.value = 2.0
+    sec.fit_button.click()
+    res = sec.result
+    assert isinstance(res, fit.FitResult)
+    assert sec.error.layout.display == "none"
+    assert "yaw rate looks like deg/s" in sec.summary.value  # the guess said rad/s
+    assert abs(res.delay - 0.12) < 0.02
+    assert "avp-sensed-table" in sec.table.value
+    for model in fit.MODELS:
+        assert model in sec.table.value
+    assert f"{res.table.loc['textbook (fitted)', 'free_rmse_r']:.4g}" in sec.table.value
+    assert len(sec.chart_box.children) == 1
+
+
+def test_sensed_section_bad_input_changes_nothing(small_state):
+    panel = ModelPanel(small_state)
+    sec = panel.sensed
+    sec.fit_button.click()
+    assert "upload a sensed log first" in sec.error.value
+    for name, data in _sensed_files("rad/s").items():
+        sec.upload.simulate_upload(name, data)
+    sec.window.value = 2.0
+    sec.fit_button.click()
+    good, table = sec.result, sec.table.value
+    assert good is not None
+    # a broken file: one line, the files and the fit stay
+    sec.upload.simulate_upload("broken.csv", b"")
+    assert "broken.csv: file is empty" in sec.error.value
+    assert len(sec.tables) == 2
+    # a bad mapping: one line, the shown fit stays
+    sec.maps.value = "time=stamp\nspeed=speed\nsteering=nope\nyaw_rate=gz"
+    sec.fit_button.click()
+    assert "no file has the column &#x27;nope&#x27;" in sec.error.value
+    assert "Traceback" not in sec.error.value
+    assert sec.result is good and sec.table.value == table
+
+
+def test_sensed_example_button(small_state):
+    panel = ModelPanel(small_state)
+    sec = panel.sensed
+    sec.example.click()
+    assert [t.attrs["name"] for t in sec.tables] == ["commands.csv", "imu.csv"]
+    assert "simulated example" in sec.files.value

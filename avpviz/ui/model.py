@@ -13,6 +13,7 @@ from avpviz import vehicle
 from avpviz._imports import lazy_module
 from avpviz.errors import AVPDataError
 from avpviz.ui.panel import Panel
+from avpviz.ui.sensed import SensedSection
 from avpviz.ui.style import STYLE
 from avpviz.ui.tables import html_table
 from avpviz.ui.vega import chart_widget
@@ -141,7 +142,8 @@ class ModelPanel(Panel):
     """The paper's behaviour model, checked against the data.
 
     CSS classes: ``avp-convention`` (paper/textbook), ``avp-params``,
-    ``avp-matrices``, ``avp-range``, ``avp-error``.
+    ``avp-matrices``, ``avp-range``, ``avp-error``, and the sensed-log section
+    ``avp-sensed`` (:class:`avpviz.ui.sensed.SensedSection`).
 
     Lazy (``lazy=True``): the estimates, free runs and their charts are drawn
     when the panel is first shown.
@@ -216,6 +218,7 @@ class ModelPanel(Panel):
         self.free_text = W.HTML()
         self.spikes = W.HTML()
         self.spikes.add_class("avp-spikes")
+        self.sensed = SensedSection(state)
 
         self.convention.observe(self.guard(lambda _c: self._refresh_all()), names="value")
         for w in (self.subset, self.method, self.range, self.delay):
@@ -243,6 +246,7 @@ class ModelPanel(Panel):
             self.delay,
             self.free_text,
             self.free_box,
+            self.sensed,
         ]
         self.show_matrices()
         self._on_dataset()
