@@ -409,6 +409,40 @@ def _residual_fn(t, v, delta, r, vy, win, pts, params, dt, fit_gain, scale):
     return residuals
 
 
+_NAMES = ("Cf", "Cr", "delay", "steering offset", "steering gain")
+
+
+def _bound_notes(theta, lo, hi, fit_gain: bool) -> list[str]:
+    """A fitted value at its bound: the log cannot tell it (say so, do not hide it)."""
+    notes = []
+    for i, name in enumerate(_NAMES[: len(theta)]):
+        if name == "delay" and hi[i] < 1e-6:
+            continue  # max_delay 0: the delay was held at 0 on purpose
+        at = "upper" if theta[i] >= hi[i] - 1e-6 else "lower" if theta[i] <= lo[i] + 1e-6 else ""
+        if at:
+            value = math.exp(theta[i]) if i in (0, 1, 4) else theta[i]
+            hint = "" if fit_gain else "; a steering gain (steering_gain) may be what is missing"
+            notes.append(
+                f"fit: {name} ran to its {at} bound ({value:.4g}): the log does not pin it "
+                f"down{hint}"
+            )
+    return notes
+
+
+def _spread_notes(p: vehicle.VehicleParams, stderr: dict, fit_gain: bool) -> list[str]:
+    """A stiffness known to worse than 25 %: say so."""
+    notes = []
+    for name, value in (("Cf", p.Cf), ("Cr", p.Cr)):
+        rel = stderr[name] / value
+        if not rel <= 0.25:
+            hint = "" if fit_gain else "; a steering gain (steering_gain) may be what is missing"
+            notes.append(
+                f"fit: {name} is poorly pinned down ({value:.3g} +/- {stderr[name]:.2g} N/rad, "
+                f"{rel:.0%}){hint}"
+            )
+    return notes
+
+
 def _autocorr_inflation(res: np.ndarray, w: np.ndarray) -> float:
     """sqrt(n / n_eff) from the lag-1 autocorrelation of the residuals within windows."""
     same = w[1:] == w[:-1]
@@ -545,6 +579,8 @@ def fit_sensed(
     fitted = dataclasses.replace(params, Cf=math.exp(th[0]), Cr=math.exp(th[1]))
     gain = math.exp(th[4]) if steering_gain else 1.0
     stderr = _stderr(sol, th, steering_gain, pts[0].w)
+    problems += _bound_notes(th, lo, hi, steering_gain) or _spread_notes(fitted, stderr,
+                                                                         steering_gain)  # fmt: skip
     u = _steer(t, delta, th[2], gain, th[3])
     table, runs = _judge((t, v, u, r, vy, ok), log, r_factor, n_fit, width, burn, fitted, params)
     return FitResult(

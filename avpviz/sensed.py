@@ -582,6 +582,8 @@ def simulate_sensed(
     yaw_sign: int = 1,
     steer_amplitude: float = 0.35,
     epoch: float = 1.7e9,
+    steer_gain: float = 1.0,
+    steer_offset: float = 0.0,
 ) -> dict[str, pd.DataFrame]:
     """A simulated sensed log with known parameters: two files on separate clocks.
 
@@ -617,6 +619,9 @@ def simulate_sensed(
         Largest steering command [rad].
     epoch : float
         Clock value at the start [s] (ROS-like absolute times).
+    steer_gain, steer_offset : float
+        The wheels turn ``steer_gain * command + steer_offset`` [rad] (a servo's
+        scale and trim); the file logs the command.
 
     Returns
     -------
@@ -639,7 +644,7 @@ def simulate_sensed(
     fine = np.arange(0.0, duration, 1e-3)
     # Actuated steering: the last command sent before t - delay (0 before the first).
     k = np.searchsorted(t_cmd, fine - delay, side="right") - 1
-    delta = np.where(k >= 0, cmd[np.clip(k, 0, None)], 0.0)
+    delta = steer_gain * np.where(k >= 0, cmd[np.clip(k, 0, None)], 0.0) + steer_offset
     v = speed(fine)
     _, r = vehicle.free_run(fine, v, delta, params, convention="textbook")
     r_imu = np.interp(t_imu, fine, r) + noise * rng.standard_normal(t_imu.size)
