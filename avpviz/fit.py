@@ -615,6 +615,9 @@ def _samples(log: SensedLog, key: str, factor: float) -> pd.DataFrame | None:
 
 
 def _metrics(pred: np.ndarray, meas: np.ndarray) -> tuple[float, float]:
+    """RMSE and correlation; a prediction that overflowed where a value was measured is inf."""
+    if np.any(np.isfinite(meas) & ~np.isfinite(pred) & ~np.isnan(pred)):
+        return math.inf, math.nan
     ok = np.isfinite(pred) & np.isfinite(meas)
     if ok.sum() < 3:
         return math.nan, math.nan

@@ -408,3 +408,10 @@ def test_steering_gain_and_offset_known_answer():
     notes = [p for p in without.problems if p.startswith("fit:")]
     assert notes and all("steering gain" in p for p in notes)
     assert any("Cr is poorly pinned down" in p or "Cr ran to its upper bound" in p for p in notes)
+
+
+def test_metrics_count_an_overflowed_prediction():
+    """A free run that overflowed is not dropped from the RMSE (it would look better)."""
+    meas = np.array([0.0, 1.0, 2.0, 3.0])
+    assert fit._metrics(np.array([0.0, 1.0, 2.0, np.inf]), meas)[0] == np.inf
+    assert fit._metrics(np.array([0.0, 1.0, 2.0, np.nan]), meas)[0] == 0.0  # no prediction
