@@ -84,6 +84,28 @@ def test_fit_recovers_delay_and_stiffness(which, truth, broken_fit, clean_fit):
     assert all(np.isfinite(v) and v > 0 for v in res.stderr.values())
 
 
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "behaviour.md"
+
+
+def _docs() -> str:
+    return " ".join(DOCS.read_text().split())
+
+
+def test_docs_known_answer_figures(broken_fit):
+    """docs/behaviour.md's known-answer figures are this fit's."""
+    r, s, t = broken_fit, broken_fit.stderr, broken_fit.table["free_rmse_r"]
+    text = _docs()
+    assert (
+        f"delay {r.delay:.4f} s, Cf {r.params.Cf:.1f} +/- {s['Cf']:.1f}, Cr {r.params.Cr:.1f} "
+        f"+/- {s['Cr']:.1f} N/rad" in text
+    )
+    corr = r.table.loc["textbook (fitted)", "free_corr_r"]
+    assert f"is {t['textbook (fitted)']:.2g} rad/s (correlation {corr:.3f})" in text
+    assert f"against {t['kinematic']:.3g} for the kinematic model" in text
+    assert f"{t['zero']:.2g} for zero, {t['previous']:.3g} for the" in text
+    assert f"and {t['paper (eq. 15)']:.3g} for the paper's model" in text
+
+
 def test_unit_and_sign_problems_are_caught(broken_fit, clean_fit):
     msgs = " | ".join(broken_fit.problems)
     assert "yaw rate looks like deg/s" in msgs
@@ -364,6 +386,15 @@ def test_real_f1tenth_log():
     assert res.table.loc["textbook (fitted)", "free_corr_r"] > 0.95
     assert res.table.loc["paper (eq. 15)", "free_corr_r"] < 0.5
     assert 0.02 < res.delay < 0.2
+    # docs/behaviour.md's figures for this log
+    t, c = res.table["free_rmse_r"], res.table["free_corr_r"]
+    text = _docs()
+    assert f"the fit gives delay {res.delay:.3f} s" in text
+    assert f"Cf {res.params.Cf:.0f} +/- {res.stderr['Cf']:.0f}" in text
+    assert f"Cr {res.params.Cr:.0f} +/- {res.stderr['Cr']:.0f} N/rad" in text
+    assert f"RMSE {t['textbook (fitted)']:.3g} rad/s and correlation {c['textbook (fitted)']:.3f}" in text
+    assert f"the kinematic model {t['kinematic']:.2g} rad/s, zero {t['zero']:.3g}" in text
+    assert f"paper's model {t['paper (eq. 15)']:.3g} with correlation {c['paper (eq. 15)']:.2f}" in text
 
 
 # --------------------------------------------------------------------------- physics features
