@@ -392,9 +392,15 @@ def test_real_f1tenth_log():
     assert f"the fit gives delay {res.delay:.3f} s" in text
     assert f"Cf {res.params.Cf:.0f} +/- {res.stderr['Cf']:.0f}" in text
     assert f"Cr {res.params.Cr:.0f} +/- {res.stderr['Cr']:.0f} N/rad" in text
-    assert f"RMSE {t['textbook (fitted)']:.3g} rad/s and correlation {c['textbook (fitted)']:.3f}" in text
+    assert (
+        f"RMSE {t['textbook (fitted)']:.3g} rad/s and correlation {c['textbook (fitted)']:.3f}"
+        in text
+    )
     assert f"the kinematic model {t['kinematic']:.2g} rad/s, zero {t['zero']:.3g}" in text
-    assert f"paper's model {t['paper (eq. 15)']:.3g} with correlation {c['paper (eq. 15)']:.2f}" in text
+    assert (
+        f"paper's model {t['paper (eq. 15)']:.3g} with correlation {c['paper (eq. 15)']:.2f}"
+        in text
+    )
 
 
 # --------------------------------------------------------------------------- physics features
