@@ -304,10 +304,13 @@ def test_fit_errors():
     noise["imu.csv"]["gz"] = np.random.default_rng(0).standard_normal(len(noise["imu.csv"]))
     with pytest.raises(AVPDataError, match="does not follow v tan"):
         fit.fit_sensed(_log(noise))
-    small = {k: v.copy() for k, v in files.items()}
-    small["imu.csv"]["gz"] *= 0.02
-    with pytest.raises(AVPDataError, match="is the steering in deg"):
-        fit.fit_sensed(_log(small))
+    deg = {k: v.copy() for k, v in files.items()}
+    deg["commands.csv"]["steering"] = np.degrees(deg["commands.csv"]["steering"])
+    with pytest.raises(
+        AVPDataError, match=r"only 0.0\d+ x v tan\(delta\)/L: is the steering in deg"
+    ):
+        fit.fit_sensed(_log(deg))  # a steering in deg read as rad
+    assert fit.fit_sensed(_log(deg, [*MAPS[:2], "steering=steering:deg", MAPS[3]])).problems == []
     slow = {k: v.copy() for k, v in files.items()}
     slow["commands.csv"]["speed"] = 0.1
     with pytest.raises(AVPDataError, match="moving samples"):
