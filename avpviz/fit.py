@@ -747,7 +747,8 @@ def format_fit(res: FitResult) -> str:
     lines.append(f"  given: m {p.m:g} kg, Iz {p.Iz:g} kg m^2, lf {p.lf:g} m, lr {p.lr:g} m")
     lines.append(
         f"held out {res.test_span[0]:.0f}-{res.test_span[1]:.0f} s, free runs over "
-        f"{res.window:g} s windows from the measured state:"
+        f"{res.window:g} s windows from the measured state ('previous' holds the window's first "
+        "value; one step: each sensor sample from the one before):"
     )
     cols = [c for c in res.table.columns]
     head = f"  {'model':<20}" + "".join(f"{c:>15}" for c in cols)

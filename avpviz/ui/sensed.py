@@ -201,7 +201,9 @@ class SensedSection(W.VBox):
         self.table.value = table_html(res) + (
             f"<small>Held out {res.test_span[0]:.0f}-{res.test_span[1]:.0f} s. Free run: each "
             f"{res.window:g} s window from the measured yaw rate at its start; one step: each "
-            "sensor sample from the one before. The paper's model is eq. 15 with Cf = Cr = 1 "
+            "sensor sample from the one before. 'previous' holds the window's first measured "
+            "value (free run) or takes the sample before (one step). The paper's model is eq. 15 "
+            "with Cf = Cr = 1 "
             "N/rad; every model gets the fitted delay and steering offset. The chart clips at 3 x "
             "the largest measured |r| (a diverging run would flatten the others).</small>"
         )
