@@ -891,5 +891,21 @@ def test_sensed_example_button(small_state):
     panel = ModelPanel(small_state)
     sec = panel.sensed
     sec.example.click()
-    assert [t.attrs["name"] for t in sec.tables] == ["commands.csv", "imu.csv"]
+    assert [t.attrs["name"] for t in sec.tables] == ["simulated-commands.csv", "simulated-imu.csv"]
     assert "simulated example" in sec.files.value
+
+
+def test_sensed_section_internal_error_is_one_line(small_state, monkeypatch):
+    from avpviz import sensed
+
+    sec = ModelPanel(small_state).sensed
+    sec.example.click()
+
+    def boom(*_a, **_k):
+        raise RuntimeError("boom\nsecond line")
+
+    monkeypatch.setattr(sensed, "join", boom)
+    sec.fit_button.click()
+    assert "Something went wrong inside the app (RuntimeError)" in sec.error.value
+    assert "Traceback" not in sec.error.value and "boom" not in sec.error.value
+    assert sec.result is None

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import html
+import logging
 from typing import TYPE_CHECKING
 
 import ipywidgets as W
@@ -20,7 +21,7 @@ import pandas as pd
 from avpviz import sensed, vehicle
 from avpviz._imports import lazy_module
 from avpviz.errors import AVPDataError
-from avpviz.ui.panel import clear_error, error_line, show_error
+from avpviz.ui.panel import clear_error, error_line, one_line, show_error
 from avpviz.ui.tables import html_table
 from avpviz.ui.upload import Uploader
 from avpviz.ui.vega import chart_widget
@@ -31,6 +32,7 @@ if TYPE_CHECKING:
 # scipy.optimize and altair wait for the first fit (the page start imports neither).
 charts = lazy_module("avpviz.charts")
 fit = lazy_module("avpviz.fit")
+log = logging.getLogger(__name__)
 
 _COLUMNS = {
     "free_rmse_r": "free run RMSE r [rad/s]",
@@ -133,10 +135,13 @@ class SensedSection(W.VBox):
     # ------------------------------------------------------------------ actions
 
     def _guarded(self, fn) -> None:
+        """Run an action; any error becomes one line (an internal one is logged too)."""
         try:
             fn()
-        except AVPDataError as exc:
-            show_error(self.error, str(exc))
+        except Exception as exc:  # the UI never shows a traceback
+            if not isinstance(exc, AVPDataError):
+                log.exception("sensed-log action failed")
+            show_error(self.error, one_line(exc))
         else:
             clear_error(self.error)
 
@@ -159,8 +164,9 @@ class SensedSection(W.VBox):
         truth = _truth(self.state.params)
         files = sensed.simulate_sensed(truth, duration=120, seed=0, yaw_unit="deg/s")
         self.tables = []
-        for name, frame in files.items():
-            self.tables.append(sensed.read_table(frame.to_csv(index=False).encode(), name))
+        for name, frame in files.items():  # named as simulated in every sentence
+            data = frame.to_csv(index=False).encode()
+            self.tables.append(sensed.read_table(data, f"simulated-{name}"))
         self._show_files(guess=True, note=(
             f"simulated example: textbook model, Cf {truth.Cf:g}, Cr {truth.Cr:g} N/rad, delay "
             "0.12 s, gyroscope in deg/s at ~30 Hz, commands at ~33 Hz"))  # fmt: skip
@@ -186,11 +192,11 @@ class SensedSection(W.VBox):
             raise AVPDataError("upload a sensed log first (or load the simulated example)")
         lines = [s.strip() for s in self.maps.value.replace(";", "\n").splitlines() if s.strip()]
         maps = [sensed.parse_map(s) for s in lines]
-        log = sensed.join(self.tables, maps, rate=float(self.rate.value))
+        joined = sensed.join(self.tables, maps, rate=float(self.rate.value))
         params = self.state.params
         if params.Cf < 5 or params.Cr < 5:  # the paper's 1 N/rad: start from the physical value
             params = _truth(params, vehicle.QCAR_PHYSICAL.Cf, vehicle.QCAR_PHYSICAL.Cr)
-        res = fit.fit_sensed(log, params, window=float(self.window.value),
+        res = fit.fit_sensed(joined, params, window=float(self.window.value),
                              steering_gain=bool(self.gain.value))  # fmt: skip
         chart = charts.sensed_free_run_chart(
             res.free_runs, models=["textbook (fitted)", "paper (eq. 15)", "kinematic"],
