@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import re
 import subprocess
 from pathlib import Path
 
@@ -358,13 +359,13 @@ FRICTIONMAPS = Path(
 F1TENTH = dataclasses.replace(vehicle.QCAR_PHYSICAL, m=3.3325, Iz=0.0687, lf=0.112, lr=0.208)
 
 
-def _real_file(name: str) -> bytes:
-    checkout = FRICTIONMAPS / "DataSets" / "DS3" / name
+def _real_file(session: str, name: str) -> bytes:
+    checkout = FRICTIONMAPS / "DataSets" / session / name
     if checkout.is_file():
         return checkout.read_bytes()
     try:
         return subprocess.run(
-            ["git", "--git-dir", str(FRICTIONMAPS), "show", f"HEAD:DataSets/DS3/{name}"],
+            ["git", "--git-dir", str(FRICTIONMAPS), "show", f"HEAD:DataSets/{session}/{name}"],
             capture_output=True,
             check=True,
             timeout=30,
@@ -374,16 +375,31 @@ def _real_file(name: str) -> bytes:
         raise  # unreachable
 
 
-def test_real_f1tenth_log():
+def _real_fit(session: str) -> fit.FitResult:
     names = ("commandData.csv", "imuData.csv", "odomData.csv")
     log = sensed.load_sensed(
-        [_real_file(n) for n in names],
+        [_real_file(session, n) for n in names],
         ["time=s+ns", "speed=vx", "steering=delta", "yaw_rate=wz"],
         names=names,
     )
-    res = fit.fit_sensed(log, F1TENTH, window=2.0)
+    return fit.fit_sensed(log, F1TENTH, window=2.0)
+
+
+@pytest.mark.parametrize("session", ["DS1", "DS2", "DS4", "DS5"])
+def test_real_f1tenth_sessions(session):
+    """docs/behaviour.md: deg/s found on every session (gain 28-51), the fitted model best."""
+    res = _real_fit(session)
+    (problem,) = [p for p in res.problems if "yaw rate looks like deg/s" in p]
+    gain = float(re.search(r"gain ([0-9.]+) against", problem).group(1))
+    assert 28 <= gain <= 52
+    assert res.table["free_rmse_r"].idxmin() == "textbook (fitted)"
+
+
+def test_real_f1tenth_log():
+    res = _real_fit("DS3")
     # the README says rad/s; the numbers are deg/s, and the check says so
-    assert any("yaw rate looks like deg/s" in p for p in res.problems)
+    (problem,) = [p for p in res.problems if "yaw rate looks like deg/s" in p]
+    assert 28 <= float(re.search(r"gain ([0-9.]+) against", problem).group(1)) <= 52
     free = res.table["free_rmse_r"]
     assert free.idxmin() == "textbook (fitted)"
     assert res.table.loc["textbook (fitted)", "free_corr_r"] > 0.95
@@ -392,7 +408,10 @@ def test_real_f1tenth_log():
     # docs/behaviour.md's figures for this log
     t, c = res.table["free_rmse_r"], res.table["free_corr_r"]
     text = _docs()
-    assert f"the fit gives delay {res.delay:.3f} s" in text
+    assert (
+        f"the fit gives delay {res.delay:.3f} s (cross-correlation alone: {res.delay_xcorr:.2f} s"
+        in text
+    )
     assert f"Cf {res.params.Cf:.0f} +/- {res.stderr['Cf']:.0f}" in text
     assert f"Cr {res.params.Cr:.0f} +/- {res.stderr['Cr']:.0f} N/rad" in text
     assert (
