@@ -8,7 +8,8 @@ singleuser:
     name: registry.example.org/course/avpviz
     tag: "0.1.0"
   # The student lands on the app, not on JupyterLab. Voila runs as a Jupyter Server
-  # extension in the single-user server; binder/postBuild configured it (avpviz template,
+  # extension in the single-user server; binder/postBuild configured it from the one shipped
+  # settings file, avpviz/server/config/voila.json (avpviz template,
   # output waits, avpviz.server.launch extension: TCP_NODELAY and culling of orphaned kernels).
   defaultUrl: /voila/render/app.ipynb
   cmd: jupyterhub-singleuser

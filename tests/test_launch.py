@@ -26,13 +26,26 @@ def test_voila_command_preheats_one_kernel_by_default():
     assert "--port=9000" in cmd and "--no-browser" in cmd
     assert "--Voila.ip=127.0.0.1" in cmd
     assert "--preheat_kernel=True" in cmd and "--pool_size=1" in cmd
-    # closed tabs leave kernels behind (voila#1458): the disconnected ones are culled
-    assert "--MappingKernelManager.cull_idle_timeout=120" in cmd
-    # no TCP port race between concurrent kernel starts; output waits for a loaded server
+    # no TCP port race between concurrent kernel starts
     assert "--KernelManager.transport=ipc" in cmd
-    assert "--KernelRestarter.restart_limit=0" in cmd  # a dead page kernel is reported, not revived
-    assert f"--VoilaExecutor.iopub_timeout={launch.IOPUB_TIMEOUT_S}" in cmd
-    assert "--template=avpviz" in cmd
+
+
+def test_voila_reads_the_shared_settings_file_in_every_way_of_serving():
+    """One voila.json (package data): avpviz app puts it on Jupyter's config path, and
+    binder/postBuild merges the same file into the server's config."""
+    from traitlets.config.loader import JSONFileConfigLoader
+
+    env = launch.child_environment(launch.ServeOptions(), base={"JUPYTER_CONFIG_PATH": "/y"})
+    assert env["JUPYTER_CONFIG_PATH"].split(":") == [str(launch.CONFIG_DIR), "/y"]
+    config = JSONFileConfigLoader("voila.json", path=str(launch.CONFIG_DIR)).load_config()
+    # closed tabs leave kernels behind (voila#1458): the disconnected ones are culled
+    assert config.MappingKernelManager.cull_idle_timeout == launch.CULL_IDLE_S == 120
+    assert config.KernelRestarter.restart_limit == 0  # a dead page kernel is reported, not revived
+    assert config.VoilaExecutor.iopub_timeout == launch.IOPUB_TIMEOUT_S == 60
+    assert config.VoilaConfiguration.template == launch.TEMPLATE_NAME == "avpviz"
+    assert config.VoilaConfiguration.show_tracebacks is False
+    post_build = (Path(__file__).parents[1] / "binder" / "postBuild").read_text()
+    assert "launch.VOILA_CONFIG" in post_build and "iopub_timeout" not in post_build
 
 
 def test_windows_keeps_tcp_kernels(monkeypatch):

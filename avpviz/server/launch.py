@@ -24,6 +24,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -52,10 +53,23 @@ def find_notebook() -> Path:
     raise AVPDataError("app.ipynb not found (run from the avpviz checkout)", "app")
 
 
-# Kernels no page is connected to are shut down after this long idle [s], checked every
-# CULL_INTERVAL_S [s]: a closed Voila tab leaves its kernel (about 300 MB) behind.
-CULL_IDLE_S = 120
-CULL_INTERVAL_S = 30
+# The Voila settings every way of serving shares (`avpviz app`, binder/postBuild, deploy/):
+# one file, package data. Why each value:
+# - VoilaExecutor.iopub_timeout 60 s: Voila's default (4 s) left 4 of 15 and 19 of 20
+#   pages opened together half-drawn without a message; 60 s let all 20 finish. An output
+#   still missing after it is an error the page shows (raise_on_iopub_timeout).
+# - KernelRestarter.time_to_dead 0.5 s: how often the server checks that each kernel is
+#   alive (jupyter_client's default 3 s): a dead kernel's page is told within about this.
+#   restart_limit 0: a restarted kernel has none of the page's state, and a notebook run
+#   waiting on it would wait for ever; the server reports it dead, the page says so.
+# - MappingKernelManager.cull_idle_timeout 120 s, every 30 s: kernels no page is
+#   connected to are shut down (a closed tab's kernel, about 300 MB, is otherwise kept).
+# - VoilaConfiguration.show_tracebacks false: tracebacks stay in the server log.
+CONFIG_DIR = Path(__file__).resolve().parent / "config"
+VOILA_CONFIG: dict = json.loads((CONFIG_DIR / "voila.json").read_text())
+
+CULL_IDLE_S = int(VOILA_CONFIG["MappingKernelManager"]["cull_idle_timeout"])
+CULL_INTERVAL_S = int(VOILA_CONFIG["MappingKernelManager"]["cull_interval"])
 
 
 # Below this much memory [bytes] `avpviz app` keeps no preheated kernel: the page's kernel
@@ -72,17 +86,15 @@ SERVER_MEMORY = 512 * 1024**2
 # it the two cores, not memory, are what runs out (benchmarks/README.md).
 MAX_KERNELS_CAP = 40
 
-# Voila's output wait after a cell's reply [s]; its default (4 s) left 4 of 15 and 19 of 20
-# pages opened together half-drawn without a message; 60 s let all 20 finish.
-IOPUB_TIMEOUT_S = 60
-# How often the server checks that each kernel is alive [s] (jupyter_client's default 3 s):
-# a dead kernel's page is told within about this long.
-KERNEL_POLL_S = 0.5
+#: Voila's output wait after a cell's reply [s] (see CONFIG_DIR above).
+IOPUB_TIMEOUT_S = float(VOILA_CONFIG["VoilaExecutor"]["iopub_timeout"])
+#: How often the server checks that each kernel is alive [s].
+KERNEL_POLL_S = float(VOILA_CONFIG["KernelRestarter"]["time_to_dead"])
 # A page request beyond the kernel bound is asked to come back after this long [s].
 RETRY_AFTER_S = 15
 
 # The Voila template shipped with avpviz (package data): <root>/voila/templates/avpviz.
-TEMPLATE_NAME = "avpviz"
+TEMPLATE_NAME = VOILA_CONFIG["VoilaConfiguration"]["template"]
 TEMPLATE_ROOT = Path(__file__).resolve().parent / "templates"
 
 
@@ -226,20 +238,6 @@ def voila_command(notebook: Path, options: ServeOptions | None = None) -> list[s
         str(notebook),
         f"--port={options.port}",
         f"--Voila.ip={options.host}",
-        f"--template={TEMPLATE_NAME}",
-        # Tracebacks stay in the server log; the page shows the app's own messages.
-        "--show_tracebacks=False",
-        # Output waits sized for a loaded server; an output still missing after them is
-        # an error the page shows, not a silently missing panel.
-        f"--VoilaExecutor.iopub_timeout={IOPUB_TIMEOUT_S}",
-        "--VoilaExecutor.raise_on_iopub_timeout=True",
-        "--VoilaExecutor.cell_timeout_instruction=The server is too busy to finish this "
-        "page: reload it in a minute.",
-        f"--KernelRestarter.time_to_dead={KERNEL_POLL_S}",
-        # A dead kernel is not restarted: a restarted one has none of the page's state, and
-        # a notebook run waiting on it would wait for ever (the page half-drawn, no word).
-        # The server reports it dead instead, which the page's watcher shows.
-        "--KernelRestarter.restart_limit=0",
         # Kernel starts counted against the bound and retried once (avpviz.server.guards).
         "--VoilaConfiguration.multi_kernel_manager_class=avpviz.server.guards.BoundedKernelManager",
     ]
@@ -252,14 +250,6 @@ def voila_command(notebook: Path, options: ServeOptions | None = None) -> list[s
         cmd += ["--KernelManager.transport=ipc"]
         if Path("/tmp").is_dir():
             cmd += ["--Voila.connection_dir_root=/tmp"]
-    # A closed tab leaves its kernel running (about 300 MB): Voila's shutdown beacon is
-    # refused for want of an _xsrf cookie (voila-dashboards/voila#1458). Kernels that no
-    # page is connected to are shut down after 2 idle minutes; a connected page's never,
-    # nor the preheated ones.
-    cmd += [
-        f"--MappingKernelManager.cull_idle_timeout={CULL_IDLE_S}",
-        f"--MappingKernelManager.cull_interval={CULL_INTERVAL_S}",
-    ]
     if options.pool > 0:
         # The refill waits 5 s so it does not compete with the browser drawing the page
         # it just served (two cores).
@@ -283,6 +273,10 @@ def child_environment(options: ServeOptions, base: Mapping[str, str] | None = No
     env = dict(os.environ if base is None else base)
     env["JUPYTER_PATH"] = os.pathsep.join(
         p for p in (str(TEMPLATE_ROOT), env.get("JUPYTER_PATH", "")) if p
+    )
+    # Voila reads voila.json from Jupyter's config path: the shared settings (CONFIG_DIR).
+    env["JUPYTER_CONFIG_PATH"] = os.pathsep.join(
+        p for p in (str(CONFIG_DIR), env.get("JUPYTER_CONFIG_PATH", "")) if p
     )
     env["AVPVIZ_MAX_KERNELS"] = str(options.max_kernels)
     env["AVPVIZ_ALLOW_HOSTS"] = ",".join(options.allow_hosts)
