@@ -2,7 +2,7 @@
 PYTHON ?= python3
 PORT ?= 8866
 
-.PHONY: app test install install-test lint format data benchmark results binder-test
+.PHONY: app test check install install-test lint format data benchmark results binder-test
 
 install:
 	$(PYTHON) -m pip install -q -e .
@@ -15,11 +15,24 @@ install-test:
 	$(PYTHON) -m pip install -q -e ".[test]"
 	@sh scripts/install-browser.sh
 
+# The whole suite on both cores (pytest-xdist; each test file stays on one worker, so the
+# servers and fitted results a module shares are made once). The 15 slowest tests are listed.
+TEST_WORKERS ?= 2
 test: install-test
 	$(PYTHON) -m ruff check avpviz tests benchmarks
 	$(PYTHON) -m ruff format --check avpviz tests benchmarks
 	$(PYTHON) -m mypy  # avpviz/, lenient settings in pyproject.toml
-	$(PYTHON) -m pytest
+	$(PYTHON) -c "import sys; from importlinter.cli import lint_imports_command; sys.exit(lint_imports_command())"
+	$(PYTHON) -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=15
+
+# The edit loop (under a minute): lint, format, types, layers, and the fast tier (no
+# browser, no server, no spawned worker: tests marked neither slow nor browser).
+check:
+	$(PYTHON) -m ruff check avpviz tests benchmarks
+	$(PYTHON) -m ruff format --check avpviz tests benchmarks
+	$(PYTHON) -m mypy
+	$(PYTHON) -c "import sys; from importlinter.cli import lint_imports_command; sys.exit(lint_imports_command())"
+	$(PYTHON) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow and not browser"
 
 binder-test:  # builds the Binder environment in a clean venv (minutes, needs the package index)
 	AVPVIZ_BINDER_TEST=1 $(PYTHON) -m pytest tests/test_binder.py

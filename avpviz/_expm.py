@@ -5,7 +5,7 @@ one augmented matrix per sample (tens of thousands of 3 x 3 matrices), where a
 loop over :func:`scipy.linalg.expm` costs seconds. :func:`zoh` does the whole
 stack at once: a closed-form fast path for the 2-state bicycle model and a
 batched Pade [13/13] scaling-and-squaring (Higham 2005) for any size.
-Moved out of ``vehicle.py`` unchanged (issue 14).
+Kept apart from ``vehicle.py`` so the model module reads as physics, not numerics.
 """
 
 from __future__ import annotations

@@ -1019,7 +1019,7 @@ def dynamics_chart(
 # --------------------------------------------------------------------------- replay
 
 
-def replay_chart(
+def replay_chart(  # long: one layered spec (score, threshold, alarms, laser bands, cursor) read top to bottom
     t: Any,
     score: Any,
     alarms: Any = None,

@@ -474,7 +474,7 @@ def _stderr(sol, theta: np.ndarray, fit_gain: bool, w: np.ndarray) -> dict[str, 
     return {k: float(v) for k, v in out.items()}
 
 
-def fit_sensed(
+def fit_sensed(  # long: one fit read in order (check, delay, least squares, judge); 32 lines are its docstring
     log: SensedLog,
     params: vehicle.VehicleParams = vehicle.QCAR_PHYSICAL,
     train: float = 0.7,

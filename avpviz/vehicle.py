@@ -533,7 +533,7 @@ def _series(t: object, **columns: object) -> tuple[np.ndarray, list[np.ndarray]]
     return t, [_column(x, name, n) for name, x in columns.items()]
 
 
-def one_step_ahead(
+def one_step_ahead(  # long: a 61-line numpydoc docstring (equations, units); the code is 78 lines
     t: np.ndarray,
     v_x: np.ndarray | float,
     v_y: np.ndarray,

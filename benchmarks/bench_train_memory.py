@@ -217,7 +217,7 @@ CGROUP_V1 = Path("/sys/fs/cgroup/memory")
 
 
 def oom_check(limit_mb: int, features: str, ballast: bool, isolated: bool = True) -> dict:
-    """Issue 13's freeze, replayed: the kernel (and, with ``ballast``, a second idle app
+    """The 1 GiB classroom freeze (training in the kernel), replayed: the kernel (and, with ``ballast``, a second idle app
     kernel, as a preheated one) in a memory cgroup of ``limit_mb`` (v1, needs root);
     train all seven on ``features``; then NB alone, to show the page still works."""
     from jupyter_client.manager import start_new_kernel

@@ -1,5 +1,5 @@
 """``avpviz app`` under stress in a real browser: pages that say when they are cut off,
-the kernel bound, the security checks that held (avpviz issue 13).
+the kernel bound, the security checks that held.
 
 A one-cell notebook (a slider and a label) stands in for the app so each server
 starts in seconds; the watcher and the guards do not depend on what the page shows.

@@ -1,6 +1,6 @@
 """scikit-learn's estimator checks on avpviz's sklearn-style classes.
 
-What had to change for them (issue 14): ``_ScaledNystroem`` wrote ``gamma`` in
+What had to change for them: ``_ScaledNystroem`` wrote ``gamma`` in
 ``fit`` (now a kernel parameter computed from ``n_features_in_``); every class
 now validates its input with ``validate_data`` (``n_features_in_``, sparse,
 complex, NaN and shape errors) and the classifiers check their targets. The

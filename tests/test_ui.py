@@ -225,7 +225,7 @@ def test_train_panel_offers_every_scheme_and_physics_for_detectors(
     assert "All attack rows come from one subset (attack.csv)." in panel.metrics.value
 
 
-# --------------------------------------------------------------------------- issue 12
+# --------------------------------------------------------------------------- training in the panel
 
 
 @pytest.fixture

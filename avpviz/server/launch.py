@@ -1,7 +1,7 @@
 """Serve ``app.ipynb`` with Voila (``avpviz app``), bounded for a classroom.
 
 ``avpviz app`` runs Voila standalone in a child process (this module's
-``__main__``) with these additions, all measured or reported in avpviz issue 13:
+``__main__``) with these additions, each measured on a classroom-sized load (docs/serving.md):
 
 - a bound on the kernels one server starts (:func:`default_max_kernels` from
   the memory of the process's own cgroup, :func:`memory_limit`); a page request
