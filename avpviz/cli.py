@@ -85,13 +85,20 @@ def _cmd_compare(args) -> int:
     rows = realism.compare_files(
         args.sim, args.real, two_sample=not args.no_two_sample, spread=args.spread
     )
-    ok = realism.passed(rows)
+    verdict = realism.verdict(rows)
     if args.json:
-        auc = rows[-1]["sim"] if rows[-1]["kind"] == "max" else None
-        _print_json({"passed": ok, "auc": auc, "metrics": rows})
+        _print_json(
+            {
+                "passed": verdict["passed"],
+                "auc": verdict["auc"],
+                "halves_auc": verdict["halves_auc"],
+                "verdict": verdict,
+                "metrics": rows,
+            }
+        )
     else:
         print(realism.format_comparison(rows))
-    return 0 if ok else 1
+    return 0 if verdict["passed"] else 1
 
 
 def _fit_params(args):
@@ -197,19 +204,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser(
-        "compare", help="compare a simulated log with a real one (exit 0 alike, 1 not, 2 bad input)"
+        "compare",
+        help="compare a simulated log with a real one (exit 0 realistic, 1 not, 2 bad input)",
+        description="Realistic: every metric within its tolerance (with --spread: within the "
+        "tolerance or the real runs' spread) and the two-sample AUC of SIM against REAL at most "
+        "that of REAL's first half against its second half.",
     )
     p.add_argument("sim", type=Path, metavar="SIM")
     p.add_argument("real", type=Path, metavar="REAL")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.add_argument(
-        "--no-two-sample", action="store_true", help="skip the classifier two-sample test"
+        "--no-two-sample",
+        action="store_true",
+        help="skip the classifier two-sample tests (SIM vs REAL and REAL's halves, ~9 s of CPU "
+        "for 16k rows); the verdict then covers the metrics only",
     )
     p.add_argument(
         "--spread",
         action="store_true",
         help="also give each metric how far files resampled from REAL's own runs move it "
-        "(200 resamples, ~7 s for 16k rows; REAL needs 2 runs or more); the verdict is unchanged",
+        "(200 resamples, ~7 s for 16k rows) and judge each metric on the tolerance or that "
+        "spread; a REAL of one continuous run keeps the fixed tolerances (and says so)",
     )
     p.set_defaults(func=_cmd_compare)
 

@@ -18,7 +18,10 @@ readings shuffled, so the suite also measures structure:
 - a **classifier two-sample test** (:func:`two_sample_auc`): a random forest
   on the paper's Table I columns, with folds that are contiguous fifths of
   each log, tries to tell simulated rows from real ones; its out-of-fold ROC
-  AUC must stay at or below :data:`AUC_MAX` (0.5: indistinguishable).
+  AUC (0.5: indistinguishable) must be at most that of the same test on the
+  real log's first half against its second half (:func:`halves_auc`): a
+  simulated log may be no easier to tell from the real one than the real
+  one is from itself over time.
 
 Each tolerance has its reason next to it in :data:`METRICS`. They were set
 from what the quantity can vary by on the same testbed (the first half of a
@@ -31,8 +34,14 @@ limit: it resamples the real log's own runs (a run-level bootstrap,
 :func:`resample_runs`) and reports, per metric, how far files made only of
 real runs move from the real one. ``compare(..., spread=True)`` adds it to
 each row, so a miss can be read as a model defect (outside the real runs'
-spread) or as no larger than the real runs' own variation. The verdicts and
-the exit status of ``avpviz compare`` stay those of the fixed tolerances.
+spread) or as no larger than the real runs' own variation.
+
+:func:`verdict` judges a simulated log realistic when every metric is within
+its tolerance or, where the spread was measured, within the tolerance or the
+real runs' spread, and its two-sample AUC is at most the real halves' (the
+decision of issue 25). A real log of one continuous run has no runs to
+resample: its metrics are judged on the fixed tolerances, and the verdict
+says so.
 """
 
 from __future__ import annotations
@@ -48,24 +57,26 @@ import pandas as pd
 from avpviz.errors import AVPDataError
 
 __all__ = [
-    "AUC_MAX",
+    "CONTINUOUS_NOTE",
     "METRICS",
     "Metric",
     "compare",
     "compare_files",
     "format_comparison",
+    "halves",
+    "halves_auc",
     "measure",
+    "n_runs",
     "passed",
     "resample_runs",
     "run_bootstrap",
     "run_spread",
     "two_sample_auc",
+    "verdict",
+    "verdict_lines",
 ]
 
 _NEEDED = ("t", "v_x", "d_obs", "delta", "v_cmd", "throttle")
-
-#: Largest two-sample ROC AUC of a simulated log that passes [-] (the issue's target).
-AUC_MAX = 0.65
 
 #: Rows per 0.1 s and per 1 s at the logs' ~600 Hz (median step 1.7 ms).
 _LAG_01S, _LAG_1S, _LAG_05S = 60, 600, 300
@@ -645,12 +656,57 @@ def run_spread(
     return out
 
 
+def halves(frame: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The first and the second half of a log's rows (``run`` dropped: each half derives its own).
+
+    Raises
+    ------
+    AVPDataError
+        A log that is not a DataFrame, lacks a needed column or is too short.
+    """
+    frame = _check(frame, "the")
+    n = len(frame) // 2
+    keep = frame.drop(columns=[c for c in ("run",) if c in frame])
+    return keep.iloc[:n].reset_index(drop=True), keep.iloc[n:].reset_index(drop=True)
+
+
+def halves_auc(real: pd.DataFrame, seed: int = 0) -> dict:
+    """:func:`two_sample_auc` of a log's second half against its first half.
+
+    How easily the same test tells the real file from itself over time: the
+    bar a simulated log must not exceed (:func:`compare`). About 3.4 s of
+    CPU for either real attack file.
+
+    Returns
+    -------
+    dict
+        As :func:`two_sample_auc` (``auc``, ``fold_auc``, ``importances``).
+    """
+    first, second = halves(real)
+    return two_sample_auc(second, first, seed=seed)
+
+
+def n_runs(frame: pd.DataFrame) -> int:
+    """Runs of a log (its ``run`` column, else derived from the timestamps)."""
+    return int(np.unique(_Log(_check(frame, "the")).run).size)
+
+
+#: Why a continuous real log is judged on the fixed tolerances when the spread is asked for.
+CONTINUOUS_NOTE = (
+    "the real log is one continuous run: no runs to resample, so its metrics are judged "
+    "on the fixed tolerances"
+)
+
+_AUC_NAME = "two-sample AUC (random forest, contiguous folds)"
+
+
 def compare(
     sim: pd.DataFrame,
     real: pd.DataFrame,
     two_sample: bool = True,
     seed: int = 0,
     spread: bool | dict = False,
+    halves_test: dict | None = None,
 ) -> list[dict]:
     """Compare a simulated log with a real one, metric by metric.
 
@@ -660,14 +716,21 @@ def compare(
         Logs in canonical columns (as :func:`avpviz.dataset.read_log` returns;
         ``run`` is derived from the timestamps when absent).
     two_sample : bool
-        Also run :func:`two_sample_auc` (a few seconds), as the last row.
+        Also run :func:`two_sample_auc` of ``sim`` against ``real`` and
+        :func:`halves_auc` of ``real`` (about 9 s of CPU for the moving
+        file), as the last row.
     seed : int
-        Seed of the two-sample test and of the resampling.
+        Seed of the two-sample tests and of the resampling.
     spread : bool or dict
         Also give each metric the real runs' spread (:func:`run_spread`, 200
-        resamples: about 7 s for the moving file); needs a real log of at
-        least 2 runs. A dict from :func:`run_spread` of ``real`` is used as is
-        (to compare many logs with one real file).
+        resamples: about 7 s for the moving file). A real log of one run has
+        none: its rows then carry ``spread`` NaN, ``within_spread`` equal to
+        ``ok`` and ``spread_note`` (:data:`CONTINUOUS_NOTE`). A dict from
+        :func:`run_spread` of ``real`` is used as is (to compare many logs
+        with one real file).
+    halves_test : dict, optional
+        :func:`halves_auc` of ``real`` with the same ``seed``, if already
+        computed (used as is).
 
     Returns
     -------
@@ -677,12 +740,15 @@ def compare(
         "factor": the ratio of the two at most ``tolerance``; "max": ``sim``
         at most ``tolerance``), ``why`` and ``ok``. A metric that applies to
         neither log (NaN on both) is ok; one that applies to one only is not.
-        The two-sample row also has ``importances``. With ``spread``, each
-        metric row also has ``spread`` (the real runs' spread, same terms as
-        the tolerance) and ``within_spread`` (within the tolerance or no
-        larger than that spread: False marks a difference that neither the
-        resolution nor the real runs' own variation explains); they do not
-        change ``ok``.
+        The two-sample row has ``sim`` the AUC of ``sim`` against ``real``,
+        ``real`` and ``tolerance`` the AUC of ``real``'s halves, ``ok`` when
+        the first is at most the second, and the forest's ``importances``.
+        With ``spread``, each metric row also has ``spread`` (the real runs'
+        spread, same terms as the tolerance) and ``within_spread`` (within the
+        tolerance or no larger than that spread: False marks a difference
+        that neither the resolution nor the real runs' own variation
+        explains). ``ok`` is always the fixed tolerance's; :func:`verdict`
+        says which of the two judges the log.
 
     Raises
     ------
@@ -691,7 +757,13 @@ def compare(
     """
     s = measure(_check(sim, "simulated"))
     r = measure(_check(real, "real"))
-    sp = spread if isinstance(spread, dict) else (run_spread(real, seed=seed) if spread else None)
+    continuous = spread is True and n_runs(real) < 2
+    if isinstance(spread, dict):
+        sp: dict | None = spread
+    elif spread and not continuous:
+        sp = run_spread(real, seed=seed)
+    else:
+        sp = None
     rows = []
     for m in METRICS:
         a, b = s[m.name], r[m.name]
@@ -706,23 +778,74 @@ def compare(
             dev = _deviation(m, a, b)
             rows[-1]["spread"] = sp[m.name]
             rows[-1]["within_spread"] = bool(rows[-1]["ok"] or dev <= sp[m.name] + 1e-12)
+        elif continuous:
+            rows[-1].update(spread=math.nan, within_spread=rows[-1]["ok"])
+            rows[-1]["spread_note"] = CONTINUOUS_NOTE
     if two_sample:
-        test = two_sample_auc(sim, real, seed=seed)
-        rows.append(
-            {
-                "metric": "two-sample AUC (random forest, contiguous folds)", "unit": "-",
-                "sim": test["auc"], "real": 0.5, "tolerance": AUC_MAX, "kind": "max",
-                "why": "0.5: the forest cannot tell the logs apart; the issue's target",
-                "testbed": False,
-                "ok": bool(test["auc"] <= AUC_MAX), "importances": test["importances"],
-            }
-        )  # fmt: skip
+        rows.append(_two_sample_row(sim, real, seed, halves_test))
     return rows
 
 
+def _two_sample_row(sim: pd.DataFrame, real: pd.DataFrame, seed: int, halves: dict | None) -> dict:
+    test = two_sample_auc(sim, real, seed=seed)
+    bar = halves_auc(real, seed=seed) if halves is None else halves
+    return {
+        "metric": _AUC_NAME, "unit": "-", "sim": test["auc"], "real": bar["auc"],
+        "tolerance": bar["auc"], "kind": "max",
+        "why": "the real column is the same test on the real log's first half against its "
+        "second half: a simulated log must be no easier to tell from the real one than the "
+        "real one is from itself (0.5: indistinguishable)",
+        "testbed": False, "ok": bool(test["auc"] <= bar["auc"] + 1e-12),
+        "importances": test["importances"],
+    }  # fmt: skip
+
+
+def verdict(rows: list[dict]) -> dict:
+    """Whether :func:`compare` rows say the simulated log is realistic, and on which rule.
+
+    Realistic: every metric within the tolerance, or within the tolerance
+    or the real runs' spread where the spread was measured (``within_spread``),
+    and the two-sample AUC against the real log at most the real log's halves'
+    (the decision of issue 25).
+
+    Returns
+    -------
+    dict
+        ``passed``; ``rule`` (one sentence: what was required); ``metrics_ok``
+        and ``n_metrics`` (metrics meeting that rule); ``within_tolerance``
+        (metrics within the fixed tolerance); ``auc`` and ``halves_auc``
+        (None without the two-sample test); ``notes`` (sentences the verdict
+        depends on: a continuous real log, a skipped test).
+    """
+    metrics = [r for r in rows if r["kind"] != "max"]
+    test = next((r for r in rows if r["kind"] == "max"), None)
+    with_spread = [r for r in metrics if "within_spread" in r]
+    measured = [r for r in with_spread if "spread_note" not in r]
+    notes = sorted({r["spread_note"] for r in with_spread if "spread_note" in r})
+    ok = [r.get("within_spread", r["ok"]) for r in metrics]
+    if measured:
+        rule = "every metric within the tolerance or the real runs' 95 % spread"
+    else:
+        rule = "every metric within the tolerance"
+    if test is None:
+        notes.append("the two-sample test was not run: the verdict covers the metrics only")
+    else:
+        rule += ", and the two-sample AUC at most that of the real log's halves"
+    return {
+        "passed": bool(all(ok) and (test is None or test["ok"])),
+        "rule": rule,
+        "metrics_ok": int(sum(ok)),
+        "n_metrics": len(metrics),
+        "within_tolerance": int(sum(r["ok"] for r in metrics)),
+        "auc": None if test is None else float(test["sim"]),
+        "halves_auc": None if test is None else float(test["real"]),
+        "notes": notes,
+    }
+
+
 def passed(rows: list[dict]) -> bool:
-    """Whether every row of :func:`compare` is within tolerance."""
-    return all(r["ok"] for r in rows)
+    """Whether :func:`compare` rows pass (:func:`verdict`)."""
+    return bool(verdict(rows)["passed"])
 
 
 def compare_files(
@@ -734,23 +857,44 @@ def compare_files(
     return compare(read_log(sim_path), read_log(real_path), two_sample=two_sample, spread=spread)
 
 
+def verdict_lines(rows: list[dict]) -> list[str]:
+    """The sentences under :func:`format_comparison`'s table: counts, AUCs, the verdict."""
+    v = verdict(rows)
+    metrics = [r for r in rows if r["kind"] != "max"]
+    out = [f"{v['within_tolerance']} of {v['n_metrics']} metrics within tolerance"]
+    if any("within_spread" in r and "spread_note" not in r for r in metrics):
+        out.append(
+            f"{v['metrics_ok']} of {v['n_metrics']} within the tolerance or the 95 % spread of "
+            "files resampled from the real log's own runs"
+        )
+    out += [f"{note[0].upper()}{note[1:]}." for note in v["notes"]]
+    if v["auc"] is not None:
+        easier = "no easier" if v["auc"] <= v["halves_auc"] + 1e-12 else "easier"
+        out.append(
+            f"Two-sample AUC: simulated vs real {v['auc']:.3f}; the real log's first half vs "
+            f"its second half {v['halves_auc']:.3f} (the same test): {easier} to tell apart"
+        )
+    out.append(f"Verdict: {'realistic' if v['passed'] else 'NOT realistic'} (rule: {v['rule']})")
+    return out
+
+
+def _cells(r: dict, sign: dict[str, str]) -> tuple[str, ...]:
+    return (
+        r["metric"],
+        r["unit"],
+        f"{r['sim']:.4g}",
+        f"{r['real']:.4g}",
+        f"{sign[r.get('kind', 'abs')]}{r['tolerance']:.4g}",
+        "yes" if r["ok"] else "NO",
+    )
+
+
 def format_comparison(rows: list[dict]) -> str:
-    """A fixed-width text table of :func:`compare` rows (also valid Markdown)."""
+    """A fixed-width text table of :func:`compare` rows (also valid Markdown), then the verdict."""
     header: tuple[str, ...] = ("metric", "unit", "simulated", "real", "tolerance", "ok")
     sign = {"abs": "±", "factor": "×", "max": "≤"}
-    body: list[tuple] = [
-        (
-            r["metric"],
-            r["unit"],
-            f"{r['sim']:.4g}",
-            f"{r['real']:.4g}",
-            f"{sign[r.get('kind', 'abs')]}{r['tolerance']:g}",
-            "yes" if r["ok"] else "NO",
-        )
-        for r in rows
-    ]
-    with_spread = any("spread" in r for r in rows)
-    if with_spread:
+    body: list[tuple] = [_cells(r, sign) for r in rows]
+    if any("spread" in r and "spread_note" not in r for r in rows):
         header += ("real runs' spread", "within either")
         body = [
             (
@@ -769,13 +913,4 @@ def format_comparison(rows: list[dict]) -> str:
         return "| " + " | ".join(str(c).ljust(w) for c, w in zip(cells, widths, strict=True)) + " |"
 
     sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
-    n_ok = sum(r["ok"] for r in rows)
-    foot = [f"{n_ok} of {len(rows)} within tolerance"]
-    if with_spread:
-        spread_rows = [r for r in rows if "spread" in r]
-        foot.append(
-            f"{sum(r['within_spread'] for r in spread_rows)} of {len(spread_rows)} within the "
-            "tolerance or the 95 % spread of files resampled from the real log's own runs "
-            "(does not set the verdict)"
-        )
-    return "\n".join([line(header), sep, *map(line, body), "", *foot])
+    return "\n".join([line(header), sep, *map(line, body), "", *verdict_lines(rows)])

@@ -7,13 +7,12 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import REAL_DIR, REPO, to_real_csv
+from conftest import REAL_DIR, to_real_csv
 
 from avpviz import cli, realism, simulate
 from avpviz.dataset import read_log
 from avpviz.errors import AVPDataError
 
-REPO_DATA = REPO / "data"
 REAL = {"attack1": REAL_DIR / "AVP-Abnormal-Dataset-1.csv", "attack2": REAL_DIR / "AVP-Abnormal-Dataset-2.csv"}  # fmt: skip
 
 
@@ -146,6 +145,46 @@ def test_a_broken_simulated_log_is_rejected(name, sim_attack):
     assert not realism.passed(rows)
 
 
+#: What the broken logs miss beyond both the tolerance and the real runs' spread (the
+#: verdict of ``compare(spread=...)``): as above, except the runs joined into one log,
+#: whose runs per 10,000 rows the spread of the real file's five runs of 1.3-12 s covers
+#: (a resample of its shortest run five times reads 12); a log with no gaps has none.
+BEYOND_SPREAD = {
+    **{name: expected for name, (_, expected) in BROKEN.items()},
+    "runs joined into one log": {"gap between runs (median)", "run duration (median)"},
+}
+
+
+@pytest.fixture(scope="module")
+def sim_spread(sim_attack) -> dict:
+    return realism.run_spread(sim_attack)
+
+
+@pytest.mark.parametrize("name", BROKEN)
+def test_a_broken_simulated_log_fails_the_verdict_with_the_spread(name, sim_attack, sim_spread):
+    # The issue-25 verdict lets a metric through within the real runs' spread;
+    # no broken log gets through it. (The AUC could only add a failure.)
+    make, _ = BROKEN[name]
+    rows = realism.compare(make(sim_attack), sim_attack, two_sample=False, spread=sim_spread)
+    assert BEYOND_SPREAD[name] <= {r["metric"] for r in rows if not r["within_spread"]}
+    assert not realism.passed(rows)
+
+
+@pytest.fixture(scope="module")
+def real_moving_spread() -> tuple[pd.DataFrame, dict]:
+    real = _real("attack1")
+    return real, realism.run_spread(real)
+
+
+@pytest.mark.parametrize("name", BROKEN)
+def test_a_broken_real_log_fails_the_verdict_with_the_spread(name, real_moving_spread):
+    real, spread = real_moving_spread
+    make, _ = BROKEN[name]
+    rows = realism.compare(make(real), real, two_sample=False, spread=spread)
+    assert BEYOND_SPREAD[name] <= {r["metric"] for r in rows if not r["within_spread"]}
+    assert not realism.passed(rows)
+
+
 @pytest.mark.parametrize("name", BROKEN)
 def test_a_broken_real_log_is_rejected(name):
     real = _real("attack1")
@@ -188,8 +227,8 @@ def test_a_real_file_passes_against_itself(kind):
 
 
 def test_rows_have_the_documented_keys(sim_attack):
-    rows = realism.compare(sim_attack, sim_attack)
-    for r in rows[:-1]:
+    rows = realism.compare(sim_attack, sim_attack, two_sample=False)
+    for r in rows:
         assert set(r) == {
             "metric",
             "unit",
@@ -202,9 +241,7 @@ def test_rows_have_the_documented_keys(sim_attack):
             "ok",
         }
         assert isinstance(r["ok"], bool) and r["why"]
-    assert rows[-1]["metric"].startswith("two-sample AUC")
-    assert set(rows[-1]["importances"]) >= {"v_x", "throttle", "delta", "d_obs"}
-    assert realism.passed(rows)
+    assert realism.passed(rows)  # the two-sample row: tests/test_realism_verdict.py
 
 
 def test_metric_that_applies_to_one_log_only_is_not_ok(sim_attack):
@@ -233,7 +270,12 @@ def test_format_comparison_is_a_table(sim_attack):
     lines = realism.format_comparison(rows).splitlines()
     assert lines[0].startswith("| metric")
     assert len([ln for ln in lines if ln.startswith("| ")]) == len(realism.METRICS) + 1
-    assert lines[-1] == f"{len(realism.METRICS)} of {len(realism.METRICS)} within tolerance"
+    n = len(realism.METRICS)
+    assert lines[-3:] == [
+        f"{n} of {n} metrics within tolerance",
+        "The two-sample test was not run: the verdict covers the metrics only.",
+        "Verdict: realistic (rule: every metric within the tolerance)",
+    ]
 
 
 @pytest.mark.parametrize(
@@ -284,12 +326,14 @@ def test_compare_cli_exit_status_and_json(files, capsys):
     good, broken = files
     assert cli.main(["compare", str(good), str(good), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["passed"] is True and 0.3 < out["auc"] <= realism.AUC_MAX
+    assert out["passed"] is True and 0.3 < out["auc"] <= out["halves_auc"]
+    assert out["verdict"]["passed"] is True and out["verdict"]["auc"] == out["auc"]
     assert len(out["metrics"]) == len(realism.METRICS) + 1
     assert {"metric", "sim", "real", "tolerance", "ok", "why"} <= set(out["metrics"][0])
-    assert cli.main(["compare", str(broken), str(good)]) == 1
+    assert cli.main(["compare", str(broken), str(good), "--no-two-sample"]) == 1
     text = capsys.readouterr().out
     assert "steering update period (median)" in text and "NO" in text
+    assert text.strip().splitlines()[-1].startswith("Verdict: NOT realistic")
 
 
 def test_compare_cli_bad_input(files, tmp_path, capsys):
@@ -298,28 +342,3 @@ def test_compare_cli_bad_input(files, tmp_path, capsys):
     assert cli.main(["compare", str(missing), str(good)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nope.csv" in err[0]
-
-
-# --------------------------------------------------------------------------- bundled data
-
-
-def test_bundled_parked_attack_passes_against_its_real_file():
-    # The parked scenario meets the issue's target (DATA.md); the moving one
-    # does not (50-59 of 60 metrics over seeds 0-4), see the next test.
-    real = _real("attack2")
-    sim = read_log(REPO_DATA / simulate.FILE_NAMES["attack2"])
-    rows = realism.compare(sim, real)
-    assert realism.passed(rows), [r["metric"] for r in rows if not r["ok"]]
-
-
-def test_bundled_moving_attack_two_sample_auc_is_within_target():
-    # What DATA.md states for the bundled moving attack (simulator 2.3): the
-    # forest's AUC is at most AUC_MAX and one metric only is out of tolerance,
-    # the autocorrelation of "valid reading" at 0.5 s (0.253 against 0.408,
-    # tolerance 0.15), so compare exits 1.
-    real = _real("attack1")
-    sim = read_log(REPO_DATA / simulate.FILE_NAMES["attack1"])
-    rows = realism.compare(sim, real)
-    assert rows[-1]["sim"] <= realism.AUC_MAX
-    assert not realism.passed(rows)
-    assert {r["metric"] for r in rows if not r["ok"]} == {"valid reading, autocorrelation at 0.5 s"}

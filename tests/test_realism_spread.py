@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-from conftest import REAL_DIR, REPO, to_real_csv
+from conftest import to_real_csv
 
 from avpviz import cli, realism, simulate
-from avpviz.dataset import read_log, segment_runs
+from avpviz.dataset import segment_runs
 from avpviz.errors import AVPDataError
 
 
@@ -110,8 +110,39 @@ def test_bad_arguments(one_run, kwargs, message):
 def test_a_continuous_log_has_no_run_spread(one_run):
     with pytest.raises(AVPDataError, match="at least 2 runs, got 1"):
         realism.run_spread(one_run)
-    with pytest.raises(AVPDataError, match="at least 2 runs, got 1"):
-        realism.compare(one_run, one_run, two_sample=False, spread=True)
+    # compare keeps the fixed tolerances for it, and says so
+    rows = realism.compare(one_run, one_run, two_sample=False, spread=True)
+    assert all(np.isnan(r["spread"]) and r["within_spread"] == r["ok"] for r in rows)
+    assert all(r["spread_note"] == realism.CONTINUOUS_NOTE for r in rows)
+    verdict = realism.verdict(rows)
+    assert verdict["rule"] == "every metric within the tolerance"
+    assert realism.CONTINUOUS_NOTE in verdict["notes"]
+    # and a continuous log that is off is still off
+    broken = one_run.copy()
+    broken["delta"] = 0.0
+    rows = realism.compare(broken, one_run, two_sample=False, spread=True)
+    assert not realism.passed(rows)
+    assert "delta exactly 0" in {r["metric"] for r in rows if not r["within_spread"]}
+
+
+def test_the_verdict_takes_a_miss_within_the_spread(one_run):
+    # The real log: a run and the same run at half speed. A log of the slow run
+    # twice is a file of the real car's own runs (a quarter of the resamples):
+    # its top speed is half the real one, beyond the 0.25 m/s tolerance and
+    # within the spread, on every metric.
+    real = _log([one_run, _slow(one_run)], [12.0])
+    sim = _log([_slow(one_run), _slow(one_run)], [12.0])
+    fixed = realism.compare(sim, real, two_sample=False)
+    assert "speed max" in {r["metric"] for r in fixed if not r["ok"]}
+    assert not realism.passed(fixed)
+    rows = realism.compare(
+        sim, real, two_sample=False, spread=realism.run_spread(real, n_resamples=60)
+    )
+    assert all(r["within_spread"] for r in rows)
+    assert realism.passed(rows)
+    verdict = realism.verdict(rows)
+    assert verdict["rule"] == "every metric within the tolerance or the real runs' 95 % spread"
+    assert verdict["metrics_ok"] == len(realism.METRICS) > verdict["within_tolerance"]
 
 
 def test_compare_marks_a_difference_beyond_tolerance_and_spread(one_run):
@@ -125,9 +156,10 @@ def test_compare_marks_a_difference_beyond_tolerance_and_spread(one_run):
     rows = {r["metric"]: r for r in realism.compare(broken, real, two_sample=False, spread=True)}
     assert rows["delta exactly 0"]["spread"] == 0.0
     assert not rows["delta exactly 0"]["ok"] and not rows["delta exactly 0"]["within_spread"]
-    # the spread never changes the verdict
-    plain = {r["metric"]: r["ok"] for r in realism.compare(broken, real, two_sample=False)}
-    assert plain == {k: r["ok"] for k, r in rows.items()}
+    # the spread never changes a row's own ok, and this log fails either way
+    plain = realism.compare(broken, real, two_sample=False)
+    assert {r["metric"]: r["ok"] for r in plain} == {k: r["ok"] for k, r in rows.items()}
+    assert not realism.passed(plain) and not realism.passed(list(rows.values()))
 
 
 def test_a_precomputed_spread_is_used_as_is(one_run):
@@ -152,18 +184,9 @@ def test_cli_spread(one_run, tmp_path, capsys):
     )
     single = tmp_path / "single.csv"
     to_real_csv(one_run, single)
-    assert cli.main(["compare", str(real), str(single), "--no-two-sample", "--spread"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "at least 2 runs" in err[0]
-
-
-def test_bundled_moving_attack_within_the_real_runs_spread():
-    # What DATA.md states: the bundled moving subset's one metric out of
-    # tolerance is within the real runs' spread, so it is within either on all.
-    real_path = REAL_DIR / "AVP-Abnormal-Dataset-1.csv"
-    if not real_path.is_file():
-        pytest.skip(f"real AVP file not present at {real_path}")
-    sim = read_log(REPO / "data" / simulate.FILE_NAMES["attack1"])
-    rows = realism.compare(sim, read_log(real_path), two_sample=False, spread=True)
-    assert [r["metric"] for r in rows if not r["ok"]] == ["valid reading, autocorrelation at 0.5 s"]
-    assert all(r["within_spread"] for r in rows)
+    # a continuous REAL: the fixed tolerances, said in the output, not an error
+    assert cli.main(["compare", str(single), str(single), "--no-two-sample", "--spread"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == ""
+    assert "The real log is one continuous run: no runs to resample" in captured.out
+    assert "real runs' spread" not in captured.out.splitlines()[0]  # no spread columns
