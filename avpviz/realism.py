@@ -59,6 +59,7 @@ from avpviz.errors import AVPDataError
 __all__ = [
     "CONTINUOUS_NOTE",
     "METRICS",
+    "REAL_FILE_OF",
     "Metric",
     "compare",
     "compare_files",
@@ -68,12 +69,15 @@ __all__ = [
     "measure",
     "n_runs",
     "passed",
+    "published",
+    "realism_pairs",
     "resample_runs",
     "run_bootstrap",
     "run_spread",
     "two_sample_auc",
     "verdict",
     "verdict_lines",
+    "verdict_sentence",
 ]
 
 _NEEDED = ("t", "v_x", "d_obs", "delta", "v_cmd", "throttle")
@@ -914,3 +918,78 @@ def format_comparison(rows: list[dict]) -> str:
 
     sep = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
     return "\n".join([line(header), sep, *map(line, body), "", *verdict_lines(rows)])
+
+
+# --------------------------------------------------------------------------- pairs in a dataset
+
+#: The real file each simulated attack subset imitates, by simulator kind.
+REAL_FILE_OF: dict[str, str] = {
+    "attack1": "AVP-Abnormal-Dataset-1.csv",
+    "attack2": "AVP-Abnormal-Dataset-2.csv",
+}
+
+
+def _sim_kind(subset: Any) -> str | None:
+    """The simulator kind of a simulated attack subset named as ``avpviz simulate`` names it."""
+    from avpviz.simulate import FILE_NAMES
+
+    if not subset.simulated:
+        return None
+    for kind in REAL_FILE_OF:
+        file = FILE_NAMES[kind]  # sim-attack-N.csv.gz
+        stem = file.removesuffix(".csv.gz")
+        if subset.name in (file, stem, stem + ".csv"):
+            return kind
+    return None
+
+
+def published(subset: Any) -> str | None:
+    """The published real file a subset is, by its SHA-256 (None: not byte for byte one)."""
+    from avpviz.fetch import REAL_FILES
+
+    sha = subset.provenance.get("sha256")
+    for name in REAL_FILE_OF.values():
+        if sha and sha == REAL_FILES[name]["sha256"]:
+            return name
+    return None
+
+
+def realism_pairs(dataset: Any) -> list[tuple[str, str]]:
+    """(simulated subset, real subset) name pairs of a dataset that :func:`compare` can judge.
+
+    A simulated attack subset named as ``avpviz simulate`` and the bundled data
+    name it (``sim-attack-1``, ``sim-attack-1.csv.gz``, ...) pairs with every
+    loaded real subset (no simulator columns) that is the real file it
+    imitates (:data:`REAL_FILE_OF`): byte for byte (:func:`published`) or by
+    that file name.
+    """
+    out = []
+    for sim in dataset:
+        kind = _sim_kind(sim)
+        if kind is None:
+            continue
+        for real in dataset:
+            if not real.simulated and REAL_FILE_OF[kind] in (published(real), real.name):
+                out.append((sim.name, real.name))
+    return out
+
+
+def verdict_sentence(v: dict, sim_name: str, real_name: str) -> str:
+    """One plain sentence of a :func:`verdict`: what was judged against what, and the figures."""
+    head = f"{sim_name} against {real_name}: {'realistic' if v['passed'] else 'not realistic'}"
+    parts = [
+        f"{v['metrics_ok']} of {v['n_metrics']} metrics "
+        + (
+            "within the tolerance or the real runs' 95 % spread"
+            if "spread" in v["rule"]
+            else "within the tolerance"
+        )
+        + f" ({v['within_tolerance']} within the tolerance alone)"
+    ]
+    if v["auc"] is not None:
+        parts.append(
+            f"two-sample AUC {v['auc']:.3f} against the real file, {v['halves_auc']:.3f} for "
+            "the real file's first half against its second half"
+        )
+    notes = "".join(f" ({n})" for n in v["notes"])
+    return f"{head}: " + "; ".join(parts) + notes + "."

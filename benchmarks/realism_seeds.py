@@ -3,8 +3,10 @@
 For each seed, simulates the moving (``attack1``) and parked (``attack2``)
 attack subsets, writes them as the bundled files are written (so the numbers
 are those of ``avpviz compare`` on a file), and compares each with its real
-file: the two-sample AUC, the number of the suite's metrics within tolerance,
-the forest's three most important columns and the metrics missed. At most
+file: the two-sample AUC beside that of the real file's first half against its
+second half (computed once per real file), the number of the suite's metrics
+within tolerance, the verdict (:func:`avpviz.realism.verdict`), the forest's
+three most important columns and the metrics missed. At most
 two seeds run at a time (``--jobs``), the machine being shared.
 
 To judge a change of the simulator's parameters, run it on many seeds: what
@@ -19,8 +21,10 @@ few runs: it resamples the real file's own runs N times
 (:func:`avpviz.realism.run_bootstrap`) and counts the resampled files that
 pass every metric against the real one; it also counts the seeds that are,
 on every metric, within the tolerance or the real runs' 95 % spread
-(:func:`avpviz.realism.run_spread`). The parked file is one continuous run:
-it has no run-level resample.
+(:func:`avpviz.realism.run_spread`), and the verdict then judges each metric
+on "within the tolerance or that spread" (issue 25: ``--bootstrap 200`` gives
+the verdict of ``avpviz compare --spread``). The parked file is one continuous
+run: it has no run-level resample, and keeps the fixed tolerances.
 
 The real files are not in the repository (no licence); without them this
 prints why and exits with status 0.
@@ -79,6 +83,7 @@ def _one(
     cfg: simulate.SimConfig | None = None,
     auc: bool = True,
     spread: dict | None = None,
+    halves: dict | None = None,
 ) -> dict:
     cfg = simulate.SimConfig() if cfg is None else cfg
     frame = simulate.simulate_subset(kind, simulate.DEFAULT_ROWS[kind], seed, cfg)
@@ -87,14 +92,19 @@ def _one(
         path.write_bytes(simulate.to_csv_bytes(frame))
         sim = read_log(path)
     real = read_log(Path(real_dir) / REAL[kind])
-    rows = realism.compare(sim, real, two_sample=auc, spread=spread or False)
+    rows = realism.compare(sim, real, two_sample=auc, spread=spread or False, halves_test=halves)
     metrics, test = (rows[:-1], rows[-1]) if auc else (rows, None)
     top = sorted(test["importances"].items(), key=lambda kv: -kv[1])[:3] if test else []
+    verdict = realism.verdict(rows)
     return {
         "kind": kind,
         "seed": seed,
         "auc": test["sim"] if test else float("nan"),
+        "halves_auc": test["real"] if test else float("nan"),
         "ok": sum(r["ok"] for r in metrics),
+        "within_either": verdict["metrics_ok"] if spread else None,
+        "realistic": verdict["passed"],
+        "rule": verdict["rule"],
         "n": len(metrics),
         "importances": top,
         "missed": [
@@ -121,7 +131,7 @@ def bootstrap_line(kind: str, real: object, boot: list[dict]) -> str:
     )
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", default="0,1,2,3,4,2023")
     parser.add_argument("--jobs", type=int, default=2)
@@ -129,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
         "--real", default=str(Path(__file__).resolve().parents[2] / "shared" / "avp-real")
     )
     parser.add_argument("--kinds", default="attack1,attack2")
-    parser.add_argument("--no-auc", action="store_true", help="skip the two-sample test")
+    parser.add_argument("--no-auc", action="store_true", help="skip the two-sample tests")
     parser.add_argument("--set", action="append", default=[], metavar="PART.FIELD=VALUE")
     parser.add_argument(
         "--bootstrap",
@@ -137,9 +147,92 @@ def main(argv: list[str] | None = None) -> int:
         default=0,
         metavar="N",
         help="also resample the real files' own runs N times: how often they pass, and which "
-        "seeds stay within the tolerance or the real runs' 95 %% spread on every metric",
+        "seeds stay within the tolerance or the real runs' 95 %% spread on every metric "
+        "(the verdict then uses that spread)",
     )
-    args = parser.parse_args(argv)
+    return parser
+
+
+def _real_bars(args, kinds: list[str]) -> tuple[dict, dict, list[str]]:
+    """Per kind: the real runs' spread (with --bootstrap), the real halves' AUC, bootstrap lines."""
+    spreads, halves, boot_lines = {}, {}, []
+    for kind in kinds:
+        real = read_log(Path(args.real) / REAL[kind])
+        if not args.no_auc:
+            halves[kind] = realism.halves_auc(real)
+        if not args.bootstrap:
+            continue
+        try:
+            boot = realism.run_bootstrap(real, args.bootstrap, seed=0)
+        except AVPDataError as exc:  # one continuous run: the fixed tolerances only
+            boot_lines.append(f"{kind}: real runs resampled: {exc}")
+            continue
+        boot_lines.append(bootstrap_line(kind, real, boot))
+        spreads[kind] = realism.run_spread(real, resamples=boot)
+    return spreads, halves, boot_lines
+
+
+_LABEL = {"attack1": "moving", "attack2": "parked"}
+
+
+def _print_table(results: dict, seeds: list[int], kinds: list[str], halves: dict) -> None:
+    head = []
+    for k in kinds:
+        bar = f" (real halves {halves[k]['auc']:.3f})" if k in halves else ""
+        head += [
+            f"{_LABEL[k]}: AUC{bar}",
+            f"{_LABEL[k]}: metrics within tolerance",
+            f"{_LABEL[k]}: within the tolerance or the spread",
+            f"{_LABEL[k]}: realistic",
+        ]
+    print("| seed | " + " | ".join(head) + " |")
+    print("|---|" + "---|" * len(head))
+    for seed in seeds:
+        cells = []
+        for kind in kinds:
+            r = results[kind, seed]
+            either = "-" if r["within_either"] is None else f"{r['within_either']} of {r['n']}"
+            cells += [
+                "-" if kind not in halves else f"{r['auc']:.3f}",
+                f"{r['ok']} of {r['n']}",
+                either,
+                "yes" if r["realistic"] else "no",
+            ]
+        print(f"| {seed} | " + " | ".join(cells) + " |")
+
+
+def _print_summary(results: dict, seeds: list[int], kind: str, halves: dict, spread: bool) -> None:
+    rs = [results[kind, s] for s in seeds]
+    print(
+        f"{kind}: realistic on {sum(r['realistic'] for r in rs)} of {len(rs)} seeds "
+        f"(rule: {rs[0]['rule']})"
+    )
+    counts = collections.Counter(m for r in rs for m in r["missed_names"])
+    every = sum(r["ok"] == r["n"] for r in rs)
+    auc = ""
+    if kind in halves:
+        bar = halves[kind]["auc"]
+        aucs = [r["auc"] for r in rs]
+        auc = (
+            f"; AUC at most the real halves' {bar:.3f}: {sum(a <= bar for a in aucs)} "
+            f"(mean {sum(aucs) / len(aucs):.3f})"
+        )
+    print(
+        f"{kind}: every metric within tolerance on {every} of {len(rs)} seeds{auc}; "
+        f"{sum(counts.values())} misses in all, by metric (seeds): "
+        + ("; ".join(f"{m} {n}" for m, n in counts.most_common()) or "none")
+    )
+    if spread:
+        beyond = collections.Counter(m for r in rs for m in r["beyond_spread"])
+        print(
+            f"{kind}: within the tolerance or the real runs' 95 % spread on every metric: "
+            f"{sum(not r['beyond_spread'] for r in rs)} of {len(rs)} seeds; beyond both, by "
+            "metric (seeds): " + ("; ".join(f"{m} {n}" for m, n in beyond.most_common()) or "none")
+        )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     try:
         seeds = [int(s) for s in args.seeds.split(",")]
         kinds = [k.strip() for k in args.kinds.split(",")]
@@ -155,63 +248,25 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         print(f"real files not found in {args.real}: {', '.join(missing)}; nothing to compare")
         return 0
-    spreads, boot_lines = {}, []
-    for kind in kinds if args.bootstrap else ():
-        real = read_log(Path(args.real) / REAL[kind])
-        try:
-            boot = realism.run_bootstrap(real, args.bootstrap, seed=0)
-        except AVPDataError as exc:  # one continuous run: the fixed tolerances only
-            boot_lines.append(f"{kind}: real runs resampled: {exc}")
-            continue
-        boot_lines.append(bootstrap_line(kind, real, boot))
-        spreads[kind] = realism.run_spread(real, resamples=boot)
+    spreads, halves, boot_lines = _real_bars(args, kinds)
     jobs = [(kind, seed) for seed in seeds for kind in kinds]
     with ProcessPoolExecutor(max_workers=max(1, min(args.jobs, 2))) as pool:
         futures = [
-            pool.submit(_one, kind, seed, args.real, cfg, not args.no_auc, spreads.get(kind))
+            pool.submit(
+                _one, kind, seed, args.real, cfg, not args.no_auc, spreads.get(kind),
+                halves.get(kind),
+            )
             for kind, seed in jobs
-        ]
+        ]  # fmt: skip
         results = {(r["kind"], r["seed"]): r for r in (f.result() for f in futures)}
-    label = {"attack1": "moving", "attack2": "parked"}
-    print(
-        "| seed | "
-        + " | ".join(f"{label[k]}: AUC | {label[k]}: metrics within tolerance" for k in kinds)
-        + " |"
-    )
-    print("|---|" + "---|---|" * len(kinds))
-    for seed in seeds:
-        cells = []
-        for kind in kinds:
-            r = results[kind, seed]
-            cells += ["-" if args.no_auc else f"{r['auc']:.3f}", f"{r['ok']} of {r['n']}"]
-        print(f"| {seed} | " + " | ".join(cells) + " |")
+    _print_table(results, seeds, kinds, halves)
     print()
     for (kind, seed), r in sorted(results.items()):
         imp = ", ".join(f"{k} {v:.2f}" for k, v in r["importances"]) or "-"
         print(f"{kind} seed {seed}: importances {imp}; missed: {'; '.join(r['missed']) or 'none'}")
     print()
     for kind in kinds:
-        rs = [results[kind, s] for s in seeds]
-        counts = collections.Counter(m for r in rs for m in r["missed_names"])
-        every = sum(r["ok"] == r["n"] for r in rs)
-        auc = (
-            ""
-            if args.no_auc
-            else f"; AUC <= {realism.AUC_MAX}: {sum(r['auc'] <= realism.AUC_MAX for r in rs)}"
-        )
-        print(
-            f"{kind}: every metric within tolerance on {every} of {len(rs)} seeds{auc}; "
-            f"{sum(counts.values())} misses in all, by metric (seeds): "
-            + ("; ".join(f"{m} {n}" for m, n in counts.most_common()) or "none")
-        )
-        if kind in spreads:
-            beyond = collections.Counter(m for r in rs for m in r["beyond_spread"])
-            print(
-                f"{kind}: within the tolerance or the real runs' 95 % spread on every metric: "
-                f"{sum(not r['beyond_spread'] for r in rs)} of {len(rs)} seeds; beyond both, by "
-                "metric (seeds): "
-                + ("; ".join(f"{m} {n}" for m, n in beyond.most_common()) or "none")
-            )
+        _print_summary(results, seeds, kind, halves, kind in spreads)
     for line in boot_lines:
         print(line)
     return 0

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import html
+import time
 
 import ipywidgets as W
 
 from avpviz import dataset as ds
+from avpviz import realism
 from avpviz.errors import AVPDataError
 from avpviz.ui.panel import Panel
 from avpviz.ui.style import STYLE
@@ -50,6 +52,29 @@ def audit_rows(dataset: ds.Dataset) -> list[list]:
     return rows
 
 
+def _key(subset: ds.Subset) -> tuple[str, str]:
+    """What a verdict was computed on: the subset's name and content hash."""
+    return subset.name, subset.provenance.get("sha256") or ds.Dataset((subset,)).fingerprint()
+
+
+def realism_cells(dataset: ds.Dataset, verdicts: dict) -> list[str]:
+    """The audit's 'realism' column: per subset, the verdict against its real file, if judged."""
+    cells = []
+    pairs = realism.realism_pairs(dataset)
+    for s in dataset:
+        found = []
+        for sim, real in pairs:
+            if sim != s.name:
+                continue
+            v = verdicts.get((_key(dataset[sim]), _key(dataset[real])))
+            state = (
+                "not judged yet" if v is None else ("realistic" if v["passed"] else "NOT realistic")
+            )
+            found.append(f"{state} vs {real}")
+        cells.append("; ".join(found))
+    return cells
+
+
 AUDIT_HEADER = [
     "subset",
     "label",
@@ -68,7 +93,14 @@ class DataPanel(Panel):
 
     CSS classes: ``avp-dataset`` (what is in use), ``avp-upload`` (file
     picker), ``avp-upload-label`` (normal/attack), ``avp-audit`` (audit
-    table), ``avp-fetch`` (download button), ``avp-error``.
+    table), ``avp-fetch`` (download button), ``avp-realism-judge`` (the
+    button that judges simulated subsets against their real files, shown when
+    both are loaded), ``avp-realism`` (its verdicts), ``avp-error``.
+
+    The realism verdicts (:func:`avpviz.realism.verdict`) are computed only on
+    that button's click (seconds per pair: two random-forest tests and 200
+    resamples of the real runs), kept in :attr:`verdicts` by the subsets'
+    names and contents, and shown in the audit from then on.
     """
 
     def __init__(self, state, **kwargs):
@@ -106,10 +138,24 @@ class DataPanel(Panel):
         self.results_note.add_class("avp-results-note")
         self.audit = W.HTML()
         self.audit.add_class("avp-audit")
+        self.realism_button = W.Button(
+            description="Judge realism",
+            icon="balance-scale",
+            tooltip="compare each simulated attack subset with its real file: 60 metrics, the "
+            "real runs' spread and two random-forest two-sample tests (seconds per pair)",
+            layout=W.Layout(width="auto", display="none"),
+        )
+        self.realism_button.add_class("avp-realism-judge")
+        self.realism = W.HTML()
+        self.realism.add_class("avp-realism")
+        #: Verdicts computed here, by (simulated, real) subset key (name, content hash).
+        self.verdicts: dict[tuple, dict] = {}
+        self._bars: dict[tuple, tuple] = {}
 
         self.bundled_button.on_click(self.guard(lambda _b: self.use_bundled()))
         self.clear_button.on_click(self.guard(lambda _b: self.clear()))
         self.fetch_button.on_click(self.guard(lambda _b: self.fetch()))
+        self.realism_button.on_click(self.guard(lambda _b: self.judge_realism()))
         self.uploader.on_file(self.guard(self._on_file))
         state.observe(self.guard(lambda _c: self.refresh()), names="dataset")
 
@@ -129,6 +175,9 @@ class DataPanel(Panel):
             self.results_note,
             self.warning,
             self.audit,
+            self.realism_button,
+            self.status,
+            self.realism,
         ]
         self.refresh()
 
@@ -193,12 +242,81 @@ class DataPanel(Panel):
             new = new.add(ds.read_subset(path, label=fetch.REAL_FILES[name]["label"], name=name))
         self.state.set_dataset(new, "real AVP-Dataset")
 
+    def judge_realism(self) -> None:
+        """Compute the realism verdict of every (simulated, real) pair loaded, not yet judged.
+
+        The real file's own figures (the real runs' spread, its halves' AUC) are
+        computed once per real file and reused for the next simulated subset.
+        """
+        dataset = self.state.dataset
+        for sim_name, real_name in realism.realism_pairs(dataset):
+            sim, real = dataset[sim_name], dataset[real_name]
+            key = (_key(sim), _key(real))
+            if key in self.verdicts:
+                continue
+            self.status.value = (
+                f"Judging {html.escape(sim_name)} against {html.escape(real_name)}..."
+            )
+            start = time.perf_counter()
+            try:
+                spread, halves = self._real_bars(real)
+                rows = realism.compare(sim.frame, real.frame, spread=spread, halves_test=halves)
+            finally:
+                self.status.value = ""
+            self.verdicts[key] = {**realism.verdict(rows), "seconds": time.perf_counter() - start}
+        self.refresh()
+
+    def _real_bars(self, real: ds.Subset) -> tuple[dict | bool, dict]:
+        """The real runs' spread (True for a continuous log: none) and the halves' AUC, cached."""
+        key = _key(real)
+        if key not in self._bars:
+            frame = real.frame
+            spread = realism.run_spread(frame) if realism.n_runs(frame) > 1 else True
+            self._bars[key] = (spread, realism.halves_auc(frame))
+        return self._bars[key]
+
+    def _realism_view(self, dataset: ds.Dataset) -> str:
+        """The verdict sentences below the audit (HTML), or what the button would do."""
+        pairs = realism.realism_pairs(dataset)
+        self.realism_button.layout.display = None if pairs else "none"
+        if not pairs:
+            return ""
+        lines = []
+        for sim, real in pairs:
+            v = self.verdicts.get((_key(dataset[sim]), _key(dataset[real])))
+            if v is None:
+                lines.append(f"{sim} against {real}: not judged yet.")
+                continue
+            source = (
+                "the published file, SHA-256 checked"
+                if realism.published(dataset[real])
+                else "a file of that name, not byte for byte the published one"
+            )
+            lines.append(
+                realism.verdict_sentence(v, sim, real)
+                + f" Real data: {source}. Computed here in {v['seconds']:.1f} s."
+            )
+        rule = (
+            "Realistic: every metric within its tolerance or the real runs' spread (a real "
+            "file of one continuous run: the tolerance), and the two-sample AUC against the "
+            "real file at most that of the real file's own halves (avpviz.realism.verdict). "
+            "Judging takes seconds per pair (two random-forest tests, 200 resamples of the "
+            "real runs) and runs only when asked."
+        )
+        return (
+            "<div><b>Realism of the simulated subsets</b> (simulated data against the real "
+            "AVP files loaded here)</div>"
+            + "".join(f"<div>{html.escape(line)}</div>" for line in lines)
+            + f"<small>{html.escape(rule)}</small>"
+        )
+
     # ------------------------------------------------------------------ view
 
     def refresh(self) -> None:
         note = self.state.results_note
         self.results_note.value = f"<small>{html.escape(note)}</small>" if note else ""
         dataset = self.state.dataset
+        self.realism.value = self._realism_view(dataset)
         if not len(dataset):
             self.in_use.value = "<b>No data loaded.</b> Use the bundled data or upload files."
             self.audit.value = ""
@@ -228,8 +346,13 @@ class DataPanel(Panel):
                     f"is left out of the analysis ({html.escape(why)})."
                 )
         self.warning.value = "".join(f'<div class="avp-warn">{w}</div>' for w in warnings)
+        rows, header = audit_rows(dataset), AUDIT_HEADER
+        if realism.realism_pairs(dataset):
+            cells = realism_cells(dataset, self.verdicts)
+            rows = [[*row, cell] for row, cell in zip(rows, cells, strict=True)]
+            header = [*AUDIT_HEADER, "realism"]
         self.audit.value = (
-            html_table(audit_rows(dataset), AUDIT_HEADER)
+            html_table(rows, header)
             + "<small>'computed': lateral speed, yaw angle and yaw rate follow "
             "|v_x tan δ|, atan(v_x tan δ) and k·diff(ψ) on ≥ 99 % of rows, i.e. they are "
             "derived from speed and steering, not sensed (true of the released AVP files); "
