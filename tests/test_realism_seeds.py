@@ -67,9 +67,13 @@ def test_summary_counts_the_seeds_that_miss_each_metric(capsys):
     module = _module()
     args = ["--seeds", "0,1", "--kinds", "attack2", "--no-auc", "--real", str(REAL_DIR)]
     assert module.main([*args, "--set", "parked.background=1.3"]) == 0
-    summary = capsys.readouterr().out.strip().splitlines()[-1]
+    out = capsys.readouterr().out.strip().splitlines()
+    summary = out[-1]
     assert summary.startswith("attack2: every metric within tolerance on 0 of 2 seeds")
     assert "valid distance 50th percentile 2" in summary
+    # and the verdict (here on the metrics only, the AUC skipped) fails both seeds
+    assert out[-2] == "attack2: realistic on 0 of 2 seeds (rule: every metric within the tolerance)"
+    assert all(line.endswith("| no |") for line in out[2:4])
 
 
 def test_bad_bootstrap_exits_2_with_one_line(capsys, tmp_path):
@@ -89,6 +93,11 @@ def test_bootstrap_reports_the_real_runs_and_the_seeds_beyond_their_spread(capsy
     args = ["--seeds", "0", "--kinds", "attack1,attack2", "--no-auc", "--real", str(REAL_DIR)]
     assert module.main([*args, "--bootstrap", "20", "--set", "scene.view=(0.96, 1.1)"]) == 0
     out = capsys.readouterr().out.strip().splitlines()
+    verdict = next(line for line in out if line.startswith("attack1: realistic on"))
+    assert verdict == (
+        "attack1: realistic on 0 of 1 seeds "
+        "(rule: every metric within the tolerance or the real runs' 95 % spread)"
+    )
     within = next(line for line in out if "real runs' 95 % spread on every metric" in line)
     assert within.startswith(
         "attack1: within the tolerance or the real runs' 95 % spread on every metric: 0 of 1 seeds"
