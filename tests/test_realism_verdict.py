@@ -12,7 +12,7 @@ import pandas as pd
 import pytest
 from conftest import REAL_DIR, REPO
 
-from avpviz import realism, simulate
+from avpviz import dataset, realism, simulate
 from avpviz.dataset import read_log
 
 REAL = {"attack1": REAL_DIR / "AVP-Abnormal-Dataset-1.csv", "attack2": REAL_DIR / "AVP-Abnormal-Dataset-2.csv"}  # fmt: skip
@@ -134,3 +134,23 @@ def test_bundled_parked_attack_is_realistic_with_or_without_the_spread():
     assert verdict["halves_auc"] == pytest.approx(0.639, abs=5e-4)
     assert realism.passed(_fixed(rows))
     assert np.isnan(rows[0]["spread"])
+
+
+def test_a_real_file_pairs_by_its_bytes_whatever_its_name():
+    if not REAL["attack1"].is_file():
+        pytest.skip(f"real AVP file not present at {REAL['attack1']}")
+    sim = dataset.read_subset(
+        REPO / "data" / simulate.FILE_NAMES["attack1"], label=1, name="sim-attack-1"
+    )
+    renamed = dataset.read_subset(REAL["attack1"], name="renamed.csv")
+    changed = REAL["attack1"].read_bytes().replace(b"\r\n", b"\n")  # same values, other bytes
+    other = dataset.read_subset(changed, name="changed.csv")
+    ds = dataset.Dataset((sim, renamed, other))
+    assert realism.published(renamed) == "AVP-Abnormal-Dataset-1.csv"
+    assert realism.published(other) is None and realism.published(sim) is None
+    assert realism.realism_pairs(ds) == [("sim-attack-1", "renamed.csv")]
+    # the parked file is not the moving subset's real file
+    if not REAL["attack2"].is_file():
+        return
+    parked = dataset.read_subset(REAL["attack2"])
+    assert realism.realism_pairs(ds.add(parked)) == [("sim-attack-1", "renamed.csv")]
