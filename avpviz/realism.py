@@ -38,10 +38,13 @@ spread) or as no larger than the real runs' own variation.
 
 :func:`verdict` judges a simulated log realistic when every metric is within
 its tolerance or, where the spread was measured, within the tolerance or the
-real runs' spread, and its two-sample AUC is at most the real halves' (the
-decision of issue 25). A real log of one continuous run has no runs to
-resample: its metrics are judged on the fixed tolerances, and the verdict
-says so.
+real runs' spread, and its two-sample AUC is at most the real halves': a
+simulator is asked to be no further from the real file than the real file's
+own runs and halves are from it, since a fixed tolerance can be stricter than
+the real car is with itself (files made of the real moving file's own runs
+pass every tolerance on 27 of 200 resamples, ``data/DATA.md``). A real log of
+one continuous run has no runs to resample: its metrics are judged on the
+fixed tolerances, and the verdict says so.
 """
 
 from __future__ import annotations
@@ -810,7 +813,7 @@ def verdict(rows: list[dict]) -> dict:
     Realistic: every metric within the tolerance, or within the tolerance
     or the real runs' spread where the spread was measured (``within_spread``),
     and the two-sample AUC against the real log at most the real log's halves'
-    (the decision of issue 25).
+    (no easier to tell from the real log than the real log is from itself).
 
     Returns
     -------

@@ -22,8 +22,8 @@ few runs: it resamples the real file's own runs N times
 pass every metric against the real one; it also counts the seeds that are,
 on every metric, within the tolerance or the real runs' 95 % spread
 (:func:`avpviz.realism.run_spread`), and the verdict then judges each metric
-on "within the tolerance or that spread" (issue 25: ``--bootstrap 200`` gives
-the verdict of ``avpviz compare --spread``). The parked file is one continuous
+on "within the tolerance or that spread" (``--bootstrap 200`` gives the
+verdict of ``avpviz compare --spread``). The parked file is one continuous
 run: it has no run-level resample, and keeps the fixed tolerances.
 
 The real files are not in the repository (no licence); without them this

@@ -162,7 +162,7 @@ def sim_spread(sim_attack) -> dict:
 
 @pytest.mark.parametrize("name", BROKEN)
 def test_a_broken_simulated_log_fails_the_verdict_with_the_spread(name, sim_attack, sim_spread):
-    # The issue-25 verdict lets a metric through within the real runs' spread;
+    # The verdict with the spread lets a metric through within the real runs' spread;
     # no broken log gets through it. (The AUC could only add a failure.)
     make, _ = BROKEN[name]
     rows = realism.compare(make(sim_attack), sim_attack, two_sample=False, spread=sim_spread)

@@ -1,4 +1,4 @@
-"""The realism verdict of issue 25: no easier to tell from the real file than its halves are.
+"""The realism verdict: no easier to tell from the real file than its halves are from each other.
 
 A simulated log is realistic when every metric is within the tolerance or the
 real runs' spread, and its two-sample AUC against the real log is at most the
@@ -52,6 +52,7 @@ def _yaw_offset(f: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
+@pytest.mark.slow
 def test_a_log_easier_to_tell_apart_than_the_halves_fails_on_the_auc(small, small_halves):
     rows = realism.compare(_yaw_offset(small), small, halves_test=small_halves)
     metrics, test = rows[:-1], rows[-1]
@@ -68,6 +69,7 @@ def test_a_log_easier_to_tell_apart_than_the_halves_fails_on_the_auc(small, smal
     assert text.splitlines()[-1].startswith("Verdict: NOT realistic")
 
 
+@pytest.mark.slow
 def test_a_log_no_easier_to_tell_apart_passes_on_the_auc(small, small_halves):
     # The log against itself: the forest cannot tell identical rows apart.
     bar = small_halves

@@ -46,6 +46,7 @@ def test_no_pair_no_button_and_no_column(panel):
     assert "<th>realism</th>" not in panel.audit.value
 
 
+@pytest.mark.slow
 def test_the_pair_is_judged_on_demand_then_named_in_the_audit(panel, log):
     panel.load_bytes("AVP-Abnormal-Dataset-1.csv", _csv(log, real=True), "attack")
     ds = panel.state.dataset
