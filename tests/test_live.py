@@ -1,11 +1,13 @@
-"""The threshold panel's charts move through one ParamBus message (avpviz.ui.live), no browser."""
+"""The threshold slider's table (avpviz.ui.live.ThresholdSlider) and the ParamBus, no browser."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 W = pytest.importorskip("ipywidgets")
 
+from avpviz.slider import grid  # noqa: E402
 from avpviz.threshold import operating_xy  # noqa: E402
 from avpviz.ui import AppState, ThresholdPanel  # noqa: E402
 from avpviz.ui.live import ParamBus, live_chart, live_chart_class  # noqa: E402
@@ -33,33 +35,50 @@ def sent(monkeypatch):
     return out
 
 
-def test_one_move_is_one_message_with_the_readout_matrix_and_params(panel, sent):
-    moving = {panel.fpfn, panel.confusion, panel.note, *panel._charts}
+def _decoded(slider):
+    """The slider's table as numpy arrays: tp, fp of shape (models, 1001)."""
+    header, buf = slider.header, slider.table
+    arr = np.frombuffer(buf, dtype="<i4")
+    m, g = len(header["names"]), header["steps"] + 1
+    return arr[: m * g].reshape(m, g), arr[m * g : 2 * m * g].reshape(m, g)
+
+
+def test_the_table_holds_the_library_counts_at_every_slider_position(panel):
+    tp, fp = _decoded(panel.slider)
+    got = panel.view.sweep.at_many(grid())
+    assert (tp[0] == got["tp"]).all() and (fp[0] == got["fp"]).all()
+    assert panel.slider.header["n_pos"] == [panel.view.sweep.n_pos]
+    assert panel.slider.header["n_neg"] == [panel.view.sweep.n_neg]
+    assert set(panel.slider.chart_keys.values()) == {c.bus_key for c in panel._charts}
+
+
+def test_a_move_in_the_page_sends_nothing_back_and_the_kernel_copies_follow(panel, sent):
     for T in (0.0, 0.437, 1.0):
         sent.clear()
-        panel.slider.value = T
-        by_widget = [w for w, _ in sent]
-        assert by_widget.count(panel.bus) == 1, T
-        assert not moving & set(by_widget), "a moved widget sent its own message"
-        # what the page is told to draw is what the kernel-side widgets hold
-        for chart in panel._charts:
-            assert panel.bus.values[chart.bus_key] == chart._params
-            assert chart.params.threshold == T
-        for widget in (panel.fpfn, panel.confusion):
-            assert panel.bus.widgets[widget.model_id] == {"value": widget.value}
+        panel.slider.set_state({"value": T})  # as the page's settled T arrives
+        # at most ipywidgets 8's echo of the value itself (the page ignores echoes of its own)
+        assert sent in ([], [(panel.slider, ["value"])]), "the kernel answered a move"
+        assert panel.state.threshold == T
         r = panel.view.sweep.at(T)
         assert f"TP = {r.tp:,}" in panel.fpfn.value and f"<b>{r.tn:,}</b>" in panel.confusion.value
         op = operating_xy(r)
-        roc, pr = panel._charts[2], panel._charts[3]
+        hist, rates, roc, pr = panel._charts
+        assert hist.params.threshold == rates.params.threshold == T
         assert (roc.params.op0_x, roc.params.op0_y) == op["roc"]
         assert (pr.params.op0_x, pr.params.op0_y) == op["pr"]
-    # T = 1 flags nothing: the note appeared, in the same message
-    assert "flags nothing" in panel.bus.widgets[panel.note.model_id]["value"]
-    assert panel.bus.widgets[panel.note.model_id] == {"value": panel.note.value}
-    panel.slider.value = 0.5
+    assert "flags nothing" in panel.note.value  # T = 1
+    panel.slider.set_state({"value": 0.5})
     assert panel.note.value == ""
-    panel.slider.value = 0.501  # the note unchanged: not sent again
-    assert panel.note.model_id not in panel.bus.widgets
+
+
+def test_a_threshold_off_the_grid_carries_its_own_counts(panel, sent):
+    sent.clear()
+    panel.set_threshold(0.43217)
+    assert [w for w, _ in sent] == [panel.slider]  # value and exact in one message
+    r = panel.view.sweep.at(0.43217)
+    assert panel.slider.exact == {"T": 0.43217, "tp": [r.tp], "fp": [r.fp], "flagged": [None]}
+    panel.set_threshold(0.4)
+    assert panel.slider.exact == {}
 
 
 def test_margin_goes_through_the_bus_and_keeps_the_threshold(panel, sent):
@@ -68,11 +87,9 @@ def test_margin_goes_through_the_bus_and_keeps_the_threshold(panel, sent):
     panel.state.margin = (0.2, 0.7)
     hist = panel._charts[0]
     assert [w for w, _ in sent if w in (panel.bus, *panel._charts)] == [panel.bus]
-    assert panel.bus.values[hist.bus_key] == {
-        "threshold": 0.3,
-        "margin_lo": 0.2,
-        "margin_hi": 0.7,
-    }
+    # only the margin travels: the page's own T is not set back
+    assert panel.bus.values[hist.bus_key] == {"margin_lo": 0.2, "margin_hi": 0.7}
+    assert hist.params.threshold == 0.3
 
 
 def test_rebuilt_charts_replace_the_old_ones_on_the_bus(panel):
@@ -80,11 +97,13 @@ def test_rebuilt_charts_replace_the_old_ones_on_the_bus(panel):
     panel.compare.dropdown.value = ("paper/stratified", "nb")
     new = {c.bus_key for c in panel._charts}
     assert len(new) == 4 and not old & new
-    assert set(panel.bus.values) == new
+    assert set(panel.slider.chart_keys.values()) == new
+    tp, fp = _decoded(panel.slider)
+    r2 = panel.compared_view.sweep.at(panel.slider.value)
+    k = round(panel.slider.value * 1000)
+    assert (tp[1, k], fp[1, k]) == (r2.tp, r2.fp)
     roc = panel._charts[2]
-    r2 = panel.view2.sweep.at(panel.slider.value)
     assert (roc.params.op1_x, roc.params.op1_y) == (r2.fpr, r2.tpr)
-    assert panel.bus.values[roc.bus_key]["op1_x"] == r2.fpr
     panel.compare.dropdown.value = None
 
 

@@ -288,7 +288,7 @@ def test_compare_model_draws_both_curves_with_operating_points(trained):
     }
     assert models_drawn == {"Naive Bayes", "Logistic Regression"}
     panel.slider.value = 0.3
-    r2 = panel.view2.sweep.at(0.3)
+    r2 = panel.compared_view.sweep.at(0.3)
     assert roc.params.op1_x == pytest.approx(r2.fpr) and roc.params.op1_y == pytest.approx(r2.tpr)
 
 
@@ -512,18 +512,22 @@ def _pooled_sweep(state):
     return th.sweep(result.y[ok], s[ok])
 
 
-@pytest.mark.parametrize("how", ["cost", "far", "f1"])
+@pytest.mark.parametrize("how", ["cost", "false_alarm_rate", "f1"])
 def test_threshold_buttons_move_the_slider_to_the_library_choice(trained, how):
     state, _train = trained
     panel = ThresholdPanel(state)
-    panel.cost.value, panel.far.value = 3.0, 0.05
+    panel.cost.value, panel.false_alarm_target.value = 3.0, 0.05
     sw = _pooled_sweep(state)
     want = {
         "cost": lambda: th.threshold_min_cost(sw, 3.0),
-        "far": lambda: th.threshold_for_fpr(sw, 0.05),
+        "false_alarm_rate": lambda: th.threshold_for_fpr(sw, 0.05),
         "f1": lambda: th.threshold_max_f1(sw),
     }[how]()
-    button = {"cost": panel.min_cost, "far": panel.for_far, "f1": panel.max_f1}[how]
+    button = {
+        "cost": panel.min_cost,
+        "false_alarm_rate": panel.meet_false_alarm_target,
+        "f1": panel.max_f1,
+    }[how]
     panel.slider.value = 0.123 if abs(want.threshold - 0.123) > 1e-3 else 0.9
     button.click()
     assert panel.choice_error.value == ""

@@ -29,6 +29,7 @@ from typing import Any
 import anywidget
 import traitlets
 
+from avpviz import slider
 from avpviz.ui import vega
 
 # One registry per page, shared by the bus and every chart module (each widget's
@@ -48,7 +49,7 @@ export default {
       const t0 = performance.now();
       const runs = [];
       for (const [key, params] of Object.entries(values)) {
-        b.latest[key] = params;
+        b.latest[key] = { ...(b.latest[key] ?? {}), ...params };
         for (const h of b.charts.get(key) ?? []) if (h.cb) runs.push(h.cb(params));
       }
       await Promise.all(runs);
@@ -191,4 +192,93 @@ class ParamBus(anywidget.AnyWidget):
             moved[widget.model_id] = dict(traits)
         with self.hold_sync():
             self.widgets = moved
-            self.values = {c.bus_key: dict(c._params) for c in self.charts}
+            # Only what moved: the page merges it into each chart's latest params, so a
+            # param the page moves itself (T, by the in-page slider) is not set back.
+            self.values = {c.bus_key: dict(updates.get(c, {})) for c in self.charts}
+
+    def follow(self, updates: Mapping[Any, Mapping[str, float]]) -> None:
+        """Kernel-side params follow what the page drew by itself; nothing is sent."""
+        for chart, params in updates.items():
+            new = {**chart._params, **params}
+            with _quietly(chart, _params=new):
+                chart._params = new
+
+
+# The threshold slider: avpviz.slider's page code, given the kernel's table of counts and
+# the keys of the four charts it moves through the registry above. A move redraws the
+# readout, the matrix, the scenarios and the charts in this task; the kernel hears the
+# settled T only (``value``: on release, at most every 250 ms while dragging).
+_SLIDER_WIDGET_JS = """
+export default {
+  render({ model, el }) {
+    const b = bus();
+    const keys = () => model.get("chart_keys") ?? {};
+    const moveCharts = (params) => {
+      const t0 = performance.now();
+      for (const [name, key] of Object.entries(keys())) {
+        const p = params[name];
+        if (!p) continue;
+        b.latest[key] = { ...(b.latest[key] ?? {}), ...p };
+        for (const h of b.charts.get(key) ?? []) if (h.cb) h.cb(p);
+      }
+      b.timings.push(performance.now() - t0);
+      if (b.timings.length > 1000) b.timings.shift();
+    };
+    const ctl = AVP_SLIDER.mount(el, {
+      value: model.get("value"),
+      empty: () => model.get("empty"),
+      onMove: moveCharts,
+      onSettle: (T) => { model.set("value", T); model.save_changes(); },
+    });
+    const load = () => {
+      const header = model.get("header") ?? {};
+      const bytes = model.get("table");
+      const table = header.names && bytes ? AVP_SLIDER.decode(header, bytes) : null;
+      ctl.load(table, model.get("exact") ?? null);
+    };
+    const fromKernel = () => {
+      const T = model.get("value");
+      if (T !== ctl.T) { ctl.pin(model.get("exact") ?? null); ctl.set(T); }
+    };
+    model.on("change:table", load);
+    model.on("change:header", load);
+    model.on("change:empty", load);
+    model.on("change:value", fromKernel);
+    model.on("change:exact", () => ctl.pin(model.get("exact") ?? null));
+    load();
+  },
+};
+"""
+
+
+class ThresholdSlider(anywidget.AnyWidget):
+    """The threshold slider with its readout, matrix and scenario table, drawn in the page.
+
+    Traits: ``value`` (the settled T [score units]; set by the page on release, or by
+    the kernel), ``header`` and ``table`` (:meth:`avpviz.slider.SliderTable.encode`),
+    ``exact`` (counts at an off-grid T the kernel set: ``{"T", "tp", "fp", "flagged"}``),
+    ``chart_keys`` (``hist``, ``rates``, ``roc``, ``pr`` -> a live chart's ``bus_key``).
+    """
+
+    _esm = _REGISTRY_JS + slider.SLIDER_JS + _SLIDER_WIDGET_JS
+    _css = """
+.avp-t-row {display: flex; align-items: center; gap: 8px; max-width: 560px;}
+.avp-t-label {width: 90px; font-size: 13px;}
+.avp-t-range {flex: 1; min-width: 120px;}
+.avp-t-input {width: 72px;}
+.avp-t-out {display: flex; flex-flow: row wrap; gap: 12px;}
+"""
+    value = traitlets.Float(0.5).tag(sync=True)
+    header = traitlets.Dict().tag(sync=True)
+    table = traitlets.Bytes(b"").tag(sync=True)
+    exact = traitlets.Dict().tag(sync=True)
+    chart_keys = traitlets.Dict().tag(sync=True)
+    empty = traitlets.Unicode("").tag(sync=True)
+
+    def show(self, table: slider.SliderTable | None, charts: Mapping[str, Any]) -> None:
+        """Send what every position needs (one message); ``charts``: name -> live chart."""
+        header, buf = table.encode() if table is not None else ({}, b"")
+        with self.hold_sync():
+            self.chart_keys = {name: c.bus_key for name, c in charts.items()}
+            self.header = header
+            self.table = buf

@@ -10,13 +10,23 @@ import ipywidgets as W
 from avpviz import threshold as th
 from avpviz._imports import lazy_module
 from avpviz.errors import AVPDataError
+from avpviz.slider import GRID_STEPS, slider_table
 from avpviz.threshold import ThresholdView, operating_xy
 from avpviz.ui.chooser import ModelChooser
 from avpviz.ui.labels import model_name
-from avpviz.ui.live import ParamBus, live_chart
+from avpviz.ui.live import ParamBus, ThresholdSlider, live_chart
 from avpviz.ui.panel import Panel, error_line
 from avpviz.ui.style import STYLE
 from avpviz.ui.tables import confusion_html, fpfn_note, fpfn_text, html_table
+
+
+def _scenario_rates(result, key: str):
+    """Rows flagged per scenario (:func:`avpviz.scenarios.scenario_rates`), where it exists."""
+    try:
+        from avpviz.scenarios import scenario_rates  # type: ignore[import-not-found]
+    except ImportError:  # a version without per-scenario counts
+        return None
+    return scenario_rates(result, key)
 
 
 def _fmt_t(t: float) -> str:
@@ -33,49 +43,77 @@ HELP = (
     "<i>below all scores</i> means every sample is flagged.</div>"
 )
 
+COST_HELP = (
+    "<small>Cost of a FP: what one false alarm costs, counting one missed attack "
+    "(FN) as 1. A value of 10 means a false alarm is ten times worse than a miss, "
+    "which pushes T up.</small>"
+)
+
+MARGIN_HELP = (
+    "<b>The paper's detection margins (Table IV).</b> <small>Inside the band "
+    "[lo, hi] a sample counts as unsure, against both classes: a normal sample is "
+    "misclassified when its score is above lo, an attack sample when below hi.</small>"
+)
+
 # Altair is imported when the first chart is drawn (a lazy panel: when it is shown).
 charts = lazy_module("avpviz.charts")
+
+
+class KernelText:
+    """The kernel's copy of a text the page draws by itself (tests and Export read it).
+
+    Never sent: the page computes the same text from the slider's table
+    (:data:`avpviz.slider.SLIDER_JS`).
+    """
+
+    def __init__(self) -> None:
+        self.value = ""
 
 
 class ThresholdPanel(Panel):
     """Tune the detection threshold T on out-of-fold attack probabilities.
 
     CSS classes: ``avp-model-select``, ``avp-current-model``, ``avp-compare``,
-    ``avp-threshold`` (slider), ``avp-fpfn`` (plain-text readout),
-    ``avp-confusion`` (2 x 2 matrix), ``avp-margin`` (range slider),
-    ``avp-margin-table``, ``avp-cost``, ``avp-min-cost``, ``avp-target-far``,
-    ``avp-for-far``, ``avp-max-f1``, ``avp-error``.
+    ``avp-threshold`` (the in-page slider, :class:`~avpviz.ui.live.ThresholdSlider`,
+    with its ``avp-fpfn`` plain-text readout, ``avp-confusion`` 2 x 2 matrix and
+    ``avp-scenarios`` table), ``avp-margin`` (range slider), ``avp-margin-table``,
+    ``avp-cost``, ``avp-min-cost``, ``avp-target-far`` (the false-alarm-rate target),
+    ``avp-for-far`` (its button), ``avp-max-f1``, ``avp-error``.
 
-    Lazy (``lazy=True``): the sweep, the readout, the charts and the paper's
+    The slider moves in the page: the kernel sends the counts at every slider
+    position once per shown model (:meth:`show_model`) and hears the settled T
+    (:meth:`update`). Lazy (``lazy=True``): the sweep, the charts and the paper's
     checks are drawn when the panel is first shown (:meth:`Panel.reveal`).
     """
 
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
         self.view: ThresholdView | None = None
-        self.view2: ThresholdView | None = None
+        self.compared_view: ThresholdView | None = None
+        self._threshold_widgets(state)
+        self._choice_widgets()
+        self.charts = W.Box()
+        self.charts.add_class("avp-chart-grid")
+        self._charts: list = []
+        # The margin's params travel in one message (avpviz.ui.live); T moves in the page.
+        self.bus = ParamBus()
+        self._built: tuple | None = None
+        self._scores: list = [None, None]
+        self._scenario_rates: list = []
+        self.paper = W.Box()  # the paper's checks, drawn with the charts
+        self._wire(state)
+        self.children = self._layout()
+        self._finish()
+
+    def _threshold_widgets(self, state) -> None:
         self.chooser = ModelChooser(state, "avp-model-select")
         self.select = self.chooser.dropdown
         self.compare = ModelChooser(state, "avp-compare", trait="compare", allow_none=True)
         self.compare.dropdown.description = "Compare"
-        self.slider = W.FloatSlider(
-            value=state.threshold,
-            min=0.0,
-            max=1.0,
-            step=0.001,
-            readout_format=".3f",
-            description="Threshold T",
-            continuous_update=True,
-            layout=W.Layout(width="min(560px, 100%)"),
-            style={"description_width": "90px"},
-        )
+        self.slider = ThresholdSlider(value=state.threshold)
         self.slider.add_class("avp-threshold")
-        self.fpfn = W.HTML()
-        self.fpfn.add_class("avp-fpfn")
-        self.confusion = W.HTML()
-        self.confusion.add_class("avp-confusion-box")
-        self.note = W.HTML()
-        self.note.add_class("avp-fpfn-note")
+        # What the page shows at the settled T, kept here (never sent).
+        self.fpfn, self.confusion, self.note = KernelText(), KernelText(), KernelText()
         self.margin = W.FloatRangeSlider(
             value=tuple(state.margin),
             min=0.0,
@@ -89,6 +127,8 @@ class ThresholdPanel(Panel):
         self.margin.add_class("avp-margin")
         self.margin_table = W.HTML()
         self.margin_table.add_class("avp-margin-table")
+
+    def _choice_widgets(self) -> None:
         self.cost = W.BoundedFloatText(
             value=1.0,
             min=0.0,
@@ -99,7 +139,7 @@ class ThresholdPanel(Panel):
         self.cost.add_class("avp-cost")
         self.min_cost = W.Button(description="Minimum cost")
         self.min_cost.add_class("avp-min-cost")
-        self.far = W.BoundedFloatText(
+        self.false_alarm_target = W.BoundedFloatText(
             value=0.01,
             min=0.0,
             max=1.0,
@@ -107,23 +147,16 @@ class ThresholdPanel(Panel):
             description="Target FP rate",
             style={"description_width": "100px"},
         )
-        self.far.add_class("avp-target-far")
-        self.for_far = W.Button(description="Meet target FP rate")
-        self.for_far.add_class("avp-for-far")
+        self.false_alarm_target.add_class("avp-target-far")
+        self.meet_false_alarm_target = W.Button(description="Meet target FP rate")
+        self.meet_false_alarm_target.add_class("avp-for-far")
         self.max_f1 = W.Button(description="Maximum F1")
         self.max_f1.add_class("avp-max-f1")
         self.choice = W.HTML()
         self.choice.add_class("avp-choice")
         self.choice_error = error_line()
-        self.charts = W.Box()
-        self.charts.add_class("avp-chart-grid")
-        self._charts = []
-        # All four charts' params travel in one message per move (see avpviz.ui.live).
-        self.bus = ParamBus()
-        self._built = None
-        self._scores = [None, None]
-        self.paper = W.Box()  # the paper's checks, drawn with the charts
 
+    def _wire(self, state) -> None:
         self.chooser.dropdown.observe(self.guard(lambda _c: self.show_model()), names="value")
         self.compare.dropdown.observe(self.guard(lambda _c: self.show_model()), names="value")
         self.slider.observe(self.guard(lambda c: self.update(c["new"])), names="value")
@@ -132,19 +165,22 @@ class ThresholdPanel(Panel):
         state.observe(self.guard(lambda _c: self.show_margin()), names="margin")
         state.observe(self.guard(lambda _c: self._rebuild_if_moved()), names="url_applied")
         state.observe(self.guard(lambda _c: self._rebuild_if_retrained()), names="results")
-        self.min_cost.on_click(self.guard(lambda _b: self.choose("cost"), self.choice_error))
-        self.for_far.on_click(self.guard(lambda _b: self.choose("far"), self.choice_error))
-        self.max_f1.on_click(self.guard(lambda _b: self.choose("f1"), self.choice_error))
+        for button, how in (
+            (self.min_cost, "cost"),
+            (self.meet_false_alarm_target, "false_alarm_rate"),
+            (self.max_f1, "f1"),
+        ):
+            button.on_click(self.guard(lambda _b, how=how: self.choose(how), self.choice_error))
 
-        self.children = [
+    def _layout(self) -> list:
+        row = W.Layout(flex_flow="row wrap")
+        return [
             STYLE,
             self.chooser,
             self.compare,
             self.slider,
             self.error,
             *self._gate(),
-            W.HBox([self.fpfn, self.confusion], layout=W.Layout(flex_flow="row wrap")),
-            self.note,
             W.HTML(HELP),
             self.charts,
             W.HTML(
@@ -152,25 +188,18 @@ class ThresholdPanel(Panel):
                 "above. Shaded: the 10-90 % range of the folds taken one at a time; a wide "
                 "band means the folds disagree, as they do under blocked CV.</small>"
             ),
-            W.HBox([self.cost, self.min_cost], layout=W.Layout(flex_flow="row wrap")),
-            W.HTML(
-                "<small>Cost of a FP: what one false alarm costs, counting one missed attack "
-                "(FN) as 1. A value of 10 means a false alarm is ten times worse than a miss, "
-                "which pushes T up.</small>"
+            W.HBox([self.cost, self.min_cost], layout=row),
+            W.HTML(COST_HELP),
+            W.HBox(
+                [self.false_alarm_target, self.meet_false_alarm_target, self.max_f1], layout=row
             ),
-            W.HBox([self.far, self.for_far, self.max_f1], layout=W.Layout(flex_flow="row wrap")),
             self.choice_error,
             self.choice,
-            W.HTML(
-                "<b>The paper's detection margins (Table IV).</b> <small>Inside the band "
-                "[lo, hi] a sample counts as unsure, against both classes: a normal sample is "
-                "misclassified when its score is above lo, an attack sample when below hi.</small>"
-            ),
+            W.HTML(MARGIN_HELP),
             self.margin,
             self.margin_table,
             self.paper,
         ]
-        self._finish()
 
     def _draw(self) -> None:
         # avpviz.findings and the checks' arithmetic: work for a panel on screen only
@@ -182,27 +211,56 @@ class ThresholdPanel(Panel):
     # ------------------------------------------------------------------ model
 
     def show_model(self) -> None:
-        """Build the view and charts of the current (and compared) model."""
+        """Build the views and charts of the current (and compared) model, send the table."""
         if not self._drawn:
             return  # a lazy panel not shown yet: reveal() draws from the state then
         current, other = self.state.current, self.state.compare
         results = self.state.results
         self._scores = self._shown_scores()
         if not current or current[0] not in results:
-            self.view = self.view2 = None
+            self.view = self.compared_view = None
             self.fpfn.value = "Train a model first (panel 3)."
             self.confusion.value = self.note.value = ""
             self.charts.children = []
             self._charts = []
             self.bus.attach([])
+            self.slider.empty = self.fpfn.value
+            self.slider.show(None, {})
             return
-        label, key = current
-        self.view = ThresholdView(results[label], key)
-        self.view2 = None
+        self.view = ThresholdView(results[current[0]], current[1])
+        self.compared_view = None
         if other and other != current and other[0] in results:
-            self.view2 = ThresholdView(results[other[0]], other[1])
+            self.compared_view = ThresholdView(results[other[0]], other[1])
+        views = self._views()
+        names = [model_name(w.key) for w in views]
+        if len(set(names)) < len(names):
+            names = [f"{n} ({i + 1})" for i, n in enumerate(names)]
         T = self.slider.value
-        v = self.view
+        built = self._build_charts(views, names, T)
+        css = ("avp-hist-chart", "avp-rates-chart", "avp-roc-chart", "avp-pr-chart")
+        self._charts = [live_chart(c, name) for c, name in zip(built, css, strict=True)]
+        self.bus.attach(self._charts)
+        self._built = (T, tuple(self.margin.value))
+        self._scenario_rates = [
+            _scenario_rates(results[p[0]], w.key)
+            for p, w in zip((current, other), views, strict=False)
+        ]
+        table = slider_table([w.sweep for w in views], names, self._scenario_rates)
+        with self.slider.hold_sync():
+            self.slider.exact = self._exact(T)
+            self.slider.show(
+                table, dict(zip(("hist", "rates", "roc", "pr"), self._charts, strict=True))
+            )
+        self.charts.children = self._charts
+        self.update(T)
+        self.show_margin()
+
+    def _views(self) -> list[ThresholdView]:
+        return [w for w in (self.view, self.compared_view) if w is not None]
+
+    def _build_charts(self, views: list[ThresholdView], names: list[str], T: float) -> list:
+        """The histogram, rates, ROC and PR charts (drawn at ``T``)."""
+        v = views[0]
         # Lines: all out-of-fold samples pooled, as in the readout; bands: 10-90 % across
         # folds. (The fold median can sit far from the pooled rate: under blocked CV a
         # model may flag every sample of some folds and few of others.)
@@ -210,36 +268,38 @@ class ThresholdPanel(Panel):
         pooled = v.sweep.at_many(grid)
         bands = {name: (v.bands[name][0], v.bands[name][2]) for name in ("fpr", "fnr")}
         lines = {name: pooled[name] for name in ("fpr", "fnr")}
-        views = [w for w in (self.view, self.view2) if w is not None]
-        names = [model_name(w.key) for w in views]
-        if len(set(names)) < len(names):
-            names = [f"{n} ({i + 1})" for i, n in enumerate(names)]
         ops = [operating_xy(w.sweep.at(T)) for w in views]
-        built = [
+        curves = [
+            charts.operating_curves(
+                kind,
+                {n: getattr(w, kind) for n, w in zip(names, views, strict=True)},
+                [o[kind] for o in ops],
+                threshold=T,
+            )
+            for kind in ("roc", "pr")
+        ]
+        return [
             charts.score_histogram(v.hist, threshold=T, margin=self.margin.value, log_y=True),
             charts.rates_vs_threshold(
                 grid, lines, bands, threshold=T, line_label="All folds pooled"
             ),
-            charts.operating_curves(
-                "roc",
-                {n: w.roc for n, w in zip(names, views, strict=True)},
-                [o["roc"] for o in ops],
-                threshold=T,
-            ),
-            charts.operating_curves(
-                "pr",
-                {n: w.pr for n, w in zip(names, views, strict=True)},
-                [o["pr"] for o in ops],
-                threshold=T,
-            ),
+            *curves,
         ]
-        css = ("avp-hist-chart", "avp-rates-chart", "avp-roc-chart", "avp-pr-chart")
-        self._charts = [live_chart(c, name) for c, name in zip(built, css, strict=True)]
-        self.bus.attach(self._charts)
-        self._built = (T, tuple(self.margin.value))
-        self.charts.children = self._charts
-        self.update(T)
-        self.show_margin()
+
+    def _exact(self, T: float) -> dict:
+        """Counts at a T off the slider's grid (set by a choice or a link), for the page."""
+        if int(round(T * GRID_STEPS)) / GRID_STEPS == T or self.view is None:
+            return {}
+        rates = [w.sweep.at(T) for w in self._views()]
+        flagged = [
+            None if s is None else [int(x) for x in s.flagged(T)] for s in self._scenario_rates
+        ]
+        return {
+            "T": T,
+            "tp": [r.tp for r in rates],
+            "fp": [r.fp for r in rates],
+            "flagged": flagged,
+        }
 
     def _shown_scores(self) -> list:
         picks = [self.state.current, self.state.compare]
@@ -263,51 +323,44 @@ class ThresholdPanel(Panel):
 
     def _on_state_threshold(self, change) -> None:
         if self.slider.value != change["new"]:
-            self.slider.value = change["new"]  # a link or another panel set T
+            self.set_threshold(change["new"])  # a link or another panel set T
+
+    def set_threshold(self, T: float) -> None:
+        """Move the slider from the kernel (a choice, a link): the page redraws from it."""
+        with self.slider.hold_sync():
+            self.slider.exact = self._exact(T)
+            self.slider.value = T
 
     def update(self, T: float) -> None:
-        """Move the operating point: one O(log n) lookup per model, text, matrix, params.
+        """The settled T (the page's slider released, or set here): what follows it.
 
-        The readout, the matrix and the four charts' params go in one
-        :class:`~avpviz.ui.live.ParamBus` message, so the browser updates them all in
-        one task (one repaint, not one per widget).
+        The page has drawn the readout, the matrix and the charts by itself; here
+        the kernel's copies follow (the readout texts, the charts' params, without
+        a message) and the state (the share link, Export, the replay).
         """
         try:
-            self._move(T)
+            self._follow(T)
         finally:
-            # After the readout and charts: what follows T elsewhere (the share link, the
-            # replay) is not what the student is looking at while dragging.
             self.state.threshold = T
 
-    def _move(self, T: float) -> None:
+    def _follow(self, T: float) -> None:
         if self.view is None:
             return
         r = self.view.sweep.at(T)
         note = fpfn_note(r)
-        text = {
-            self.fpfn: {"value": f'<pre class="avp-readout">{html.escape(fpfn_text(r))}</pre>'},
-            self.confusion: {"value": confusion_html(r)},
-            self.note: {
-                "value": f'<div class="avp-warn">{html.escape(note)}</div>' if note else ""
-            },
-        }
+        self.fpfn.value = f'<pre class="avp-readout">{html.escape(fpfn_text(r))}</pre>'
+        self.confusion.value = confusion_html(r)
+        self.note.value = f'<div class="avp-warn">{html.escape(note)}</div>' if note else ""
         if not self._charts:
-            for widget, traits in text.items():
-                widget.value = traits["value"]
             return
-        ops = [operating_xy(r)]
-        if self.view2 is not None:
-            ops.append(operating_xy(self.view2.sweep.at(T)))
+        ops = [operating_xy(w.sweep.at(T)) for w in self._views()]
         hist, rates, roc, pr = self._charts
         moved: dict = {hist: {"threshold": T}, rates: {"threshold": T}}
         for chart, kind in ((roc, "roc"), (pr, "pr")):
             moved[chart] = {"threshold": T}
             for i, op in enumerate(ops):
                 moved[chart][f"op{i}_x"], moved[chart][f"op{i}_y"] = op[kind]
-        # Only the note's changes travel: it is empty at most T.
-        if text[self.note]["value"] == self.note.value:
-            del text[self.note]
-        self.bus.set(moved, widgets=text)
+        self.bus.follow(moved)
 
     # ------------------------------------------------------------------ margins and choices
 
@@ -357,9 +410,9 @@ class ThresholdPanel(Panel):
                 f"minimum total cost with a false alarm costing {self.cost.value:g} and a "
                 "missed attack 1"
             )
-        elif how == "far":
-            r = th.threshold_for_fpr(s, self.far.value)
-            what = f"lowest T with FP rate ≤ {self.far.value:g}"
+        elif how == "false_alarm_rate":
+            r = th.threshold_for_fpr(s, self.false_alarm_target.value)
+            what = f"lowest T with FP rate ≤ {self.false_alarm_target.value:g}"
         else:
             r = th.threshold_max_f1(s)
             what = "maximum F1"
@@ -375,4 +428,4 @@ class ThresholdPanel(Panel):
         self.choice.value = (
             f"<small>{html.escape(what)}: T = {_fmt_t(r.threshold)}.{html.escape(extra)}</small>"
         )
-        self.slider.value = T
+        self.set_threshold(T)
