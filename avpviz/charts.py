@@ -1422,3 +1422,46 @@ def sensed_free_run_chart(
         .properties(**_size(width, height))
     )
     return _titled(chart, title)
+
+
+def threshold_charts(
+    views: Sequence[Any], names: Sequence[str], threshold: float, margin: tuple[float, float]
+) -> list[Any]:
+    """The Threshold panel's four charts: histogram, rates, ROC and PR, drawn at ``threshold``.
+
+    Parameters
+    ----------
+    views : sequence of avpviz.threshold.ThresholdView
+        The shown model first (its histogram and rates), then a compared one.
+    names : sequence of str
+        The models' names in the ROC and PR legends.
+    threshold : float
+        Initial T [score units] (the ``threshold`` param of every chart).
+    margin : (float, float)
+        Initial detection margin [lo, hi] of the histogram [score units].
+    """
+    from avpviz.threshold import operating_xy
+
+    v = views[0]
+    # Lines: all out-of-fold samples pooled, as in the readout; bands: 10-90 % across
+    # folds. (The fold median can sit far from the pooled rate: under blocked CV a
+    # model may flag every sample of some folds and few of others.)
+    grid = v.bands["threshold"]
+    pooled = v.sweep.at_many(grid)
+    bands = {name: (v.bands[name][0], v.bands[name][2]) for name in ("fpr", "fnr")}
+    lines = {name: pooled[name] for name in ("fpr", "fnr")}
+    ops = [operating_xy(w.sweep.at(threshold)) for w in views]
+    curves = [
+        operating_curves(
+            kind,
+            {n: getattr(w, kind) for n, w in zip(names, views, strict=True)},
+            [o[kind] for o in ops],
+            threshold=threshold,
+        )
+        for kind in ("roc", "pr")
+    ]
+    return [
+        score_histogram(v.hist, threshold=threshold, margin=margin, log_y=True),
+        rates_vs_threshold(grid, lines, bands, threshold=threshold, line_label="All folds pooled"),
+        *curves,
+    ]

@@ -157,6 +157,33 @@ def _cmd_reproduce(args) -> int:
     return reproduce.main(args)
 
 
+def _cmd_lesson(args) -> int:
+    from avpviz import evaluate
+    from avpviz.reproduce import _split_list
+    from avpviz.ui import lesson
+
+    page = lesson.build(
+        data_dir=args.data,
+        models=_split_list(args.models, _model_keys(), "model", "--models"),
+        cv=_split_list(args.cv, evaluate.CV_SCHEMES, "cv scheme", "--cv"),
+        features=args.features,
+        seed=args.seed,
+        threshold=args.threshold,
+    )
+    try:
+        args.out.write_text(page, encoding="utf-8")
+    except OSError as exc:
+        raise AVPDataError(f"cannot write: {exc.strerror}", str(args.out)) from None
+    print(f"{args.out}  {len(page.encode()) / 2**20:.1f} MiB, no server needed")
+    return 0
+
+
+def _model_keys() -> list[str]:
+    from avpviz.catalog import MODELS
+
+    return list(MODELS)
+
+
 def _cmd_app(args) -> int:
     from avpviz.server import launch
 
@@ -238,6 +265,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reproduce", help="run the paper's evaluation protocol")
     _add_reproduce_args(p)
     p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("lesson", help="write the threshold lesson as one HTML file (no server)")
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--data", type=Path, help="folder with the three real AVP files")
+    src.add_argument("--simulated", action="store_true", help="the bundled simulated data")
+    p.add_argument("--models", default="lr,rf,xgb,knn,svc,mlp,nb", help="comma-separated keys")
+    p.add_argument("--cv", default="stratified", help="comma list of stratified, runs, blocked")
+    p.add_argument("--features", default="paper", help="paper, physics or all")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threshold", type=float, default=0.5, help="the slider's first T")
+    p.add_argument("--out", required=True, type=Path, help="the HTML file to write")
+    p.set_defaults(func=_cmd_lesson)
 
     p = sub.add_parser("app", help="serve the app with Voila")
     p.add_argument(

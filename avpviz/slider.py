@@ -88,7 +88,7 @@ class SliderTable:
     def encode(self) -> tuple[dict[str, Any], bytes]:
         """A JSON header and one int32 buffer: tp, fp, then each model's scenario counts."""
         parts = [self.tp, self.fp]
-        scen = []
+        scen: list[dict[str, Any] | None] = []
         for s in self.scenarios:
             if s is None:
                 scen.append(None)
@@ -117,7 +117,7 @@ class SliderTable:
 def _scenarios_on_grid(scenario_rates: Any, g: np.ndarray) -> ScenarioCounts:
     """From an object with ``names``, ``kinds``, ``rows`` and ``on_grid(thresholds)``."""
     try:  # the scenarios' names in words (avpviz.scenarios, where it exists)
-        from avpviz.scenarios import KIND_LABELS as words  # type: ignore[import-not-found]
+        from avpviz.scenarios import KIND_LABELS as words
     except ImportError:
         words = {}
     kinds = tuple(str(k) for k in scenario_rates.kinds)

@@ -23,7 +23,7 @@ from avpviz.ui.tables import confusion_html, fpfn_note, fpfn_text, html_table
 def _scenario_rates(result, key: str):
     """Rows flagged per scenario (:func:`avpviz.scenarios.scenario_rates`), where it exists."""
     try:
-        from avpviz.scenarios import scenario_rates  # type: ignore[import-not-found]
+        from avpviz.scenarios import scenario_rates
     except ImportError:  # a version without per-scenario counts
         return None
     return scenario_rates(result, key)
@@ -236,7 +236,7 @@ class ThresholdPanel(Panel):
         if len(set(names)) < len(names):
             names = [f"{n} ({i + 1})" for i, n in enumerate(names)]
         T = self.slider.value
-        built = self._build_charts(views, names, T)
+        built = charts.threshold_charts(views, names, T, self.margin.value)
         css = ("avp-hist-chart", "avp-rates-chart", "avp-roc-chart", "avp-pr-chart")
         self._charts = [live_chart(c, name) for c, name in zip(built, css, strict=True)]
         self.bus.attach(self._charts)
@@ -257,34 +257,6 @@ class ThresholdPanel(Panel):
 
     def _views(self) -> list[ThresholdView]:
         return [w for w in (self.view, self.compared_view) if w is not None]
-
-    def _build_charts(self, views: list[ThresholdView], names: list[str], T: float) -> list:
-        """The histogram, rates, ROC and PR charts (drawn at ``T``)."""
-        v = views[0]
-        # Lines: all out-of-fold samples pooled, as in the readout; bands: 10-90 % across
-        # folds. (The fold median can sit far from the pooled rate: under blocked CV a
-        # model may flag every sample of some folds and few of others.)
-        grid = v.bands["threshold"]
-        pooled = v.sweep.at_many(grid)
-        bands = {name: (v.bands[name][0], v.bands[name][2]) for name in ("fpr", "fnr")}
-        lines = {name: pooled[name] for name in ("fpr", "fnr")}
-        ops = [operating_xy(w.sweep.at(T)) for w in views]
-        curves = [
-            charts.operating_curves(
-                kind,
-                {n: getattr(w, kind) for n, w in zip(names, views, strict=True)},
-                [o[kind] for o in ops],
-                threshold=T,
-            )
-            for kind in ("roc", "pr")
-        ]
-        return [
-            charts.score_histogram(v.hist, threshold=T, margin=self.margin.value, log_y=True),
-            charts.rates_vs_threshold(
-                grid, lines, bands, threshold=T, line_label="All folds pooled"
-            ),
-            *curves,
-        ]
 
     def _exact(self, T: float) -> dict:
         """Counts at a T off the slider's grid (set by a choice or a link), for the page."""

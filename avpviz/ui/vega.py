@@ -160,3 +160,31 @@ def chart_widget(chart, css: str | None = None, cls=None, **traits):
     if css:
         widget.add_class(css)
     return widget
+
+
+@functools.cache
+def standalone_bundle() -> str:
+    """Vega, Vega-Lite and vega-embed as one script that sets ``window.vegaEmbed`` (no CDN).
+
+    For pages without a kernel (the lesson page, :mod:`avpviz.ui.lesson`). Built by
+    vl-convert (several seconds) on first use, then read from the same disk cache as
+    :func:`enable_offline`'s bundle.
+    """
+    import vl_convert
+
+    path = _bundle_cache().with_name(f"standalone-{vl_convert.__version__}.js")  # type: ignore[attr-defined]
+    try:
+        return path.read_text()
+    except OSError:
+        pass
+    source = vl_convert.javascript_bundle()
+    if "</script" in source:  # would end the page's <script> element early
+        source = source.replace("</script", "<\\/script")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(source)
+        tmp.replace(path)
+    except OSError:
+        pass  # no cache: built again next time
+    return source
