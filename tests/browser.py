@@ -70,7 +70,7 @@ def serve(
     args: tuple[str, ...] = (),
 ):
     """Run ``avpviz app [args]`` (Voila standalone) on a free port; yield the base URL."""
-    port = port or free_port()
+    port = port or int(os.environ.get("AVPVIZ_TEST_PORT") or 0) or free_port()
     run_env = {**os.environ, **(env or {})}
     if notebook is not None:
         run_env["AVPVIZ_APP"] = str(notebook)

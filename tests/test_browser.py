@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import re
 
+import numpy as np
 import pytest
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
@@ -102,10 +103,10 @@ def test_3_training_fills_the_metrics_table(page):
 
 
 def _set_threshold(page, value: float):
-    readout = page.locator(".avp-threshold .widget-readout")
-    readout.click()
-    readout.fill(f"{value}")
-    readout.press("Enter")
+    box = page.locator(".avp-threshold .avp-t-input")  # the slider's number box (0.001 steps)
+    box.click()
+    box.fill(f"{value}")
+    box.press("Enter")
     page.wait_for_function(
         f"document.querySelector('.avp-fpfn').innerText.includes('T = {value:.3f}')"
     )
@@ -133,6 +134,53 @@ def test_4_threshold_readout_matches_the_library(page):
         assert f"FP rate = {r.fpr:.4f}" in shown
         assert f"FN rate = {r.fnr:.4f}" in shown
     shot(page, "4-threshold", panel=3)
+
+
+#: One move by the keyboard, and what the page shows right after it in the same task,
+#: with the messages sent to the kernel meanwhile (none: the page draws it alone).
+_MOVE_IN_ONE_TASK_JS = """
+(key) => {
+  const sent = [];
+  const send = WebSocket.prototype.send;
+  WebSocket.prototype.send = function (data) { sent.push(String(data).slice(0, 200)); return send.call(this, data); };
+  const range = document.querySelector('.avp-threshold .avp-t-range');
+  range.dispatchEvent(new KeyboardEvent('keydown', { key, bubbles: true, cancelable: true }));
+  const text = document.querySelector('.avp-fpfn').innerText;
+  WebSocket.prototype.send = send;
+  return { text, sent: sent.length };
+}
+"""
+
+
+def test_4b_slider_in_the_page_is_the_library_at_20_random_positions(page):
+    from avpviz import dataset, evaluate
+    from avpviz import threshold as th
+    from avpviz.ui.tables import fpfn_text
+
+    result = evaluate.cross_validate(
+        dataset.bundled_dataset(), models=["nb"], feature_set="paper", cv="runs", seed=0
+    )
+    mask = result.fold >= 0
+    sw = th.sweep(result.y[mask], result.scores["nb"][mask])
+    rng = np.random.default_rng(22)
+    for k in rng.integers(0, 1001, 20):
+        _set_threshold(page, int(k) / 1000)
+        assert text(page, ".avp-fpfn") == fpfn_text(sw.at(int(k) / 1000)), k
+    # the keyboard's steps, drawn in the task of the key press, with no kernel message
+    _set_threshold(page, 0.5)
+    for key, T in (
+        ("ArrowRight", 0.51),
+        ("PageUp", 0.61),
+        ("PageDown", 0.51),
+        ("ArrowLeft", 0.5),
+        ("End", 1.0),
+        ("Home", 0.0),
+    ):
+        moved = page.evaluate(_MOVE_IN_ONE_TASK_JS, key)
+        assert moved == {"text": fpfn_text(sw.at(T)), "sent": 0}, key
+    # the kernel hears the settled T (the share link follows it)
+    _set_threshold(page, 0.37)
+    page.wait_for_function("window.location.search.includes('T=0.370')")
 
 
 def test_5_malformed_upload_shows_error_and_keeps_data(page, tmp_path):

@@ -177,7 +177,7 @@ def standalone_bundle() -> str:
         return path.read_text()
     except OSError:
         pass
-    source = vl_convert.javascript_bundle()
+    source = vl_convert.javascript_bundle(None)
     if "</script" in source:  # would end the page's <script> element early
         source = source.replace("</script", "<\\/script")
     try:
