@@ -35,7 +35,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from browser import FIRST_SCREEN_JS, launch, reveal_panels, serve
+from browser import FIRST_SCREEN_JS, launch, reveal_panels, serve, server_pid
 
 WATCH_JS = """
 (names) => {
@@ -128,7 +128,7 @@ BUS_TIMINGS_JS = "() => (globalThis.__avpvizBus || {timings: []}).timings.slice(
 
 def slider_latency(page, moves: int, watch=ALL_WATCHED) -> list[float]:
     page.evaluate(WATCH_JS, list(watch))
-    handle = page.locator(".avp-threshold .ui-slider-handle, .avp-threshold .noUi-handle").first
+    handle = page.locator(".avp-threshold .avp-t-range").first
     handle.focus()
     lat = []
     for i in range(moves):
@@ -244,7 +244,78 @@ def quick(browser, args, env) -> None:
         args.json.write_text(json.dumps(figures, indent=2))
 
 
-def main():
+def _train_all_seven(page) -> None:
+    """Start training the seven paper models (ArmDisarm unticked: not shipped, so they fit)."""
+    page.locator(".avp-models select").select_option(
+        label=[
+            o
+            for o in page.locator(".avp-models option").all_inner_texts()
+            if o.endswith(("(lr)", "(rf)", "(xgb)", "(knn)", "(svc)", "(mlp)", "(nb)"))
+        ]
+    )
+    page.locator(".avp-panel").nth(2).locator("input[type=checkbox]").uncheck()
+    page.locator(".avp-train").click()
+
+
+def slider_mode(browser, args, env) -> None:
+    """Key press to readout, matrix and four charts: quiet, then while 9 other pages train."""
+    with serve(env=env, port=args.port) as url:
+        if args.server_nice:
+            # as a class: the students' browsers do not share the server's CPU; here they
+            # do, so the server (Voila and every kernel it forks later) yields to Chromium
+            pgid = os.getpgid(server_pid(url))
+            os.setpriority(
+                os.PRIO_PGRP, pgid, os.getpriority(os.PRIO_PGRP, pgid) + args.server_nice
+            )
+        page = browser.new_page(viewport={"width": 1280, "height": 900})
+        page.goto(url + SLIDER_QUERY, timeout=180_000)
+        reveal_panels(page, timeout=180_000, polling=50)
+        page.wait_for_function(
+            "document.querySelector('.avp-fpfn').innerText.includes('T = 0.400')"
+        )
+        time.sleep(args.gap)  # past the pool's refill
+        load_quiet = os.getloadavg()[0]
+        quiet = slider_latency(page, args.moves)
+        others = []
+        for _ in range(args.others):
+            other = browser.new_page(viewport={"width": 1280, "height": 900})
+            other.goto(url, timeout=300_000)
+            reveal_panels(other, timeout=300_000, polling=200)
+            others.append(other)
+        for other in others:
+            _train_all_seven(other)
+        time.sleep(5)  # the fits are under way
+        busy_before = os.getloadavg()[0]
+        busy = slider_latency(page, args.moves)
+        busy_after = os.getloadavg()[0]
+        still = sum(
+            not o.evaluate(
+                "document.querySelector('.avp-progress-text').innerText.startsWith('done')"
+            )
+            for o in others
+        )
+        for o in [page, *others]:
+            o.close(run_before_unload=True)
+    med = statistics.median
+    figures = {
+        "slider_quiet_ms_median": med(quiet),
+        "slider_quiet_ms_p95": percentile(quiet, 0.95),
+        "load_average_1min_quiet": load_quiet,
+        "slider_others_training_ms_median": med(busy),
+        "slider_others_training_ms_p95": percentile(busy, 0.95),
+        "load_average_1min_others_training": max(busy_before, busy_after),
+        "other_pages": len(others),
+        "other_pages_still_training_after": still,
+        "slider_moves": len(quiet),
+        "server_nice_added": args.server_nice,
+    }
+    for k, v in figures.items():
+        print(f"{k:36} {v:10.2f}")
+    if args.json:
+        args.json.write_text(json.dumps(figures, indent=2))
+
+
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser()
     parser.add_argument("--moves", type=int, default=50)
     parser.add_argument("--loads", type=int, default=3)
@@ -255,6 +326,24 @@ def main():
         action="store_true",
         help="only the slider and warm page loads (no cold servers, no training)",
     )
+    parser.add_argument(
+        "--slider",
+        action="store_true",
+        help="only the slider: quiet, then while --others pages of the same server train",
+    )
+    parser.add_argument("--others", type=int, default=9, help="pages training (--slider)")
+    parser.add_argument("--port", type=int, default=None, help="the server's port (--slider)")
+    parser.add_argument(
+        "--server-nice",
+        type=int,
+        default=0,
+        help="niceness added to the server and its kernels (--slider): the browser first",
+    )
+    return parser
+
+
+def main():
+    parser = _parser()
     args = parser.parse_args()
     from playwright.sync_api import sync_playwright
 
@@ -269,6 +358,10 @@ def main():
     env = {"AVPVIZ_CACHE": str(cache)}
     with sync_playwright() as pw:
         browser = launch(pw)
+        if args.slider:
+            slider_mode(browser, args, env)
+            browser.close()
+            return
         if args.quick:
             quick(browser, args, env)
             browser.close()

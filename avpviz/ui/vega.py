@@ -177,7 +177,7 @@ def standalone_bundle() -> str:
         return path.read_text()
     except OSError:
         pass
-    source = vl_convert.javascript_bundle(None)
+    source = vl_convert.javascript_bundle(None)  # type: ignore[arg-type]  # None: its default snippet
     if "</script" in source:  # would end the page's <script> element early
         source = source.replace("</script", "<\\/script")
     try:
