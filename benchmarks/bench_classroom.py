@@ -306,21 +306,30 @@ def _settled(pid: int, kernel: int, quiet: float = 1.5, timeout: float = 120.0) 
     return last or {"cpu_s": None, "rss_mb": None}
 
 
-def first_screen(timeout: float, extra: tuple[str, ...] = ()) -> dict:
-    """One headless Chromium page (1280 x 720, a cold kernel: ``--pool 0``): the page
-    kernel's CPU and RSS once the first screen is drawn (lazy panels more than a screen
-    below it still waiting), and once every panel was scrolled into view and drawn."""
+def first_screen(
+    timeout: float, extra: tuple[str, ...] = (), port: int | None = None, pool: int = 0
+) -> dict:
+    """One headless Chromium page (1280 x 720): the page kernel's CPU [s] and RSS [MB] once
+    the first screen is drawn (lazy panels more than a screen below it still waiting), and
+    once every panel was scrolled into view and drawn (the full page).
+
+    ``pool`` 0: a kernel started for the page; 1: the page takes the preheated kernel, whose
+    CPU counts from its start, the preheat (the notebook run before any page) included.
+    """
     from playwright.sync_api import sync_playwright
 
-    with serve(args=("--pool", "0", *extra)) as url, sync_playwright() as pw:
+    with serve(args=("--pool", str(pool), *extra), port=port) as url, sync_playwright() as pw:
         pid = server_pid(url)
         browser = launch(pw)
         page = browser.new_page(viewport={"width": 1280, "height": 720})
-        before = kernels_of(pid)
+        if pool:
+            time.sleep(20)  # the pool filled, as before a lesson
+        before = kernels_of(pid) if not pool else {}
         t0 = time.perf_counter()
         page.goto(url, timeout=timeout * 1000)
         page.wait_for_function(FIRST_SCREEN_JS, timeout=timeout * 1000, polling=50)
-        kernel = next(k for k in kernels_of(pid) if k not in before)
+        # the page's kernel: new (pool 0), or the oldest (the preheated one it took)
+        kernel = next(k for k in sorted(kernels_of(pid)) if k not in before)
         first = _settled(pid, kernel)
         first_s = time.perf_counter() - t0
         waiting = page.locator(".avp-lazy:visible").count()
@@ -339,12 +348,12 @@ def first_screen(timeout: float, extra: tuple[str, ...] = ()) -> dict:
     }
 
 
-def browsers_together(k: int, timeout: float) -> dict:
+def browsers_together(k: int, timeout: float, port: int | None = None) -> dict:
     """``k`` headless Chromium pages opened at once: seconds until each is fully drawn
     (every panel and chart, bench_app.py's test), pages not drawn in time, banners shown."""
     from playwright.sync_api import sync_playwright
 
-    with serve(args=("--pool", "1")) as url, sync_playwright() as pw:
+    with serve(args=("--pool", "1"), port=port) as url, sync_playwright() as pw:
         time.sleep(15)  # the pool filled, as before a lesson
         browser = launch(pw)
         pages = [browser.new_page(viewport={"width": 1280, "height": 2400}) for _ in range(k)]
@@ -389,6 +398,10 @@ def main(argv=None) -> int:
         default=["fork", "no-fork"],
         help="kernels forked from the template (the default) and started as usual",
     )
+    parser.add_argument(
+        "--first-screen-pool", type=int, default=0, help="1: the page takes a preheated kernel"
+    )
+    parser.add_argument("--port", type=int, default=None, help="the server's port")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args(argv)
 
@@ -423,11 +436,14 @@ def main(argv=None) -> int:
     if args.first_screen:
         for mode in args.modes:
             extra = ("--no-fork",) if mode == "no-fork" else ()
-            shot = {**first_screen(args.timeout, extra), "loadavg": os.getloadavg()}
+            shot = {
+                **first_screen(args.timeout, extra, args.port, args.first_screen_pool),
+                "loadavg": os.getloadavg(),
+            }
             result[f"first_screen_{mode}"] = shot
             print(json.dumps({"first_screen": mode, **shot}), flush=True)
     if args.browsers > 0:
-        result["browsers"] = browsers_together(args.browsers, args.timeout)
+        result["browsers"] = browsers_together(args.browsers, args.timeout, args.port)
         print(json.dumps(result["browsers"]), flush=True)
     if args.slider_moves > 0:
         result["slider"] = slider_with_others(args)
