@@ -321,12 +321,14 @@ class Sweep:
 def sweep(labels: Any, scores: Any) -> Sweep:
     """Count TP/FP/TN/FN at every distinct threshold.
 
-    Built on :func:`sklearn.metrics.confusion_matrix_at_thresholds`, which counts a sample as
-    predicted positive when ``score >= t`` at each distinct score ``t`` (descending). Our rule
-    is ``score > T``: for ``T`` in ``[u_j, u_{j+1})`` (ascending distinct scores ``u``) the
-    flagged set is ``score >= u_{j+1}``, i.e. sklearn's entry for the next-higher score. So the
-    sklearn counts, reversed to ascending order, are shifted by one place: prepend ``T = -inf``
-    (flag all, sklearn's lowest-score entry) and append zeros flagged at ``T = max(score)``.
+    One stable sort of the scores and a cumulative sum of the labels: with the distinct
+    scores ``u`` ascending and ``last_j`` the sorted position of the last sample scoring
+    ``u_j``, the samples with score ``<= u_j`` are the first ``last_j + 1``, so TP at
+    ``T = u_j`` (flagged = score > T) is ``n_pos`` minus the attacks among them, and FP
+    likewise. ``T = -inf`` (flag all) comes first. The counts are those of
+    :func:`sklearn.metrics.confusion_matrix_at_thresholds` (which counts ``score >= t``,
+    descending) shifted by one place, as a test checks; the page's kernel need not
+    import scikit-learn and scipy (about 1 s of CPU and 70 MB) to show a threshold.
 
     Parameters
     ----------
@@ -348,19 +350,16 @@ def sweep(labels: Any, scores: Any) -> Sweep:
     y, s = labels_scores(labels, scores)
     n_pos = int(y.sum())
     n_neg = len(y) - n_pos
-    # Imported at the first sweep, not with the module: sklearn.metrics brings scipy.stats
-    # (about 1 s of CPU and 70 MB), which the app's page needs only once a panel sweeps.
-    from sklearn.metrics import confusion_matrix_at_thresholds
-
-    # pos_label=1 so a single-class input is still counted (sklearn cannot infer it then).
-    _tns, fps, _fns, tps, thr = confusion_matrix_at_thresholds(y, s, pos_label=1)
-    # sklearn: descending scores, counts of score >= thr. Ours: ascending, counts of score > T.
-    fp_ge = np.rint(fps[::-1]).astype(np.int64)
-    tp_ge = np.rint(tps[::-1]).astype(np.int64)
-    zero = np.zeros(1, dtype=np.int64)
-    fp = np.concatenate([fp_ge, zero])
-    tp = np.concatenate([tp_ge, zero])
-    thresholds = np.concatenate([[-np.inf], np.asarray(thr, dtype=np.float64)[::-1]])
+    order = np.argsort(s, kind="stable")
+    ordered = s[order]
+    new = np.ones(len(ordered), dtype=bool)
+    new[1:] = ordered[1:] != ordered[:-1]
+    distinct = ordered[new]
+    last = np.r_[np.flatnonzero(new)[1:], len(ordered)] - 1  # last sample of each value
+    pos_upto = np.cumsum(y[order].astype(np.int64))[last]  # attacks scoring <= u_j
+    tp = np.concatenate([[n_pos], n_pos - pos_upto]).astype(np.int64)
+    fp = np.concatenate([[n_neg], n_neg - (last + 1 - pos_upto)]).astype(np.int64)
+    thresholds = np.concatenate([[-np.inf], distinct.astype(np.float64)])
     return Sweep(
         thresholds=thresholds,
         tp=tp,

@@ -658,3 +658,20 @@ def test_event_metrics_errors(kwargs, match):
     args.update(kwargs)
     with pytest.raises(AVPDataError, match=match):
         th.event_metrics(**args)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_sweep_counts_equal_scikit_learns_shifted_by_one(seed):
+    from sklearn.metrics import confusion_matrix_at_thresholds
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(1, 400))
+    y = rng.integers(0, 2, n) if seed else np.ones(n, dtype=int)  # seed 0: one class only
+    s = rng.random(n).round(int(rng.integers(1, 4)))  # many ties
+    sw = th.sweep(y, s)
+    _tn, fps, _fn, tps, thr = confusion_matrix_at_thresholds(y, s, pos_label=1)
+    # sklearn: score >= t, descending; ours: score > T, ascending, -inf first
+    assert (sw.thresholds[1:] == thr[::-1]).all() and sw.thresholds[0] == -np.inf
+    assert (sw.fp[:-1] == np.rint(fps[::-1])).all() and (sw.tp[:-1] == np.rint(tps[::-1])).all()
+    assert sw.tp[-1] == sw.fp[-1] == 0
+    assert (sw.tn == sw.n_neg - sw.fp).all() and (sw.fn == sw.n_pos - sw.tp).all()

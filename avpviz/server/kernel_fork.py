@@ -74,6 +74,10 @@ PRELOAD_MODULES = (
     "ipywidgets",
     "avpviz.ui",
     "avpviz.evaluate",
+    # what the lazy panels import when shown (about 0.5 s of CPU per page): every page
+    # shows them, so the template imports them once and the kernels share the pages
+    "altair",
+    "avpviz.charts",
 )
 #: Further modules for the template to import, comma-separated (for another notebook).
 PRELOAD_ENV = "AVPVIZ_FORK_PRELOAD"
