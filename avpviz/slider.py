@@ -29,7 +29,15 @@ import numpy as np
 from avpviz.errors import AVPDataError
 from avpviz.threshold import Sweep
 
-__all__ = ["GRID_STEPS", "SLIDER_JS", "ScenarioCounts", "SliderTable", "grid", "slider_table"]
+__all__ = [
+    "GRID_STEPS",
+    "SLIDER_JS",
+    "ScenarioCounts",
+    "SliderTable",
+    "grid",
+    "scenario_rates_of",
+    "slider_table",
+]
 
 #: Slider positions minus one: T_k = k / GRID_STEPS, k = 0..GRID_STEPS.
 GRID_STEPS = 1000
@@ -112,6 +120,18 @@ class SliderTable:
         """:meth:`encode` as one JSON object, the buffer in base64 (for an HTML file)."""
         header, buf = self.encode()
         return {**header, "buffer": base64.b64encode(buf).decode("ascii")}
+
+
+def scenario_rates_of(result, key: str):
+    """Rows flagged per scenario of a result's model (:func:`avpviz.scenarios.scenario_rates`).
+
+    None where that module does not exist (a version without per-scenario counts).
+    """
+    try:
+        from avpviz.scenarios import scenario_rates
+    except ImportError:
+        return None
+    return scenario_rates(result, key)
 
 
 def _scenarios_on_grid(scenario_rates: Any, g: np.ndarray) -> ScenarioCounts:

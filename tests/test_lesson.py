@@ -119,7 +119,7 @@ def test_page_code_writes_the_library_readout_character_for_character(tmp_path):
 @pytest.fixture(scope="module")
 def lesson(tmp_path_factory, monkeypatch_module):
     """Two shipped models' lesson page, with per-scenario counts built here from the subsets."""
-    from avpviz.ui import AppState, lesson, threshold
+    from avpviz.ui import AppState, lesson
 
     state = AppState.default()
     label = "paper/stratified"
@@ -139,7 +139,7 @@ def lesson(tmp_path_factory, monkeypatch_module):
         def on_grid(self, g):
             return np.stack([x.size - np.searchsorted(x, g, side="right") for x in self.sorted])
 
-    monkeypatch_module.setattr(threshold, "_scenario_rates", BySubset)
+    monkeypatch_module.setattr(slider, "scenario_rates_of", BySubset)
     page = lesson.lesson_html(
         state.results, state.dataset, [(label, "lr"), (label, "nb")], 0.4, "test page"
     )

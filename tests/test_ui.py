@@ -392,6 +392,7 @@ def test_non_numeric_extra_column_is_noted_not_refused(small_state, tmp_path):
 def test_export_names_files_for_what_they_hold(trained):
     import gzip
     import io
+    import json
 
     import pandas as pd
 
@@ -419,6 +420,12 @@ def test_export_names_files_for_what_they_hold(trained):
     assert "<svg" in page and "Naive Bayes" in page and "T = 0.500" in page
     assert "normal.csv (normal, " in page  # each subset named with its label and origin
     assert report.filename == "avpviz-report-nb-paper-stratified.html"
+    lesson = export.lesson()  # the lesson page of the current result, current model first
+    assert lesson.filename == "avpviz-lesson-paper-stratified.html"
+    page = lesson.data.decode()
+    models = json.loads(page.split('id="avp-lesson-data">')[1].split("</script>")[0])["models"]
+    assert [m["name"].split(" · ")[0] for m in models] == ["Naive Bayes", "Logistic Regression"]
+    assert models[0]["table"]["n_pos"] == [int(state.results["paper/stratified"].y.sum())]
 
 
 def test_panels_do_not_import_each_other():

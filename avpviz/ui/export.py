@@ -191,6 +191,11 @@ class ExportPanel(Panel):
             description="HTML report", icon="file-alt", layout=W.Layout(width="auto")
         )
         self.report_button.add_class("avp-report")
+        self.lesson_button = W.Button(
+            description="Lesson page", icon="chalkboard", layout=W.Layout(width="auto")
+        )
+        self.lesson_button.add_class("avp-lesson")
+        self.lesson_button.tooltip = "one HTML file with the threshold lesson; needs no server"
         self.all_scores = W.Checkbox(
             value=False, description="scores of every model in the result", indent=False
         )
@@ -200,12 +205,13 @@ class ExportPanel(Panel):
         self.summary = W.HTML()
         self.button.on_click(self.guard(lambda _b: self.prepare()))
         self.report_button.on_click(self.guard(lambda _b: self.report()))
+        self.lesson_button.on_click(self.guard(lambda _b: self.lesson()))
         state.observe(self.guard(lambda _c: self._clear()), names=["results", "current", "compare"])
         self.children = [
             STYLE,
             self.chooser,
             W.HBox(
-                [self.button, self.report_button, self.all_scores],
+                [self.button, self.report_button, self.lesson_button, self.all_scores],
                 layout=W.Layout(flex_flow="row wrap"),
             ),
             self.error,
@@ -307,5 +313,29 @@ class ExportPanel(Panel):
             f"avpviz-report-{key}-{result.feature_set}-{result.scheme}.html", page, "text/html"
         )
         link.add_class("avp-report-link")
+        self.links.children = [link, *[w for w in self.links.children if w is not link]]
+        return link
+
+    def lesson(self) -> Download:
+        """The lesson page (:mod:`avpviz.ui.lesson`) of the current result, as a download link.
+
+        Its models: the current one first, then the result's other scored models.
+        """
+        from avpviz.ui import lesson
+
+        label, key, result = self._selected()
+        keys = [key] + [k for k in result.models if k in result.scores and k != key]
+        source = (
+            f"Data: {self.state.dataset_label}. Out-of-fold scores of {', '.join(keys)}, "
+            f"{pretty_label(label)}, seed {result.seed}."
+        )
+        T_ = round(self.state.threshold, 3)
+        page = lesson.lesson_html(
+            self.state.results, self.state.dataset, [(label, k) for k in keys], T_, source
+        ).encode()
+        link = Download(
+            f"avpviz-lesson-{result.feature_set}-{result.scheme}.html", page, "text/html"
+        )
+        link.add_class("avp-lesson-link")
         self.links.children = [link, *[w for w in self.links.children if w is not link]]
         return link

@@ -168,10 +168,9 @@ def _margins_html(view: ThresholdView) -> str:
 
 def _model_payload(result, key: str, name: str, threshold: float) -> dict[str, Any]:
     from avpviz import charts
-    from avpviz.ui.threshold import _scenario_rates
 
     view = ThresholdView(result, key)
-    scen = [_scenario_rates(result, key)]
+    scen = [slider.scenario_rates_of(result, key)]
     table = slider.slider_table([view.sweep], [name], scen if scen[0] is not None else None)
     built = charts.threshold_charts([view], [name], threshold, PAPER_MARGINS[0])
     specs = {

@@ -10,7 +10,7 @@ import ipywidgets as W
 from avpviz import threshold as th
 from avpviz._imports import lazy_module
 from avpviz.errors import AVPDataError
-from avpviz.slider import GRID_STEPS, slider_table
+from avpviz.slider import GRID_STEPS, scenario_rates_of, slider_table
 from avpviz.threshold import ThresholdView, operating_xy
 from avpviz.ui.chooser import ModelChooser
 from avpviz.ui.labels import model_name
@@ -18,15 +18,6 @@ from avpviz.ui.live import ParamBus, ThresholdSlider, live_chart
 from avpviz.ui.panel import Panel, error_line
 from avpviz.ui.style import STYLE
 from avpviz.ui.tables import confusion_html, fpfn_note, fpfn_text, html_table
-
-
-def _scenario_rates(result, key: str):
-    """Rows flagged per scenario (:func:`avpviz.scenarios.scenario_rates`), where it exists."""
-    try:
-        from avpviz.scenarios import scenario_rates
-    except ImportError:  # a version without per-scenario counts
-        return None
-    return scenario_rates(result, key)
 
 
 def _fmt_t(t: float) -> str:
@@ -242,7 +233,7 @@ class ThresholdPanel(Panel):
         self.bus.attach(self._charts)
         self._built = (T, tuple(self.margin.value))
         self._scenario_rates = [
-            _scenario_rates(results[p[0]], w.key)
+            scenario_rates_of(results[p[0]], w.key)
             for p, w in zip((current, other), views, strict=False)
         ]
         table = slider_table([w.sweep for w in views], names, self._scenario_rates)
