@@ -394,13 +394,27 @@ def score_histogram(
     -------
     alt.LayerChart
     """
+    data, edges = _histogram_frame(hist, density)
+    threshold = _number(threshold, "threshold")
+    layers: list[Any] = []
+    if margin is not None:
+        layers.append(_margin_band(margin))
+    layers += [
+        _histogram_bars(data, edges, log_y, density, score_title),
+        _threshold_rule(threshold),
+    ]
+    chart = alt.layer(*layers).properties(**_size(width, height))
+    return _titled(chart, title)
+
+
+def _histogram_frame(hist: Mapping[str, Any], density: bool) -> tuple[pd.DataFrame, np.ndarray]:
+    """One row per (class, bin): ``class``, ``lo``, ``hi``, ``count``, ``value``; the edges."""
     h = _points(hist, ("normal_counts", "attack_counts"), "hist")
     if "edges" not in hist:
         raise AVPDataError("hist needs key 'edges'")
     edges = _array(hist["edges"], "hist['edges']", len(h["normal_counts"]) + 1)
     if not np.all(np.isfinite(edges)) or np.any(np.diff(edges) <= 0):
         raise AVPDataError("hist['edges'] must be finite and strictly increasing")
-    threshold = _number(threshold, "threshold")
     widths = np.diff(edges)
     frames = []
     for cls in ("normal", "attack"):
@@ -423,12 +437,19 @@ def score_histogram(
                 }
             )
         )
-    data = pd.concat(frames, ignore_index=True)
+    return pd.concat(frames, ignore_index=True), edges
+
+
+def _histogram_bars(
+    data: pd.DataFrame, edges: np.ndarray, log_y: bool, density: bool, score_title: str
+) -> alt.Chart:
+    """The two classes' bars, light fills with a solid outline each."""
     y_title = "Density [-]" if density else "Count [samples]"
     y_scale = alt.Scale(type="symlog") if log_y else alt.Undefined
-    # Light fills with a solid outline each: where the classes overlap both outlines
-    # stay visible (opaque bars blended into an unnamed brown).
-    bars = (
+    classes = alt.Scale(domain=["normal", "attack"], range=[PALETTE["normal"], PALETTE["attack"]])
+    # Where the classes overlap both outlines stay visible (opaque bars blended into an
+    # unnamed brown).
+    return (
         _chart(data, "score_histogram")
         .mark_bar(fillOpacity=0.18, strokeOpacity=1, strokeWidth=1.5, binSpacing=0)
         .encode(
@@ -436,21 +457,8 @@ def score_histogram(
             x2="hi:Q",
             y=alt.Y("value:Q", stack=None, title=y_title, scale=y_scale),
             y2=alt.datum(0),
-            color=alt.Color(
-                "class:N",
-                title="Class",
-                scale=alt.Scale(
-                    domain=["normal", "attack"], range=[PALETTE["normal"], PALETTE["attack"]]
-                ),
-                legend=_BOTTOM_LEGEND,
-            ),
-            stroke=alt.Color(
-                "class:N",
-                scale=alt.Scale(
-                    domain=["normal", "attack"], range=[PALETTE["normal"], PALETTE["attack"]]
-                ),
-                legend=None,
-            ),
+            color=alt.Color("class:N", title="Class", scale=classes, legend=_BOTTOM_LEGEND),
+            stroke=alt.Color("class:N", scale=classes, legend=None),
             tooltip=[
                 alt.Tooltip("class:N", title="Class"),
                 alt.Tooltip("lo:Q", title="From", format=".3f"),
@@ -459,25 +467,23 @@ def score_histogram(
             ],
         )
     )
-    layers: list[Any] = []
-    if margin is not None:
-        try:
-            lo, hi = (_number(v, "margin") for v in margin)
-        except (TypeError, ValueError):
-            raise AVPDataError(f"margin must be two numbers (lo, hi); got {margin!r}") from None
-        if not lo <= hi:
-            raise AVPDataError(f"margin must have lo <= hi; got {margin!r}")
-        band = (
-            alt.Chart(pd.DataFrame({"a": [0]}))
-            .transform_calculate(mlo="margin_lo", mhi="margin_hi")
-            .mark_rect(color=PALETTE["grey"], opacity=0.25)
-            .encode(x="mlo:Q", x2="mhi:Q")
-            .add_params(_param("margin_lo", lo), _param("margin_hi", hi))
-        )
-        layers.append(band)
-    layers += [bars, _threshold_rule(threshold)]
-    chart = alt.layer(*layers).properties(**_size(width, height))
-    return _titled(chart, title)
+
+
+def _margin_band(margin: Any) -> alt.Chart:
+    """The shaded detection margin between the params ``margin_lo`` and ``margin_hi``."""
+    try:
+        lo, hi = (_number(v, "margin") for v in margin)
+    except (TypeError, ValueError):
+        raise AVPDataError(f"margin must be two numbers (lo, hi); got {margin!r}") from None
+    if not lo <= hi:
+        raise AVPDataError(f"margin must have lo <= hi; got {margin!r}")
+    return (
+        alt.Chart(pd.DataFrame({"a": [0]}))
+        .transform_calculate(mlo="margin_lo", mhi="margin_hi")
+        .mark_rect(color=PALETTE["grey"], opacity=0.25)
+        .encode(x="mlo:Q", x2="mhi:Q")
+        .add_params(_param("margin_lo", lo), _param("margin_hi", hi))
+    )
 
 
 # --------------------------------------------------------------------------- curves
