@@ -243,3 +243,60 @@ def test_lesson_page_offline_slider_matches_the_library(lesson):
         assert readout.inner_text() == fpfn_text(sw_nb.at(best / 1000))
         browser.close()
     assert refused == []
+
+
+def test_cli_lesson_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    from avpviz.cli import main
+
+    out = tmp_path / "x.html"
+    assert main(["lesson", "--simulated", "--models", "lr,zz", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        "avpviz lesson: --models: unknown model 'zz'; choose from "
+        + ", ".join(__import__("avpviz.catalog", fromlist=["MODELS"]).MODELS)
+    )
+    assert main(["lesson", "--simulated", "--threshold", "1.5", "--out", str(out)]) == 2
+    assert "threshold must be a number in [0, 1]" in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_cli_lesson_page_works_offline(tmp_path):
+    """``avpviz lesson --simulated``: the file it writes, opened with every request refused."""
+    playwright_sync = pytest.importorskip("playwright.sync_api")
+    from browser import launch_or_skip
+
+    from avpviz import dataset, evaluate
+    from avpviz.cli import main
+
+    out = tmp_path / "lesson.html"
+    assert (
+        main(
+            ["lesson", "--simulated", "--models", "lr,nb", "--threshold", "0.3", "--out", str(out)]
+        )
+        == 0
+    )
+    result = evaluate.cross_validate(
+        dataset.bundled_dataset(), models=["lr", "nb"], feature_set="paper", cv="stratified"
+    )
+    ok = np.isfinite(result.scores["lr"])
+    sw = th.sweep(result.y[ok], result.scores["lr"][ok])
+    refused = []
+    with playwright_sync.sync_playwright() as pw:
+        browser = launch_or_skip(pw)
+        page = browser.new_page()
+        page.set_default_timeout(60_000)
+        page.route(
+            lambda url: not url.startswith("file://"),
+            lambda route: (refused.append(route.request.url), route.abort()),
+        )
+        page.goto(out.as_uri())
+        page.wait_for_selector("body.avp-ready")
+        assert page.locator(".avp-fpfn").inner_text() == fpfn_text(sw.at(0.3))
+        box = page.locator(".avp-t-input")
+        box.fill("0.731")
+        box.press("Enter")
+        assert page.locator(".avp-fpfn").inner_text() == fpfn_text(sw.at(0.731))
+        browser.close()
+    assert refused == []
