@@ -194,6 +194,8 @@ def test_lesson_page_offline_slider_matches_the_library(lesson):
             route.abort()
 
         page.route(lambda url: not url.startswith("file://"), refuse)
+        page_errors: list[str] = []
+        page.on("pageerror", lambda e: page_errors.append(str(e)))
         page.goto(path.as_uri())
         page.wait_for_selector("body.avp-ready")
         page.wait_for_function("document.querySelectorAll('.avp-chart svg.marks').length === 4")
@@ -227,7 +229,17 @@ def test_lesson_page_offline_slider_matches_the_library(lesson):
         ):
             page.keyboard.press(key)
             assert readout.inner_text() == fpfn_text(sw.at(T)), key
-        # the operating point moved in the ROC chart: its signal is the readout's FP rate
+        # the charts follow: the ROC and PR markers' labels carry the readout's numbers
+        r = sw.at(0.89)
+        page.wait_for_function(
+            "(document.querySelector('.avp-roc-chart svg') || {textContent: ''})"
+            f".textContent.includes('FPR {r.fpr:.3f}')"
+        )
+        page.wait_for_function(
+            "(document.querySelector('.avp-pr-chart svg') || {textContent: ''})"
+            f".textContent.includes('recall {r.recall:.3f}')"
+        )
+        assert page_errors == []  # no chart refused a param
         # another model: its own counts
         page.locator(".avp-model-select select").select_option(index=1)
         page.wait_for_function(
