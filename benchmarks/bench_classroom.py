@@ -315,6 +315,8 @@ def first_screen(
 
     ``pool`` 0: a kernel started for the page; 1: the page takes the preheated kernel, whose
     CPU counts from its start, the preheat (the notebook run before any page) included.
+    Unchecked: the one run of ``pool`` 1 (2026-12-18) gave equal first-screen and full-page
+    figures, i.e. it read a kernel that did not draw the page; do not quote it yet.
     """
     from playwright.sync_api import sync_playwright
 
