@@ -99,7 +99,7 @@ def test_errors_come_back_with_their_type_and_message(small):
         cross_validate_isolated(small, models=["nb"], cache=False, bogus=1)
 
 
-def test_a_worker_killed_mid_training_is_one_line_and_no_result(small):
+def test_a_worker_killed_mid_training_is_one_line_and_keeps_the_finished_models(small):
     calls: list[tuple] = []
     with pytest.raises(TrainingStopped, match=r"killed by signal 9\); train fewer models") as e:
         cross_validate_isolated(
@@ -113,6 +113,45 @@ def test_a_worker_killed_mid_training_is_one_line_and_no_result(small):
     assert msg.startswith("Training stopped: the server") and "ran out of memory" in msg
     assert "\n" not in msg and isinstance(e.value, AVPDataError)  # shown as it is
     assert calls[-1] == ("lr", 1, 5) and ("nb", 5, 5) in calls  # killed where asked
+    # what finished before the kill is kept, equal to training it alone here
+    assert e.value.partial is not None and e.value.missing == ["lr"]
+    _same(e.value.partial, evaluate.cross_validate(small, models=["nb"], cache=False))
+
+
+def test_a_stalled_worker_is_reported_and_stopped_with_what_it_finished(small):
+    start = time.monotonic()
+    with pytest.raises(TrainingStopped, match=r"sent nothing for 6 s \(waiting for the next") as e:
+        cross_validate_isolated(
+            small, models=["nb", "lr"], cache=False, idle_timeout=6.0, _test={"stop_at": ("lr", 0)}
+        )
+    assert time.monotonic() - start < 60
+    assert e.value.missing == ["lr"] and e.value.partial.models == ["nb"]
+    import multiprocessing as mp
+
+    assert mp.active_children() == []  # the stopped worker was killed, not left behind
+
+
+def test_a_run_stopped_on_request_keeps_the_finished_models(small):
+    seen: list[tuple] = []
+    run = training_worker.TrainingRun(
+        small, lambda *a: seen.append(a), models=["nb", "lr"], cache=False
+    )
+    while not run.finished and ("lr", 0, 5) not in seen:
+        run.step(1.0)
+    run.stop("Training stopped on request")
+    assert run.finished and run.worker is None
+    with pytest.raises(TrainingStopped, match="^Training stopped on request$") as e:
+        run.outcome()
+    assert e.value.partial.models == ["nb"] and e.value.missing == ["lr"]
+
+
+def test_the_oom_priority_puts_a_worker_one_kernel_budget_ahead():
+    from avpviz.server.launch import KERNEL_MEMORY
+
+    assert training_worker.worker_oom_score_adj(2 * KERNEL_MEMORY) == 500
+    assert training_worker.worker_oom_score_adj(KERNEL_MEMORY // 2) == 1000  # capped
+    assert training_worker.worker_oom_score_adj(10**15) == 1  # never below a kernel
+    assert training_worker.worker_oom_score_adj(0) == 1000  # unknown memory: first to go
 
 
 def test_a_worker_out_of_memory_says_so(small):
@@ -147,8 +186,9 @@ def test_no_process_is_left_behind_and_the_worker_goes_first(small):
                 seen.append(int(f.read()))
 
     cross_validate_isolated(small, models=["nb"], cache=False, progress=progress)
-    # the out-of-memory killer picks the worker before any kernel (linux)
-    assert set(seen) <= {1000} and (seen or not sys.platform.startswith("linux"))
+    # the out-of-memory killer picks the worker before any kernel within its budget (linux)
+    want = training_worker.worker_oom_score_adj()
+    assert set(seen) <= {want} and (seen or not sys.platform.startswith("linux"))
     assert mp.active_children() == []
     # nor the resource tracker that starting a worker started
     assert not training_worker._tracker_running()

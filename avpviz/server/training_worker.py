@@ -29,10 +29,12 @@ import pickle
 import signal
 import sys
 import threading
+import time
 import traceback
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
+from avpviz import cvresult
 from avpviz.errors import AVPDataError
 from avpviz.server import process
 
@@ -45,6 +47,7 @@ __all__ = [
     "IDLE_TIMEOUT",
     "START_METHOD",
     "START_TIMEOUT",
+    "TrainingRun",
     "TrainingStopped",
     "cross_validate_isolated",
     "enabled",
@@ -60,9 +63,10 @@ START_METHOD = "spawn"
 #: (about 1 s on a quiet machine; a loaded classroom server is many times slower).
 START_TIMEOUT = 180.0
 
-#: Seconds the worker may go without a word (one fold of one model) [s]. The
-#: slowest fold on the bundled data takes a few seconds on a quiet machine.
-IDLE_TIMEOUT = 900.0
+#: Seconds the worker may go without a word (one fold of one model) [s]: then it is
+#: reported and stopped (stalled, or stopped by a signal). The slowest fold on the
+#: bundled data (SVC) takes a few seconds on a quiet machine.
+IDLE_TIMEOUT = 30.0
 
 #: What the dynamic loader says when there is no memory to map a library in.
 _MAP_FAILED = "failed to map segment"
@@ -72,11 +76,16 @@ _ADVICE = "train fewer models or on a smaller subset"
 
 
 class TrainingStopped(AVPDataError):
-    """The training worker died or went silent; the caller's state is untouched.
+    """The training worker died, went silent or was stopped; the caller's state is untouched.
 
     A subclass of :class:`~avpviz.errors.AVPDataError` so that the app shows its
     one-line message as it is (it is not a bug of the app to hide).
+    ``partial`` is the result of the models finished before (None when none
+    was), ``missing`` the keys of the others (set by :class:`TrainingRun`).
     """
+
+    partial: CVResult | None = None
+    missing: tuple[str, ...] = ()
 
 
 class RemoteTraceback(Exception):
@@ -105,6 +114,9 @@ def cross_validate_isolated(
 ) -> CVResult:
     """:func:`avpviz.evaluate.cross_validate` in a worker process that exits after it.
 
+    Blocks until the worker is done (the app uses :class:`TrainingRun`, which
+    does not block).
+
     Parameters
     ----------
     data : Dataset or pandas.DataFrame
@@ -119,9 +131,10 @@ def cross_validate_isolated(
         killed and :class:`TrainingStopped` raised.
     _test : dict, optional
         Test hooks, applied in the worker: ``{"kill_at": (model, fold)}`` sends
-        the worker SIGKILL when it reports that progress; ``{"memory_limit":
-        bytes}`` caps its address space (``resource.RLIMIT_AS``) above what it
-        maps once the training code is imported.
+        the worker SIGKILL when it reports that progress, ``{"stop_at": (model,
+        fold)}`` SIGSTOP (a stalled worker); ``{"memory_limit": bytes}`` caps
+        its address space (``resource.RLIMIT_AS``) above what it maps once the
+        training code is imported.
     **kwargs
         Passed on to :func:`~avpviz.evaluate.cross_validate` (not ``progress``).
 
@@ -138,7 +151,9 @@ def cross_validate_isolated(
         As :func:`~avpviz.evaluate.cross_validate` raises it, same message.
     TrainingStopped
         The worker was killed (for example out of memory), crashed, exited
-        without a result or went silent for longer than the timeouts.
+        without a result or went silent for longer than the timeouts. Its
+        ``partial`` holds the models finished before (None if none was),
+        ``missing`` the keys of the others.
     Exception
         Any other error of the worker, re-raised with its type and message
         (when it can be pickled), its traceback chained as the cause.
@@ -150,71 +165,218 @@ def cross_validate_isolated(
     ``if __name__ == "__main__":``; a kernel, ``python -c`` or an imported
     module need nothing.
     """
-    ctx: Any = mp.get_context(START_METHOD)
-    tracker_was_running = _tracker_running()
-    oom_before = process.oom_kills()
-    receive, send = ctx.Pipe(duplex=False)
-    worker = ctx.Process(
-        target=_worker,
-        # the caller's pid: a spawned worker is its direct child (forkserver: not)
-        args=(
-            send,
-            data,
-            kwargs,
-            dict(_test or {}),
-            os.getpid() if START_METHOD == "spawn" else None,
-        ),
-        name="avpviz-train",
-        daemon=True,  # ended when this process exits normally; see _watch_parent otherwise
+    run = TrainingRun(
+        data,
+        progress,
+        start_timeout=start_timeout,
+        idle_timeout=idle_timeout,
+        _test=_test,
+        **kwargs,
     )
-    worker.start()
-    send.close()  # the worker holds the only writing end: its death reads as EOF
     try:
-        return _receive(worker, receive, progress, start_timeout, idle_timeout, oom_before)
+        while not run.finished:
+            run.step(run.time_left())
     finally:
-        receive.close()
-        if worker.is_alive():
-            worker.kill()
-        worker.join(30)
-        if not tracker_was_running:
-            _stop_tracker()
+        run.close()
+    return run.outcome()
 
 
-def _receive(
-    worker, conn, progress, start_timeout: float, idle_timeout: float, oom_before: int | None
-) -> CVResult:
-    started = False
-    while True:
-        timeout = idle_timeout if started else start_timeout
-        ready = mpc.wait([conn, worker.sentinel], timeout)
-        if not ready:
-            what = "the next fold" if started else "it to start"
-            raise TrainingStopped(
-                f"Training stopped: the training worker sent nothing for {timeout:.0f} s "
+class TrainingRun:
+    """One training in a worker process, read without blocking (the app's Train panel).
+
+    The worker trains the models one after the other and sends each model's
+    result as soon as it is done, so a training that fails, is stopped or goes
+    silent keeps the models finished before (:attr:`partial`).
+
+    Call :meth:`step` when :meth:`fileno` is readable (it reads what the
+    worker sent, waiting ``timeout`` [s] at most; 0 does not wait), and
+    :meth:`check` every second or so for the timeouts; :meth:`stop` ends it at
+    once. :attr:`finished` is then True and :meth:`outcome` gives the result
+    or raises the error.
+
+    Parameters are those of :func:`cross_validate_isolated`; ``kwargs`` may
+    include ``models`` (default: the paper's seven).
+    """
+
+    def __init__(
+        self,
+        data: Any,
+        progress: Callable[[str, int, int], Any] | None = None,
+        *,
+        start_timeout: float = START_TIMEOUT,
+        idle_timeout: float = IDLE_TIMEOUT,
+        _test: dict | None = None,
+        **kwargs: Any,
+    ):
+        from avpviz import catalog
+
+        self.models: list[str] = list(kwargs.pop("models", catalog.PAPER_MODELS))
+        self.progress = progress
+        self.start_timeout = start_timeout
+        self.idle_timeout = idle_timeout
+        #: Each finished model's result, in the order they came.
+        self.done: dict[str, CVResult] = {}
+        self.finished = False
+        self._error: BaseException | None = None
+        self._started = False
+        self._last = time.monotonic()
+        ctx: Any = mp.get_context(START_METHOD)
+        self._tracker_was_running = _tracker_running()
+        self._oom_before = process.oom_kills()
+        self._conn, send = ctx.Pipe(duplex=False)
+        self.worker: Any = ctx.Process(
+            target=_worker,
+            # the caller's pid: a spawned worker is its direct child (forkserver: not)
+            args=(
+                send,
+                data,
+                {**kwargs, "models": self.models},
+                dict(_test or {}),
+                os.getpid() if START_METHOD == "spawn" else None,
+                worker_oom_score_adj(),
+            ),
+            name="avpviz-train",
+            daemon=True,  # ended when this process exits normally; see _watch_parent otherwise
+        )
+        self.worker.start()
+        send.close()  # the worker holds the only writing end: its death reads as EOF
+
+    def fileno(self) -> int:
+        """The pipe the worker writes to (readable when it sent something or died)."""
+        return self._conn.fileno()
+
+    def time_left(self) -> float:
+        """Seconds [s] before the current timeout (start or idle) runs out, at least 0."""
+        limit = self.idle_timeout if self._started else self.start_timeout
+        return max(0.0, limit - (time.monotonic() - self._last))
+
+    def step(self, timeout: float = 0.0) -> bool:
+        """Handle what the worker sent within ``timeout`` [s]; True once finished."""
+        try:
+            while not self.finished:
+                ready = mpc.wait([self._conn, self.worker.sentinel], timeout)
+                if not ready:
+                    break
+                timeout = 0.0
+                # A worker that exited may have left its last messages in the pipe.
+                if self._conn not in ready and not self._conn.poll(0):
+                    raise EOFError
+                self._handle(self._conn.recv())
+        except (EOFError, OSError):
+            self.worker.join(30)
+            self._fail(_stopped(self.worker.exitcode, process.oom_kills(), self._oom_before))
+        return self.check()
+
+    def check(self) -> bool:
+        """Stop a worker silent past its timeout (stalled, stopped); True once finished."""
+        if not self.finished and self.time_left() <= 0:
+            limit = self.idle_timeout if self._started else self.start_timeout
+            what = "the next fold" if self._started else "it to start"
+            text = (
+                f"Training stopped: the training worker sent nothing for {limit:.0f} s "
                 f"(waiting for {what}) and was stopped; the server may be overloaded: "
                 f"try again, or {_ADVICE}"
             )
-        try:
-            # A worker that exited may have left its last messages in the pipe.
-            if conn not in ready and not conn.poll(0):
-                raise EOFError
-            message = conn.recv()
-        except (EOFError, OSError):
-            worker.join(30)
-            raise _stopped(worker.exitcode, process.oom_kills(), oom_before) from None
+            log.warning("%s", text)
+            self._fail(TrainingStopped(text))
+        return self.finished
+
+    def stop(self, message: str = "Training stopped on request") -> None:
+        """End the training now (the Stop button); the finished models are kept."""
+        if not self.finished:
+            self._fail(TrainingStopped(message))
+
+    def _handle(self, message: tuple) -> None:
         kind = message[0]
-        started = True
+        self._started = True
+        self._last = time.monotonic()
         if kind == "progress":
-            if progress is not None:
-                progress(*message[1:])
-        elif kind == "ready":
-            pass
-        elif kind == "result":
-            return message[1]
+            if self.progress is not None:
+                self.progress(*message[1:])
+        elif kind == "model":
+            self.done[message[1]] = message[2]
+        elif kind == "done":
+            self.close()
         elif kind == "error":
-            raise _rebuild(*message[1:])
-        else:  # pragma: no cover - the worker sends only the kinds above
-            raise RuntimeError(f"unexpected message from the training worker: {kind!r}")
+            self._fail(_rebuild(*message[1:]))
+        elif kind != "ready":  # pragma: no cover - the worker sends only the kinds above
+            self._fail(RuntimeError(f"unexpected message from the training worker: {kind!r}"))
+
+    @property
+    def partial(self) -> CVResult | None:
+        """The models finished so far, as one result (None before the first)."""
+        results = list(self.done.values())
+        if not results:
+            return None
+        merged = results[0]
+        for more in results[1:]:
+            merged = cvresult.merge_results(merged, more)
+        return merged
+
+    @property
+    def missing(self) -> list[str]:
+        """The models asked for that have no result (yet)."""
+        return [k for k in self.models if k not in self.done]
+
+    def _fail(self, exc: BaseException) -> None:
+        # Any error carries what was finished: the panel keeps and shows it.
+        exc.partial = self.partial  # type: ignore[attr-defined]
+        exc.missing = self.missing  # type: ignore[attr-defined]
+        self._error = exc
+        self.close()
+
+    def close(self) -> None:
+        """Release the pipe and the worker (killed if still running); idempotent."""
+        self.finished = True
+        if self.worker is None:
+            return
+        self._conn.close()
+        if self.worker.is_alive():
+            self.worker.kill()
+        self.worker.join(30)
+        self.worker = None
+        if not self._tracker_was_running:
+            _stop_tracker()
+
+    def outcome(self) -> CVResult:
+        """The whole result, or the error that ended the training (raised)."""
+        if not self.finished:
+            raise RuntimeError("the training is still running")
+        if self._error is not None:
+            raise self._error
+        result = self.partial
+        if result is None or self.missing:
+            raise TrainingStopped(
+                f"Training stopped: no result for {', '.join(self.missing)}; {_ADVICE}"
+            )
+        return result
+
+
+def worker_oom_score_adj(limit: int | None = None) -> int:
+    """The training worker's ``oom_score_adj``: ahead of kernels, by one kernel's budget.
+
+    Linux's out-of-memory killer picks the process with the highest
+    ``memory share x 1000 + oom_score_adj``. A worker at
+    ``1000 x KERNEL_MEMORY / limit`` goes before any kernel (at 0) that uses
+    less than its own memory plus one kernel's budget
+    (:data:`avpviz.server.launch.KERNEL_MEMORY`), so a failing training
+    costs only that training, never a page's state; but a page that has
+    grown past that (uploads, widgets) goes before another page's training,
+    so one page cannot get every other page's training killed (at 1000, as
+    before, every worker went first). Between 1 and 1000.
+
+    Parameters
+    ----------
+    limit : int, optional
+        The memory [bytes] the processes share; default
+        :func:`avpviz.server.process.memory_limit`.
+    """
+    from avpviz.server import launch
+
+    limit = process.memory_limit() if limit is None else limit
+    if not limit:
+        return 1000
+    return int(min(1000, max(1, round(1000 * launch.KERNEL_MEMORY / limit))))
 
 
 def _stopped(exitcode: int | None, oom_after: int | None, oom_before: int | None):
@@ -271,10 +433,10 @@ def _rebuild(
 # --------------------------------------------------------------------------- worker
 
 
-def _worker(conn, data, kwargs: dict, test: dict, caller: int | None) -> None:
-    """The child process: train, send progress and the result, exit."""
+def _worker(conn, data, kwargs: dict, test: dict, caller: int | None, oom_adj: int) -> None:
+    """The child process: train model by model, send progress and each result, exit."""
     _watch_parent(caller)
-    process.raise_oom_score(1000)
+    process.raise_oom_score(oom_adj)
     lock = threading.Lock()  # progress may come from the folds' threads
 
     def send(*message) -> None:
@@ -285,7 +447,8 @@ def _worker(conn, data, kwargs: dict, test: dict, caller: int | None) -> None:
         from avpviz import evaluate
 
         send("ready")
-        kill_at = tuple(test["kill_at"]) if "kill_at" in test else None
+        signals = {"kill_at": signal.SIGKILL, "stop_at": signal.SIGSTOP}
+        hooks = {tuple(test[k]): sig for k, sig in signals.items() if k in test}
         if "memory_limit" in test:
             import avpviz.models  # noqa: F401  (the training code mapped before the cap)
 
@@ -293,12 +456,16 @@ def _worker(conn, data, kwargs: dict, test: dict, caller: int | None) -> None:
 
         def progress(model: str, fold: int, n_folds: int) -> None:
             send("progress", model, int(fold), int(n_folds))
-            if kill_at == (model, int(fold)):
-                os.kill(os.getpid(), signal.SIGKILL)
+            if (model, int(fold)) in hooks:
+                os.kill(os.getpid(), hooks[(model, int(fold))])
 
-        result = evaluate.cross_validate(data, progress=progress, **kwargs)
-        del data
-        send("result", result)
+        models = list(kwargs.pop("models"))
+        # One model at a time: each result goes back as soon as it exists.
+        for key in dict.fromkeys(models):
+            result = evaluate.cross_validate(data, models=[key], progress=progress, **kwargs)
+            send("model", key, result)
+            del result
+        send("done")
     except BaseException as exc:
         tb = traceback.format_exc()
         try:
