@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 from conftest import synthetic_log, to_real_csv
@@ -314,7 +316,9 @@ def test_internal_error_is_short_and_logged(small_state, caplog):
 
     with caplog.at_level("ERROR", logger="avpviz.ui"):
         panel.guard(boom)()
-    assert "Something went wrong inside the app (ZeroDivisionError)" in panel.error.value
+    assert re.search(
+        r"went wrong inside the app \(error [0-9a-f]{6}, logged on the server\)", panel.error.value
+    )
     assert "secret detail" not in panel.error.value and "Traceback" not in panel.error.value
     assert "secret detail" in caplog.text  # the details are in the log
 
@@ -657,7 +661,9 @@ def test_lazy_panel_ignores_other_messages_and_shows_build_errors_in_words(train
 
     panel.show_model = broken
     panel.gate._on_message(panel.gate, {"kind": "show"}, [])
-    assert "Something went wrong inside the app (RuntimeError)" in panel.error.value
+    assert re.search(
+        r"went wrong inside the app \(error [0-9a-f]{6}, logged on the server\)", panel.error.value
+    )
     assert "/secret/path" not in panel.error.value and "Traceback" not in panel.error.value
     assert panel.gate.layout.display is None  # still offered: the next request tries again
     del panel.show_model
@@ -696,7 +702,9 @@ def test_memory_is_handed_back_after_training_even_when_it_fails(small_state, mo
     monkeypatch.setattr(train_module.evaluate, "cross_validate", broken)
     monkeypatch.setattr(train_module.training_worker, "cross_validate_isolated", broken)
     panel.button.click()  # guarded: the message in words
-    assert "Something went wrong inside the app (RuntimeError)" in panel.error.value
+    assert re.search(
+        r"went wrong inside the app \(error [0-9a-f]{6}, logged on the server\)", panel.error.value
+    )
     assert calls == [1] and panel.button.disabled is False
 
 
@@ -772,21 +780,22 @@ def test_a_worker_killed_mid_training_leaves_the_panel_usable(small_state, tmp_p
     (label,) = before
     first = panel.last
     # SIGKILL, as the out-of-memory killer sends, while Logistic Regression fits fold 3
-    killed = functools.partial(
-        training_worker.cross_validate_isolated, _test={"kill_at": ("lr", 2)}
-    )
-    monkeypatch.setattr(train_module.training_worker, "cross_validate_isolated", killed)
+    killed = functools.partial(training_worker.TrainingRun, _test={"kill_at": ("lr", 2)})
+    monkeypatch.setattr(train_module.training_worker, "TrainingRun", killed)
     panel.models.value = ("nb", "lr")
     panel.recompute.click()
     shown = panel.error.value
     assert "Training stopped: the server" in shown and "ran out of memory" in shown
     assert "killed by signal 9" in shown and "train fewer models" in shown
     assert "Traceback" not in shown and "Something went wrong" not in shown
+    assert "Kept: Naive Bayes; not trained: Logistic Regression" in shown
     assert panel.progress_text.value == "Logistic Regression: fold 3 of 5 (stopped)"
-    # everything already there is kept: the results, this panel's run, the controls
-    assert small_state.results == before and small_state.results[label].models == ["nb"]
-    assert panel.last is first and panel.button.disabled is False
-    assert "Naive Bayes" in panel.metrics.value
+    # everything already there is kept, and what finished before the kill (NB, retrained)
+    assert list(small_state.results) == list(before)
+    assert small_state.results[label].models == ["nb"] and panel.last is not first
+    assert panel.last.models == ["nb"] and not panel.last.cached["nb"]
+    assert panel.button.disabled is False and "Naive Bayes" in panel.metrics.value
+    assert "not trained (stopped): Logistic Regression" in panel.run_summary.value
     monkeypatch.undo()  # the next training works, and clears the message
     monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path / "cache"))
     panel.button.click()
@@ -917,6 +926,45 @@ def test_sensed_section_internal_error_is_one_line(small_state, monkeypatch):
 
     monkeypatch.setattr(sensed, "join", boom)
     sec.fit_button.click()
-    assert "Something went wrong inside the app (RuntimeError)" in sec.error.value
+    assert re.search(
+        r"went wrong inside the app \(error [0-9a-f]{6}, logged on the server\)", sec.error.value
+    )
     assert "Traceback" not in sec.error.value and "boom" not in sec.error.value
     assert sec.result is None
+
+
+def test_training_on_a_kernel_loop_leaves_the_page_live_and_stop_keeps_what_finished(
+    small_state, tmp_path, monkeypatch
+):
+    import asyncio
+    import time
+
+    monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path / "cache"))
+    panel = TrainPanel(small_state, isolated=True)
+    panel.models.value = ("nb", "lr")
+
+    async def lesson():
+        start = time.monotonic()
+        panel.button.click()  # as the kernel's message loop calls it: returns at once
+        assert time.monotonic() - start < 1.0 and panel._run is not None
+        assert panel.button.disabled and not panel.stop_button.disabled
+        # the loop is free: another control's callback runs while the worker trains
+        panel.cv.value = "runs"
+        assert "runs" in panel.feature_help.value.lower() or panel.cv.value == "runs"
+        again = TrainPanel(small_state, isolated=True)  # another panel answers too
+        again.button.click()  # ... its own training starts (and is stopped below)
+        again.stop_button.click()
+        assert "Training stopped (Stop pressed)" in again.error.value
+        deadline = time.monotonic() + 120
+        while "Logistic Regression" not in panel.progress_text.value:
+            assert time.monotonic() < deadline and panel._run is not None
+            await asyncio.sleep(0.05)
+        panel.stop_button.click()
+
+    asyncio.run(lesson())
+    shown = panel.error.value
+    assert "Training stopped (Stop pressed). Kept: Naive Bayes; not trained: Logistic" in shown
+    assert panel._run is None and panel.stop_button.disabled and not panel.button.disabled
+    assert panel.last.models == ["nb"] and small_state.results  # the finished model is kept
+    # stratified, as chosen when Train was pressed (the menu changed during the run)
+    assert panel.last.scheme == "stratified"

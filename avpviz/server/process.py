@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import ctypes
 import gc
+import logging
 import os
+import sys
 from pathlib import Path
 
 #: ``prctl`` option: a signal sent to this process when its parent thread ends (Linux).
@@ -222,3 +224,38 @@ def release_memory() -> bool:
         return False
     trim(0)
     return True
+
+
+#: The handler :func:`server_log` installed (None before).
+_SERVER_HANDLER: logging.Handler | None = None
+
+
+def server_log() -> logging.Handler | None:
+    """Send this process's log records to the server's log, never to a page.
+
+    In a Jupyter kernel ``sys.stderr`` (and the file descriptor 2, which
+    ipykernel redirects into a pipe it watches) is the browser's: a record a
+    logger without a handler prints (Python's last-resort handler) goes to
+    the page, traceback and install paths included. This puts one handler on
+    the root logger that writes to the copy of the kernel's original standard
+    error that ipykernel keeps (the server's terminal or log file), and makes
+    it the last-resort handler too. Outside a kernel nothing changes (None).
+    Idempotent; returns the handler.
+    """
+    global _SERVER_HANDLER
+    if _SERVER_HANDLER is not None or not type(sys.stderr).__module__.startswith("ipykernel"):
+        return _SERVER_HANDLER
+    fd = getattr(sys.stderr, "_original_stdstream_copy", None)
+    if fd is not None:
+        stream = open(os.dup(fd), "w", buffering=1, encoding="utf-8", errors="replace")
+    else:  # a kernel that keeps no copy: nothing to the page
+        stream = open(os.devnull, "w")
+    handler = logging.StreamHandler(stream)
+    handler.setFormatter(
+        logging.Formatter(f"[avpviz kernel {os.getpid()}] %(levelname)s %(name)s: %(message)s")
+    )
+    root = logging.getLogger()
+    root.addHandler(handler)
+    logging.lastResort = handler
+    _SERVER_HANDLER = handler
+    return handler

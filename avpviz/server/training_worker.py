@@ -224,12 +224,13 @@ class TrainingRun:
         self._tracker_was_running = _tracker_running()
         self._oom_before = process.oom_kills()
         self._conn, send = ctx.Pipe(duplex=False)
+        data_in, data_out = ctx.Pipe(duplex=False)
         self.worker: Any = ctx.Process(
             target=_worker,
             # the caller's pid: a spawned worker is its direct child (forkserver: not)
             args=(
                 send,
-                data,
+                data_in,
                 {**kwargs, "models": self.models},
                 dict(_test or {}),
                 os.getpid() if START_METHOD == "spawn" else None,
@@ -240,6 +241,12 @@ class TrainingRun:
         )
         self.worker.start()
         send.close()  # the worker holds the only writing end: its death reads as EOF
+        data_in.close()
+        # The data go on a thread: a pipe write blocks until the new interpreter reads it
+        # (seconds on a loaded server), and the caller (a kernel's loop) must not wait.
+        threading.Thread(
+            target=_send_data, args=(data_out, data), name="avpviz-train-data", daemon=True
+        ).start()
 
     def fileno(self) -> int:
         """The pipe the worker writes to (readable when it sent something or died)."""
@@ -433,10 +440,22 @@ def _rebuild(
 # --------------------------------------------------------------------------- worker
 
 
-def _worker(conn, data, kwargs: dict, test: dict, caller: int | None, oom_adj: int) -> None:
+def _send_data(conn, data) -> None:
+    """The caller's thread that hands the worker its data (pickled), then closes the pipe."""
+    try:
+        conn.send(data)
+    except OSError:  # the worker died or was stopped first
+        pass
+    finally:
+        conn.close()
+
+
+def _worker(conn, data_conn, kwargs: dict, test: dict, caller: int | None, oom_adj: int) -> None:
     """The child process: train model by model, send progress and each result, exit."""
     _watch_parent(caller)
     process.raise_oom_score(oom_adj)
+    data = data_conn.recv()
+    data_conn.close()
     lock = threading.Lock()  # progress may come from the folds' threads
 
     def send(*message) -> None:

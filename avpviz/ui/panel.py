@@ -6,29 +6,43 @@ import contextlib
 import functools
 import html
 import logging
+import secrets
 from collections.abc import Callable
 
 import anywidget
 import ipywidgets as W
 
 from avpviz.errors import AVPDataError
+from avpviz.server.process import server_log
 
 log = logging.getLogger("avpviz.ui")
 
 
-def one_line(exc: BaseException) -> str:
+def one_line(exc: BaseException, incident: str | None = None) -> str:
     """A user-facing one-line message for an exception.
 
     A user mistake (:class:`AVPDataError`) is its own plain sentence; anything
-    else is an internal error: a short message (the details go to the log).
+    else is an internal error: a short message naming the ``incident`` id
+    under which :func:`log_error` logged the details on the server (no
+    traceback, type or path reaches the page).
     """
     text = " ".join(str(exc).split())
     if isinstance(exc, AVPDataError):
         return text
-    return (
-        f"Something went wrong inside the app ({type(exc).__name__}); it was logged. "
-        "Try again, or reload the page."
-    )
+    where = f" (error {incident}, logged on the server)" if incident else ""
+    return f"Something went wrong inside the app{where}. Try again, or reload the page."
+
+
+def log_error(exc: BaseException, what: str = "panel callback failed") -> str:
+    """Log an internal error with its traceback to the server's log; its short id.
+
+    The id (6 hexadecimal digits) is what the page shows, so a teacher can find
+    the traceback in the server's terminal. See :func:`avpviz.server.process.server_log`.
+    """
+    server_log()
+    incident = secrets.token_hex(3)
+    log.error("[%s] %s", incident, what, exc_info=(type(exc), exc, exc.__traceback__))
+    return incident
 
 
 # The placeholder of a lazy panel. It asks the kernel to draw the panel once it comes
@@ -123,6 +137,7 @@ class Panel(W.VBox):
     """
 
     def __init__(self, state, lazy: bool = False, **kwargs):
+        server_log()  # in a kernel: logs go to the server's log, not to the page
         self.state = state
         self.error = error_line()
         self.status = W.HTML("")
@@ -180,6 +195,13 @@ class Panel(W.VBox):
     def clear_error(self, line: W.HTML | None = None) -> None:
         clear_error(line or self.error)
 
+    def report_error(self, exc: BaseException, line: W.HTML | None = None) -> None:
+        """Show ``exc`` as one line on ``line`` (default the panel's); log an internal error."""
+        target = line if line is not None else self.error
+        incident = None if isinstance(exc, AVPDataError) else log_error(exc)
+        show_error(target, one_line(exc, incident))
+        target._avp_owner = "guard"
+
     def guard(self, fn: Callable, line: W.HTML | None = None) -> Callable:
         """Wrap a widget callback: errors become a one-line message on ``line``.
 
@@ -192,10 +214,7 @@ class Panel(W.VBox):
             try:
                 result = fn(*args, **kwargs)
             except Exception as exc:  # the UI never shows a traceback
-                if not isinstance(exc, AVPDataError):
-                    log.exception("panel callback failed")
-                show_error(target, one_line(exc))
-                target._avp_owner = "guard"
+                self.report_error(exc, target)
                 return None
             # Clear what a guarded callback said on this line; a message shown by hand stays.
             if getattr(target, "_avp_owner", None) == "guard":

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+import dataclasses
 import html
 import time
 
@@ -10,6 +12,7 @@ import numpy as np
 
 from avpviz import catalog, cvresult, evaluate, features
 from avpviz.cvresult import CVResult
+from avpviz.errors import AVPDataError
 from avpviz.server import training_worker
 from avpviz.server.process import release_memory
 from avpviz.ui.labels import model_name, pretty_label, result_label
@@ -36,7 +39,7 @@ class TrainPanel(Panel):
     """Train chosen models with cross-validation, with progress per model and fold.
 
     CSS classes: ``avp-models`` (model choice), ``avp-features``, ``avp-cv``,
-    ``avp-train`` (button), ``avp-progress``, ``avp-metrics`` (table),
+    ``avp-train`` (button), ``avp-stop`` (button), ``avp-progress``, ``avp-metrics`` (table),
     ``avp-error``.
 
     Lazy (``lazy=True``): the metrics table and chart are drawn when the panel
@@ -78,6 +81,12 @@ class TrainPanel(Panel):
         self.recompute = W.Button(description="Recompute", icon="redo")
         self.recompute.tooltip = "train again even when precomputed results exist"
         self.recompute.add_class("avp-recompute")
+        self.stop_button = W.Button(description="Stop", icon="stop", disabled=True)
+        self.stop_button.tooltip = "stop the training; the models already finished are kept"
+        self.stop_button.add_class("avp-stop")
+        #: The training running in the background (a kernel), or None.
+        self._run: training_worker.TrainingRun | None = None
+        self._job: _Job | None = None
         self.models_error = error_line()
         self.run_summary = W.HTML()
         self.run_summary.add_class("avp-run-summary")
@@ -96,6 +105,7 @@ class TrainPanel(Panel):
 
         self.button.on_click(self.guard(lambda _b: self.train()))
         self.recompute.on_click(self.guard(lambda _b: self.train(recompute=True)))
+        self.stop_button.on_click(self.guard(lambda _b: self.stop()))
         self.models.observe(self.guard(lambda _c: self._check_models(), self.models_error), "value")
         state.observe(self.guard(lambda _c: self._requested()), names="requested")
         self.features.observe(self.guard(lambda _c: self._describe()), names="value")
@@ -114,7 +124,7 @@ class TrainPanel(Panel):
                             self.features,
                             self.include_armed,
                             self.cv,
-                            W.HBox([self.button, self.recompute]),
+                            W.HBox([self.button, self.recompute, self.stop_button]),
                         ]
                     ),
                 ],
@@ -172,16 +182,29 @@ class TrainPanel(Panel):
             self.cv.value = cv
 
     def train(self, recompute: bool = False) -> None:
-        """Cross-validate the chosen models; ``recompute`` ignores shipped and cached results."""
-        self.reveal()  # a lazy panel trained before it was drawn shows its table all the same
-        try:
-            self._train(recompute)
-        finally:
-            # After the panels have redrawn (their old views and charts freed too): the
-            # kernel stays open for the whole lesson, holding what it does not hand back.
-            release_memory()
+        """Cross-validate the chosen models; ``recompute`` ignores shipped and cached results.
 
-    def _train(self, recompute: bool) -> None:
+        In a kernel (an asyncio loop running in this thread) with a worker
+        process, this returns at once: the worker's messages are read when its
+        pipe is readable, on the kernel's own loop (the thread the widgets
+        live in), so the page's other controls answer while it trains and
+        the Stop button (class ``avp-stop``) can end it. Elsewhere (tests,
+        scripts) it blocks until done.
+        """
+        self.reveal()  # a lazy panel trained before it was drawn shows its table all the same
+        if self._run is not None:
+            raise AVPDataError("a training is already running: wait for it, or press Stop")
+        background = False
+        try:
+            background = self._train(recompute)
+        finally:
+            if not background:
+                # After the panels have redrawn (their old views and charts freed too): the
+                # kernel stays open for the whole lesson, holding what it does not hand back.
+                release_memory()
+
+    def _train(self, recompute: bool) -> bool:
+        """Start (or run) a training; True when it goes on in the background."""
         keys = list(self.models.value)
         if not keys:
             raise models_error()
@@ -191,30 +214,149 @@ class TrainPanel(Panel):
         self.progress.max = evaluate.N_SPLITS * len(keys)
         self.progress.value = 0
         self.progress_text.value = ""  # not the last run's "done": this one has not started
+        kwargs = dict(
+            models=keys,
+            feature_set=self.features.value,
+            cv=self.cv.value,
+            n_splits=evaluate.N_SPLITS,
+            include_armed=self.include_armed.value,
+            cache=not recompute,
+            use_shipped=not recompute,
+        )
+        job = _Job(keys, label, self.state.dataset, time.perf_counter())
+        loop = _running_loop()
+        if self.isolated and loop is not None:
+            self._start_background(loop, job, kwargs)
+            return True
         self.button.disabled = self.recompute.disabled = True
-        start = time.perf_counter()
-        run = training_worker.cross_validate_isolated if self.isolated else evaluate.cross_validate
         try:
-            result = run(
-                self.state.dataset,
-                models=keys,
-                feature_set=self.features.value,
-                cv=self.cv.value,
-                n_splits=evaluate.N_SPLITS,
-                include_armed=self.include_armed.value,
-                progress=self._progress,
-                cache=not recompute,
-                use_shipped=not recompute,
-            )
-        except Exception:
-            # The error line says why; the bar stays where the training stopped.
-            self.progress_text.value = f"{self.progress_text.value} (stopped)".strip()
+            if self.isolated:
+                run = training_worker.TrainingRun(self.state.dataset, self._progress, **kwargs)
+                try:
+                    while not run.step(min(run.time_left(), 1.0)):
+                        pass
+                finally:
+                    run.close()
+                result = run.outcome()
+            else:
+                result = evaluate.cross_validate(
+                    self.state.dataset, progress=self._progress, **kwargs
+                )
+        except Exception as exc:
+            self._stopped(exc, job)
             raise
         finally:
             self.button.disabled = self.recompute.disabled = False
-        seconds = time.perf_counter() - start
-        self.progress.value = self.progress.max
-        self.progress_text.value = f"done in {seconds:.1f} s"
+        self._apply(result, job)
+        return False
+
+    # -- training in the background (a kernel)
+
+    def _start_background(self, loop, job: _Job, kwargs: dict) -> None:
+        run = training_worker.TrainingRun(self.state.dataset, self._progress, **kwargs)
+        self._run, self._job, self._loop = run, job, loop
+        self.clear_error()  # the last run's message
+        self.button.disabled = self.recompute.disabled = True
+        self.stop_button.disabled = False
+        self._fd = run.fileno()
+        loop.add_reader(self._fd, self._pump)
+        self._timer = loop.call_later(1.0, self._tick)
+
+    def _pump(self) -> None:
+        """The worker's pipe is readable: handle what it sent (on the kernel's loop)."""
+        run = self._run
+        if run is None:
+            return
+        self._loop.remove_reader(self._fd)  # before the run may close the pipe
+        self._guarded(run.step)
+        if run.finished:
+            self._end()
+        else:
+            self._loop.add_reader(self._fd, self._pump)
+
+    def _tick(self) -> None:
+        """Once a second: the timeouts (a stalled worker is stopped and reported)."""
+        run = self._run
+        if run is None:
+            return
+        if self._guarded(run.check) is False:
+            self._timer = self._loop.call_later(1.0, self._tick)
+            return
+        self._loop.remove_reader(self._fd)
+        self._end()
+
+    def stop(self) -> None:
+        """The Stop button: end the training now; the models finished are kept."""
+        run = self._run
+        if run is None:
+            return
+        self._loop.remove_reader(self._fd)
+        run.stop("Training stopped (Stop pressed)")
+        self._end()
+
+    def _guarded(self, fn):
+        """``fn()``; an error of this panel's own code stops the run instead of escaping."""
+        try:
+            return fn()
+        except Exception as exc:
+            assert self._run is not None and self._job is not None
+            self._run.stop("Training stopped")
+            self._job.error = exc
+            return True
+
+    def _end(self) -> None:
+        """The background run is over: show its result, or what it finished and why it stopped."""
+        run, job = self._run, self._job
+        assert run is not None and job is not None  # called while a run is under way
+        self._run = None
+        self._timer.cancel()
+        self.button.disabled = self.recompute.disabled = False
+        self.stop_button.disabled = True
+        try:
+            try:
+                if job.error is not None:
+                    raise job.error
+                result = run.outcome()
+            except Exception as exc:
+                self._stopped(exc, job)
+                raise
+            self._apply(result, job)
+        except Exception as exc:
+            self.report_error(exc)
+            # The run's own message: stays until the next training (not cleared by a
+            # guarded callback that succeeds, such as the Stop button's own click).
+            self.error._avp_owner = "training"
+        else:
+            self.clear_error()
+        finally:
+            release_memory()
+
+    # -- the end of a training, either way
+
+    def _stopped(self, exc: BaseException, job: _Job) -> None:
+        """A training that failed or was stopped: keep and show the models it finished."""
+        # The error line says why; the bar stays where the training stopped.
+        self.progress_text.value = f"{self.progress_text.value} (stopped)".strip()
+        partial = getattr(exc, "partial", None)
+        missing = list(getattr(exc, "missing", job.keys))
+        if partial is not None and job.dataset is self.state.dataset:
+            self._apply(partial, job, missing=missing)
+        if isinstance(exc, AVPDataError) and missing != job.keys:
+            kept = ", ".join(model_name(k) for k in job.keys if k not in missing)
+            lost = ", ".join(model_name(k) for k in missing)
+            exc.args = (f"{exc.args[0] if exc.args else exc}. Kept: {kept}; not trained: {lost}",)
+
+    def _apply(self, result: CVResult, job: _Job, missing: list[str] | None = None) -> None:
+        """Show ``result`` and add it to the state (``missing``: models that did not finish)."""
+        if job.dataset is not self.state.dataset:
+            raise AVPDataError(
+                "the data changed while training: the result was not kept; press Train again"
+            )
+        keys = [k for k in job.keys if k in result.models]
+        seconds = time.perf_counter() - job.start
+        if not missing:
+            self.progress.value = self.progress.max
+            self.progress_text.value = f"done in {seconds:.1f} s"
         self.last = result
         names = ", ".join(model_name(k) for k in keys)
         pre = [k for k in keys if result.cached.get(k)]
@@ -230,14 +372,16 @@ class TrainPanel(Panel):
             )
         else:
             how = "trained now"
+        if missing:
+            how += f"; not trained (stopped): {', '.join(model_name(k) for k in missing)}"
         self.run_summary.value = (
-            f"<b>This run</b>: {html.escape(names)} · {html.escape(pretty_label(label))} · "
+            f"<b>This run</b>: {html.escape(names)} · {html.escape(pretty_label(job.label))} · "
             f"{how} ({seconds:.1f} s). Threshold, Replay and Export now show "
             f"{html.escape(model_name(keys[0]))}."
         )
         self.state.requested = None
-        self.state.add_result(label, merge_results(self.state.results.get(label), result))
-        self.state.current = (label, keys[0])
+        self.state.add_result(job.label, merge_results(self.state.results.get(job.label), result))
+        self.state.current = (job.label, keys[0])
         self.result_select.value = RUN
         self.show()
 
@@ -278,7 +422,24 @@ class TrainPanel(Panel):
 RUN = "__this_run__"
 
 
-def models_error():
-    from avpviz.errors import AVPDataError
+@dataclasses.dataclass
+class _Job:
+    """One press of Train: what was asked, on which data, since when."""
 
+    keys: list[str]
+    label: str
+    dataset: object
+    start: float  # time.perf_counter() [s]
+    error: BaseException | None = None  # an error of the panel's own code while running
+
+
+def _running_loop():
+    """The asyncio loop running in this thread (a kernel's), or None (tests, scripts)."""
+    try:
+        return asyncio.get_running_loop()
+    except RuntimeError:
+        return None
+
+
+def models_error():
     return AVPDataError("choose at least one model (Ctrl-click or Shift-click for several)")
