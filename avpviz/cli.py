@@ -320,10 +320,14 @@ def build_parser() -> argparse.ArgumentParser:
         "this machine's names are always accepted)",
     )
     p.add_argument(
-        "--token",
+        "--token-file",
         default=None,
-        help="shared token students open once as ?token=... (default $AVPVIZ_TOKEN; none)",
+        metavar="FILE",
+        help="file whose first line is the shared token students open once as ?token=... "
+        "(default $AVPVIZ_TOKEN; none); the token is printed once, here",
     )
+    # Refused with a message: a token on the command line is in every user's `ps`.
+    p.add_argument("--token", default=None, help=argparse.SUPPRESS)
     p.set_defaults(func=_cmd_app)
     return parser
 

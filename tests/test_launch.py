@@ -68,21 +68,75 @@ def test_classroom_options_reach_the_command_and_the_token_stays_off_it():
     cmd = launch.voila_command(Path("app.ipynb"), options)
     assert "--Voila.ip=0.0.0.0" in cmd and "--pool_size=4" in cmd
     assert not any("s3cret" in c for c in cmd)  # `ps` shows a command line
-    env = launch.child_environment(options, base={"JUPYTER_PATH": "/x"})
-    assert env["AVPVIZ_TOKEN"] == "s3cret-class"
+    env = launch.child_environment(options, base={"JUPYTER_PATH": "/x", "AVPVIZ_TOKEN": "s3"})
+    assert not any("s3" in v for v in env.values())  # the token goes through a pipe
+    fd = launch.token_pipe("s3cret-class")
+    assert launch.read_token_pipe({launch.TOKEN_FD_VARIABLE: str(fd)}) == "s3cret-class"
     assert env["AVPVIZ_MAX_KERNELS"] == "31" and env["AVPVIZ_ALLOW_HOSTS"] == "lab.school"
     assert env["JUPYTER_PATH"].split(":") == [str(launch.TEMPLATE_ROOT), "/x"]
     no_token = launch.child_environment(launch.ServeOptions(), base={"AVPVIZ_TOKEN": "old-token"})
     assert "AVPVIZ_TOKEN" not in no_token
 
 
-def test_app_parser_takes_the_classroom_switches():
+def test_app_parser_takes_the_classroom_switches(tmp_path):
+    (tmp_path / "token").write_text("t0ken-abc\n")
     args = cli.build_parser().parse_args(
-        ["app", "--host", "0.0.0.0", "--pool", "3", "--max-kernels", "30", "--token", "t0ken-abc"]
-        + ["--allow-host", "a.example", "--allow-host", "b.example", "--no-preheat"]
+        ["app", "--host", "0.0.0.0", "--pool", "3", "--max-kernels", "30", "--token-file"]
+        + [str(tmp_path / "token"), "--allow-host", "a.example", "--allow-host", "b.example"]
+        + ["--no-preheat"]
     )
-    assert (args.host, args.pool, args.max_kernels, args.token) == ("0.0.0.0", 3, 30, "t0ken-abc")
+    assert (args.host, args.pool, args.max_kernels) == ("0.0.0.0", 3, 30)
     assert args.allow_host == ["a.example", "b.example"] and args.no_preheat
+    options, _ = launch.options_from_args(args, None)
+    assert options.token == "t0ken-abc"
+
+
+def test_a_token_is_never_taken_from_the_command_line(tmp_path, capsys):
+    assert cli.main(["app", "--token", "s3cret-token-42", "--no-browser"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--token shows the token to every user" in err[0]
+    assert "s3cret" not in err[0]
+    (tmp_path / "empty").write_text("\n")
+    for path, why in ((tmp_path / "empty", "the file is empty"), (tmp_path / "no", "cannot read")):
+        with pytest.raises(AVPDataError, match=f"^--token-file {path}: {why}"):
+            launch.read_token_file(path)
+
+
+def test_a_busy_port_is_one_line_and_exit_2(capsys):
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        assert not launch.port_free("127.0.0.1", port)
+        assert cli.main(["app", "--port", str(port), "--no-browser"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == (
+        f"avpviz app: port {port} on 127.0.0.1 is in use (another server?): "
+        "stop it or choose another --port"
+    )
+    assert launch.port_free("127.0.0.1", port)
+    cmd = launch.voila_command(Path("app.ipynb"), launch.ServeOptions(port=port))
+    assert "--Voila.port_retries=0" in cmd  # no silent move if another takes it meanwhile
+    assert launch.served_address(launch.ServeOptions(port=port)) == f"http://127.0.0.1:{port}/"
+
+
+def test_same_site_pages_of_another_port_start_no_kernel():
+    nav = {"Sec-Fetch-Mode": "navigate", "Sec-Fetch-Dest": "document"}
+    frame = {"Sec-Fetch-Mode": "navigate", "Sec-Fetch-Dest": "iframe"}
+    for site in ("same-site", "cross-site"):
+        assert not guards.cross_site_refused({"Sec-Fetch-Site": site, **nav})  # a link
+        assert guards.cross_site_refused({"Sec-Fetch-Site": site, **frame})
+        assert guards.cross_site_refused({"Sec-Fetch-Site": site, "Sec-Fetch-Mode": "no-cors"})
+    assert not guards.cross_site_refused({"Sec-Fetch-Site": "same-origin", **frame})
+    assert not guards.cross_site_refused({})
+
+
+def test_the_query_socket_refuses_browsers_and_other_hosts():
+    assert not guards.query_socket_refused({}, "127.0.0.1:8866", ())
+    assert guards.query_socket_refused({"Origin": "http://127.0.0.1:9"}, "127.0.0.1:8866", ())
+    assert guards.query_socket_refused({}, "evil.example:8866", ())
 
 
 @pytest.mark.parametrize(
@@ -118,7 +172,9 @@ def _run_main(monkeypatch, argv, limit):
     monkeypatch.setattr(process, "memory_limit", lambda: limit)
     monkeypatch.setattr(launch.signal, "signal", lambda *_: None)  # keep pytest's handler
     monkeypatch.setattr(
-        launch.subprocess, "Popen", lambda cmd, cwd, env: started.append((cmd, env)) or Proc()
+        launch.subprocess,
+        "Popen",
+        lambda cmd, cwd, env, **_kw: started.append((cmd, env)) or Proc(),
     )
     assert cli.main(["app", "--no-browser", *argv]) == 0
     (started,) = started

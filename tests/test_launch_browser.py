@@ -274,7 +274,7 @@ def test_kernel_websocket_refuses_code_from_the_client(browser, notebook, tmp_pa
 
 def test_token_gates_the_page(notebook):
     token = "class-token-123"
-    with serve(notebook, args=("--pool", "0", "--token", token)) as url:
+    with serve(notebook, args=("--pool", "0"), env={"AVPVIZ_TOKEN": token}) as url:
         status, _, body = _get(url)
         assert status in (401, 403) or "login" in body.lower()
         assert "avp-echo" not in body  # no page, so no kernel, without the token

@@ -119,15 +119,26 @@ def test_a_worker_killed_mid_training_is_one_line_and_keeps_the_finished_models(
 
 
 def test_a_stalled_worker_is_reported_and_stopped_with_what_it_finished(small):
-    start = time.monotonic()
-    with pytest.raises(TrainingStopped, match=r"sent nothing for 6 s \(waiting for the next") as e:
-        cross_validate_isolated(
-            small, models=["nb", "lr"], cache=False, idle_timeout=6.0, _test={"stop_at": ("lr", 0)}
-        )
-    assert time.monotonic() - start < 60
-    assert e.value.missing == ["lr"] and e.value.partial.models == ["nb"]
     import multiprocessing as mp
 
+    assert training_worker.IDLE_TIMEOUT == 30.0  # the app's bound on a silent worker
+    seen: list[tuple] = []
+    run = training_worker.TrainingRun(
+        small,
+        lambda *a: seen.append(a),
+        models=["nb", "lr"],
+        cache=False,
+        _test={"stop_at": ("lr", 0)},
+    )
+    while not run.finished and ("lr", 0, 5) not in seen:  # SIGSTOP comes right after
+        run.step(1.0)
+    run.idle_timeout = 1.0  # (30 s in the app) the worker is silent from here on
+    start = time.monotonic()
+    while not run.step(0.2):
+        assert time.monotonic() - start < 30
+    with pytest.raises(TrainingStopped, match=r"sent nothing for 1 s \(waiting for the next") as e:
+        run.outcome()
+    assert e.value.missing == ["lr"] and e.value.partial.models == ["nb"]
     assert mp.active_children() == []  # the stopped worker was killed, not left behind
 
 

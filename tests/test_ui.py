@@ -51,6 +51,28 @@ def test_upload_above_limit_is_refused_with_the_limit(small_state):
     assert "above the 8 MiB upload limit" in panel.error.value
 
 
+def test_the_server_checks_what_arrived_not_what_the_client_says(small_state, monkeypatch):
+    from avpviz.ui import upload
+
+    panel = DataPanel(small_state)
+    before = small_state.dataset
+    up = panel.uploader
+    up.limit = 10 * UPLOAD_LIMIT  # a client may set the synced trait: it is not the check
+    # a buffer above the limit that claims to be small, as a hostile page sends it
+    up._handle(up, {"kind": "file", "name": "x.csv", "size": 5}, [b"x" * (UPLOAD_LIMIT + 1)])
+    assert small_state.dataset is before and "above the 8 MiB upload limit" in panel.error.value
+    # hostile content: wrong types, NaN size, no dict: one line or nothing, never a traceback
+    up._handle(up, {"kind": "refused", "name": ["a"], "size": float("nan")}, [])
+    assert "above the 8 MiB upload limit" in panel.error.value
+    up._handle(up, "not a dict", [])
+    assert small_state.dataset is before
+    # the page's budget: full, the next upload is refused with the reason, data kept
+    monkeypatch.setitem(upload._BUDGET, "received", upload.UPLOAD_BUDGET - 10)
+    up._handle(up, {"kind": "file", "name": "y.csv"}, [b"a,b\n1,2\n" * 4])
+    assert small_state.dataset is before
+    assert "limit is 80 MiB: reload the page" in panel.error.value
+
+
 def test_good_upload_adds_subset(small_state, tmp_path):
     panel = DataPanel(small_state)
     path = tmp_path / "more.csv"

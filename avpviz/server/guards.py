@@ -72,11 +72,16 @@ def cross_site_refused(headers: Mapping[str, str]) -> bool:
     Browsers label each request (``Sec-Fetch-*`` headers): a student following a
     link from a course page is a cross-site top-level navigation, and allowed;
     an image, script, frame or ``fetch`` that another site's page makes a
-    visitor's browser send is refused, because each would start a kernel.
-    Requests without the headers (older browsers, scripts) are allowed.
+    visitor's browser send is refused, because each would start a kernel; so
+    is one from a page on another port of this machine (``same-site``: the
+    browser's "site" ignores the port). Requests without the headers (older
+    browsers, scripts) are allowed.
     """
+    # "same-site" is another origin too: a page on another port of localhost, or
+    # another subdomain; only "same-origin" (this server's own pages) and "none" (typed,
+    # bookmarked) are this server's.
     site = headers.get("Sec-Fetch-Site", "").lower()
-    if site != "cross-site":
+    if site not in ("cross-site", "same-site"):
         return False
     mode = headers.get("Sec-Fetch-Mode", "").lower()
     dest = headers.get("Sec-Fetch-Dest", "").lower()
@@ -343,10 +348,70 @@ def accept_shutdown_beacon() -> bool:
         return False
 
     def check_xsrf_cookie(self):
-        if self.request.headers.get("Sec-Fetch-Site", "").lower() == "cross-site":
+        if self.request.headers.get("Sec-Fetch-Site", "").lower() in ("cross-site", "same-site"):
             raise web.HTTPError(403)
 
     VoilaShutdownKernelHandler.check_xsrf_cookie = check_xsrf_cookie
+    return True
+
+
+def query_socket_refused(headers: Mapping[str, str], host: str, allowed: Iterable[str]) -> bool:
+    """Whether a ``/voila/query/<kernel id>`` websocket request is refused.
+
+    That route hands a preheated kernel its page request (the query string with
+    the token, the headers); only the kernel itself, a Python client on this
+    machine, opens it. A browser always sends ``Origin`` on a websocket, so any
+    request with one is refused, as is a ``Host`` not naming this server.
+    """
+    return bool(headers.get("Origin")) or not host_allowed(host, allowed)
+
+
+def guard_query_socket(allowed: Iterable[str]) -> bool:
+    """Check ``Host`` and refuse browsers on Voila's query websocket (:func:`query_socket_refused`).
+
+    Voila's handler is a plain Tornado websocket, outside Jupyter Server's
+    checks. Returns False when it is not found.
+    """
+    try:
+        from tornado import web
+        from voila.request_info_handler import RequestInfoSocketHandler
+    except ImportError:
+        return False
+    allowed = tuple(allowed)
+    original = RequestInfoSocketHandler.get
+
+    async def get(self, *args, **kwargs):
+        request = self.request
+        if query_socket_refused(request.headers, request.host or "", allowed):
+            raise web.HTTPError(403)
+        return await original(self, *args, **kwargs)
+
+    RequestInfoSocketHandler.get = get  # the guard, on purpose
+    return True
+
+
+def answer_logout() -> bool:
+    """``GET /logout`` says "signed out" instead of a 500 (Voila ships no logout template).
+
+    The login cookie is cleared as Jupyter Server's handler does. Returns False
+    when the handler is not found.
+    """
+    try:
+        from jupyter_server.auth.logout import LogoutHandler
+    except ImportError:
+        return False
+
+    def get(self):
+        self.identity_provider.clear_login_cookie(self)
+        self.set_header("Content-Type", "text/html; charset=utf-8")
+        self.set_header("Cache-Control", "no-store")
+        self.finish(
+            '<!DOCTYPE html><html lang="en"><head><meta charset="utf-8">'
+            "<title>avpviz: signed out</title></head><body><p>Signed out. Open the "
+            "address your teacher gave you (with its token) to come back.</p></body></html>"
+        )
+
+    LogoutHandler.get = get  # type: ignore[method-assign]  # the fix, on purpose
     return True
 
 
@@ -356,11 +421,15 @@ def install_guards(max_kernels: int, allowed_hosts: Iterable[str]) -> KernelBudg
     The Host allow-list (with this machine's own names), the page-request guard and
     the kernel bound (:class:`BoundedKernelManager`, which Voila must be given as its
     ``multi_kernel_manager_class``), the template-path 404s, the closing tab's shutdown
-    request, and kernel websockets without Nagle's delay.
+    request, kernel websockets without Nagle's delay, the preheated kernels' query
+    websocket refused to browsers and foreign hosts, and ``/logout`` answered.
     """
     budget = KernelBudget(max_kernels)
     BoundedKernelManager.budget = budget
-    guard_hosts((*allowed_hosts, *machine_hostnames()))
+    allowed = (*allowed_hosts, *machine_hostnames())
+    guard_hosts(allowed)
+    guard_query_socket(allowed)
+    answer_logout()
     guard_page_requests(budget)
     guard_template_static_paths()
     accept_shutdown_beacon()

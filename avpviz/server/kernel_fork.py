@@ -105,6 +105,11 @@ READY_TIMEOUT_S = 60.0
 #: How long one request to a started template may take [s]: a fork takes milliseconds;
 #: this covers waiting behind a rush of other requests.
 REQUEST_TIMEOUT_S = 30.0
+#: How long the template waits for a new connection's request [s]: the client sends it
+#: right after connecting, and the template answers one connection at a time, so a
+#: connection that sends nothing (any process of this user can open one) held every
+#: fork for REQUEST_TIMEOUT_S.
+FIRST_MESSAGE_TIMEOUT_S = 2.0
 #: Largest request or reply [bytes] (a kernel's environment with the HTTP headers Voila
 #: adds is a few KiB).
 MAX_MESSAGE = 1 << 20
@@ -268,6 +273,7 @@ class _Template:
             msg, fds, _flags, _addr = socket.recv_fds(conn, MAX_MESSAGE, 3)
         except OSError:
             return None
+        conn.settimeout(REQUEST_TIMEOUT_S)  # the answer may take longer than the question
         try:
             uid = struct.unpack("3i", conn.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, 12))[1]
             if uid != os.getuid():
@@ -425,7 +431,7 @@ def _serve(sock_path: str, parent: int) -> _KernelRequest | None:
                 except TimeoutError:
                     continue
                 with conn:
-                    conn.settimeout(REQUEST_TIMEOUT_S)
+                    conn.settimeout(FIRST_MESSAGE_TIMEOUT_S)
                     try:
                         child = template.handle(conn)
                     except Exception as exc:  # one bad request does not end the template

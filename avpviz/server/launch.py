@@ -24,6 +24,7 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import shutil
@@ -237,6 +238,9 @@ def voila_command(notebook: Path, options: ServeOptions | None = None) -> list[s
         "avpviz.server.launch",
         str(notebook),
         f"--port={options.port}",
+        # The asked port or none: Voila's default moves to the next free port silently,
+        # while the printed address (and the kernels' query websocket) name this one.
+        "--Voila.port_retries=0",
         f"--Voila.ip={options.host}",
         # Kernel starts counted against the bound and retried once (avpviz.server.guards).
         "--VoilaConfiguration.multi_kernel_manager_class=avpviz.server.guards.BoundedKernelManager",
@@ -269,7 +273,12 @@ def voila_command(notebook: Path, options: ServeOptions | None = None) -> list[s
 
 
 def child_environment(options: ServeOptions, base: Mapping[str, str] | None = None) -> dict:
-    """The environment of the Voila child: template path, bound, allow-list, token."""
+    """The environment of the Voila child: template path, bound, allow-list; never the token.
+
+    The token goes to the child through a pipe (:func:`token_pipe`): a process's
+    environment stays readable (``/proc/<pid>/environ``) for its whole life, even
+    after ``os.environ.pop``, and every kernel and worker would inherit it.
+    """
     env = dict(os.environ if base is None else base)
     env["JUPYTER_PATH"] = os.pathsep.join(
         p for p in (str(TEMPLATE_ROOT), env.get("JUPYTER_PATH", "")) if p
@@ -280,11 +289,63 @@ def child_environment(options: ServeOptions, base: Mapping[str, str] | None = No
     )
     env["AVPVIZ_MAX_KERNELS"] = str(options.max_kernels)
     env["AVPVIZ_ALLOW_HOSTS"] = ",".join(options.allow_hosts)
-    if options.token:
-        env["AVPVIZ_TOKEN"] = options.token
-    else:
-        env.pop("AVPVIZ_TOKEN", None)
+    env.pop("AVPVIZ_TOKEN", None)
+    env.pop(TOKEN_FD_VARIABLE, None)
     return env
+
+
+#: The variable that tells the Voila child which inherited file descriptor holds the token.
+TOKEN_FD_VARIABLE = "AVPVIZ_TOKEN_FD"
+
+
+def token_pipe(token: str) -> int:
+    """A pipe's reading end holding ``token`` (the writing end closed): for the child."""
+    read_end, write_end = os.pipe()
+    with os.fdopen(write_end, "w") as f:
+        f.write(token)  # a token is far below a pipe's buffer: never blocks
+    return read_end
+
+
+def read_token_pipe(environ=os.environ) -> str | None:
+    """The token the parent passed (:func:`token_pipe`), read once; the variable removed."""
+    fd = environ.pop(TOKEN_FD_VARIABLE, None)
+    if fd is None:
+        return None
+    with os.fdopen(int(fd)) as f:
+        return f.read() or None
+
+
+def read_token_file(path: str | os.PathLike) -> str:
+    """The token in ``path`` (its first line, spaces stripped), for ``--token-file``."""
+    try:
+        lines = Path(path).read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise AVPDataError(
+            f"--token-file {path}: cannot read it ({exc.__class__.__name__})"
+        ) from None
+    token = lines[0].strip() if lines else ""
+    if not token:
+        raise AVPDataError(f"--token-file {path}: the file is empty")
+    return token
+
+
+def port_free(host: str, port: int) -> bool:
+    """Whether ``host:port`` can be listened on now (as Tornado binds: ``SO_REUSEADDR``)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            sock.bind((host, port))
+        except OSError:
+            return False
+    return True
+
+
+def served_address(options: ServeOptions) -> str:
+    """The address students open: the one served (not ``localhost``, which may be ``::1``)."""
+    host = socket.gethostname() if options.host == "0.0.0.0" else options.host
+    host = f"[{host}]" if ":" in host else host
+    return f"http://{host}:{options.port}/"
 
 
 def options_from_args(args, limit: int | None) -> tuple[ServeOptions, list[str]]:
@@ -301,7 +362,13 @@ def options_from_args(args, limit: int | None) -> tuple[ServeOptions, list[str]]
         )
     if pool and pool >= max_kernels and not explicit:
         pool = max_kernels - 1
-    token = args.token if args.token is not None else (os.environ.get("AVPVIZ_TOKEN") or None)
+    if getattr(args, "token", None) is not None:
+        raise AVPDataError(
+            "--token shows the token to every user of this machine (ps): put it in a file "
+            "and use --token-file FILE, or set $AVPVIZ_TOKEN",
+        )
+    token_file = getattr(args, "token_file", None)
+    token = read_token_file(token_file) if token_file else (os.environ.get("AVPVIZ_TOKEN") or None)
     options = ServeOptions(
         host=args.host,
         port=args.port,
@@ -327,19 +394,37 @@ def main(args) -> int:
         f"at most {options.max_kernels} kernels ({mem}), {options.pool} preheated",
         file=sys.stderr,
     )
-    shown = {"127.0.0.1": "localhost", "::1": "localhost", "0.0.0.0": socket.gethostname()}.get(
-        options.host, options.host
-    )
+    if not port_free(options.host, options.port):
+        raise AVPDataError(
+            f"port {options.port} on {options.host} is in use (another server?): "
+            "stop it or choose another --port",
+        )
     suffix = f"?token={options.token}" if options.token else ""
-    print(f"serving {notebook.name} on http://{shown}:{options.port}/{suffix}", file=sys.stderr)
+    # The one place the token is shown: the teacher's terminal.
+    print(f"serving {notebook.name} on {served_address(options)}{suffix}", file=sys.stderr)
     if options.host not in ("127.0.0.1", "::1", "localhost"):
         print(
             "listening beyond this machine: plain HTTP; see the README's 'Serving a class'",
             file=sys.stderr,
         )
-    proc = subprocess.Popen(
-        voila_command(notebook, options), cwd=notebook.parent, env=child_environment(options)
-    )
+    env = child_environment(options)
+    fds: tuple[int, ...] = ()
+    if options.token:
+        fds = (token_pipe(options.token),)
+        env[TOKEN_FD_VARIABLE] = str(fds[0])
+    try:
+        proc = subprocess.Popen(
+            voila_command(notebook, options),
+            cwd=notebook.parent,
+            env=env,
+            pass_fds=fds,
+            # A SIGKILL of this process ends Voila too (SIGTERM: it stops its kernels),
+            # so no orphan keeps serving on the port.
+            preexec_fn=functools.partial(die_with_parent, os.getpid()),
+        )
+    finally:
+        for fd in fds:
+            os.close(fd)
 
     def stop(_signum, _frame):
         raise KeyboardInterrupt
@@ -355,6 +440,16 @@ def main(args) -> int:
         except subprocess.TimeoutExpired:
             proc.kill()
         return 0
+
+
+def die_with_parent(parent: int, signum: int = signal.SIGTERM) -> None:
+    """In a child before ``exec``: receive ``signum`` when ``parent`` dies (Linux).
+
+    A parent that died before the request was made means exit at once.
+    """
+    process.set_pdeathsig(signum)
+    if os.getppid() != parent:
+        os._exit(1)
 
 
 def fork_available() -> bool:
@@ -390,8 +485,9 @@ def _child_main() -> int:
     """What :func:`voila_command` runs: Voila with avpviz's guards."""
     max_kernels = int(os.environ.pop("AVPVIZ_MAX_KERNELS", MAX_KERNELS_CAP))
     hosts = [h for h in os.environ.pop("AVPVIZ_ALLOW_HOSTS", "").split(",") if h]
-    # The token leaves the environment so kernels (and notebook code) do not inherit it.
-    token = os.environ.pop("AVPVIZ_TOKEN", None)
+    # The token comes through a pipe, never the environment, which kernels (and notebook
+    # code) would inherit; it joins this process's own argv, not its command line.
+    token = read_token_pipe()
     if token:
         sys.argv.append(f"--Voila.token={token}")
     template = None
