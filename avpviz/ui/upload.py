@@ -94,7 +94,8 @@ class Uploader(anywidget.AnyWidget):
         # limits.
         content = content if isinstance(content, dict) else {}
         name = " ".join(str(content.get("name", "upload"))[:200].split()) or "upload"
-        data = bytes(buffers[0]) if buffers else b""
+        data: bytes | None = bytes(buffers[0]) if buffers else b""
+        message: str | None
         if content.get("kind") == "refused":
             size = content.get("size", 0)
             size = float(size) if isinstance(size, int | float) and size == size else 0.0
@@ -103,9 +104,9 @@ class Uploader(anywidget.AnyWidget):
         elif content.get("kind") != "file":
             return  # nothing this widget asked for: ignored
         else:
-            message = refusal(name, len(data))
+            message = refusal(name, len(data or b""))
             if message is None:
-                _BUDGET["received"] += len(data)
+                _BUDGET["received"] += len(data or b"")
             else:
                 data = None
         for callback in self._callbacks:
