@@ -990,3 +990,40 @@ def test_training_on_a_kernel_loop_leaves_the_page_live_and_stop_keeps_what_fini
     assert panel.last.models == ["nb"] and small_state.results  # the finished model is kept
     # stratified, as chosen when Train was pressed (the menu changed during the run)
     assert panel.last.scheme == "stratified"
+
+
+def _client_update(widget, state) -> None:
+    """What the kernel does with a widget update a client sent over the websocket."""
+    widget._handle_msg({"content": {"data": {"method": "update", "state": state}}, "buffers": []})
+
+
+def test_hostile_widget_values_get_the_controls_own_message(small_state, caplog):
+    import logging
+
+    train = TrainPanel(small_state)
+    panel = ThresholdPanel(small_state)
+    train.models.value = ("nb",)
+    train.button.click()
+    slider, before = panel.slider, panel.slider.value
+    sent = []
+    slider._send = lambda msg, buffers=None: sent.append(msg)
+    hostile = [float("nan"), float("inf"), "0.5", True, "x" * 10**6, [0.1]]
+    with caplog.at_level(logging.WARNING, logger="avpviz.ui"):
+        for value in hostile:
+            _client_update(slider, {"value": value})
+            assert slider.value == before  # nothing changed
+            shown = panel.error.value
+            assert f"{slider.description}: " in shown and "the value was not changed" in shown
+            assert "Traceback" not in shown and len(shown) < 400
+    assert len(sent) == len(hostile)  # the kept value went back to the browser each time
+    assert sum("refused a client's update" in r.getMessage() for r in caplog.records) == 6
+    _client_update(slider, {"value": 0.25})  # an ordinary value goes through
+    assert slider.value == 0.25
+    # text: huge strings refused, a state that is not a dict too
+    text = train.progress_text
+    _client_update(text, {"value": "y" * (10**5 + 1)})
+    assert text.value != "y" * (10**5 + 1)
+    _client_update(train.models, {"index": ["a", None]})
+    assert train.models.value == ("nb",) and "Models: ['a', None] is not a number" in (
+        train.error.value
+    )

@@ -256,6 +256,7 @@ def server_log() -> logging.Handler | None:
     )
     root = logging.getLogger()
     root.addHandler(handler)
+    logging.captureWarnings(True)  # warnings (file paths, lines) to the log, not the page
     logging.lastResort = handler
     _SERVER_HANDLER = handler
     return handler

@@ -6,11 +6,14 @@ import contextlib
 import functools
 import html
 import logging
+import math
 import secrets
+import weakref
 from collections.abc import Callable
 
 import anywidget
 import ipywidgets as W
+import traitlets
 
 from avpviz.errors import AVPDataError
 from avpviz.server.process import server_log
@@ -155,7 +158,14 @@ class Panel(W.VBox):
         return [self.gate] if self.gate is not None else []
 
     def _finish(self) -> None:
-        """End of a subclass's ``__init__``: draw now, unless lazy."""
+        """End of a subclass's ``__init__``: draw now, unless lazy.
+
+        Also makes this panel's error line the place where a refused client value
+        of any of its controls is reported (:func:`harden_widgets`).
+        """
+        harden_widgets()
+        for widget in _descendants(self):
+            _INPUT_LINES.setdefault(widget, self.error)  # a nested panel's own line first
         if not self._lazy:
             self.reveal()
 
@@ -222,6 +232,104 @@ class Panel(W.VBox):
             return result
 
         return wrapper
+
+
+# --------------------------------------------------------------------------- client values
+
+#: Longest text a client may set on a text trait [characters].
+MAX_TEXT = 100_000
+
+# The error line where a refused value of a control is reported (set by its panel).
+_INPUT_LINES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _descendants(widget):
+    """``widget``'s children, their children, ... (boxes), not ``widget`` itself."""
+    for child in getattr(widget, "children", ()) or ():
+        if isinstance(child, W.Widget):
+            yield child
+            yield from _descendants(child)
+
+
+def _value_refusal(trait, value) -> str | None:
+    """Why ``value`` from a client does not fit ``trait``, or None (it may go on)."""
+    if value is None:
+        return None if getattr(trait, "allow_none", False) else "no value"
+    if isinstance(trait, traitlets.Float | traitlets.Int):
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            return "not a number"
+        if not math.isfinite(value):
+            return "not a finite number"
+    elif isinstance(trait, traitlets.Unicode):
+        if not isinstance(value, str):
+            return "not text"
+        if len(value) > MAX_TEXT:
+            return f"longer than {MAX_TEXT:,} characters"
+    elif isinstance(trait, traitlets.Tuple | traitlets.List):
+        if not isinstance(value, list | tuple):
+            return "not a list"
+        if len(value) > MAX_TEXT:
+            return "too many items"
+        inner = list(getattr(trait, "_traits", None) or [getattr(trait, "_trait", None)])
+        for i, item in enumerate(value):
+            sub = inner[min(i, len(inner) - 1)] if inner else None
+            why = _value_refusal(sub, item) if sub is not None else None
+            if why:
+                return why
+    return None
+
+
+def state_refusal(widget: W.Widget, state) -> str | None:
+    """Why a client's update of ``widget`` is refused (one sentence), or None.
+
+    Numbers must be finite numbers (not NaN, inf, text or true/false), text
+    must be text of at most :data:`MAX_TEXT` characters, lists must hold such
+    values. A value of the right kind but out of range is left to the widget
+    (a slider clamps it).
+    """
+    label = getattr(widget, "description", "") or type(widget).__name__
+    if not isinstance(state, dict):
+        return f"{label}: the browser sent something that is not a widget state"
+    traits = widget.traits()
+    for name, value in state.items():
+        if name in widget.keys and name in traits:
+            why = _value_refusal(traits[name], value)
+            if why:
+                shown = repr(value) if len(repr(value)) <= 40 else f"{repr(value)[:37]}..."
+                return f"{label}: {shown} is {why}; the value was not changed"
+    return None
+
+
+def harden_widgets() -> bool:
+    """Check every widget update a client sends before it reaches the widget (once per process).
+
+    The kernel websocket takes any JSON for a control's value: a NaN sent to a
+    slider went through its observers into a RecursionError and a 47,909-byte
+    traceback. A refused update (:func:`state_refusal`) changes nothing: the
+    control is sent its kept state back, the reason is logged on the server
+    and shown on the error line of the control's panel. Returns False when it
+    was already installed.
+    """
+    original = W.Widget.set_state
+    if getattr(original, "_avpviz_checked", False):
+        return False
+
+    @functools.wraps(original)
+    def set_state(self, sync_data):
+        why = state_refusal(self, sync_data)
+        if why is None:
+            return original(self, sync_data)
+        log.warning("refused a client's update: %s", why)
+        with contextlib.suppress(Exception):
+            self.send_state([k for k in sync_data if k in self.keys])  # the kept value
+        line = _INPUT_LINES.get(self)
+        if line is not None:
+            show_error(line, why)
+        return None
+
+    set_state._avpviz_checked = True  # type: ignore[attr-defined]  # marks the patch
+    W.Widget.set_state = set_state  # the guard, on purpose
+    return True
 
 
 def error_line() -> W.HTML:
