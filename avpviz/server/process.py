@@ -260,3 +260,31 @@ def server_log() -> logging.Handler | None:
     logging.lastResort = handler
     _SERVER_HANDLER = handler
     return handler
+
+
+def limit_comm_info() -> bool:
+    """A ``comm_info_request`` without a target lists nothing (this kernel's handler).
+
+    ipykernel answers one without ``target_name`` with every comm of the kernel;
+    the widget manager of a page asks for its own target (``jupyter.widget``),
+    which is answered as before. Returns False outside a kernel or when done.
+    """
+    try:
+        from IPython import get_ipython
+    except ImportError:  # pragma: no cover - ipykernel needs IPython
+        return False
+    kernel = getattr(get_ipython(), "kernel", None)
+    handlers: dict | None = getattr(kernel, "shell_handlers", None)
+    original = handlers.get("comm_info_request") if isinstance(handlers, dict) else None
+    if original is None or getattr(original, "_avpviz_limited", False):
+        return False
+
+    async def comm_info_request(stream, ident, parent):
+        content = parent.get("content") if isinstance(parent, dict) else None
+        if not isinstance(content, dict) or not isinstance(content.get("target_name"), str):
+            parent = {**parent, "content": {"target_name": ""}}  # no comm has this target
+        return await original(stream, ident, parent)
+
+    comm_info_request._avpviz_limited = True  # type: ignore[attr-defined]  # marks the patch
+    handlers["comm_info_request"] = comm_info_request
+    return True

@@ -16,7 +16,7 @@ import ipywidgets as W
 import traitlets
 
 from avpviz.errors import AVPDataError
-from avpviz.server.process import server_log
+from avpviz.server.process import limit_comm_info, server_log
 
 log = logging.getLogger("avpviz.ui")
 
@@ -141,6 +141,7 @@ class Panel(W.VBox):
 
     def __init__(self, state, lazy: bool = False, **kwargs):
         server_log()  # in a kernel: logs go to the server's log, not to the page
+        limit_comm_info()
         self.state = state
         self.error = error_line()
         self.status = W.HTML("")
