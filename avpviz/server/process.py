@@ -274,8 +274,10 @@ def limit_comm_info() -> bool:
     except ImportError:  # pragma: no cover - ipykernel needs IPython
         return False
     kernel = getattr(get_ipython(), "kernel", None)
-    handlers: dict | None = getattr(kernel, "shell_handlers", None)
-    original = handlers.get("comm_info_request") if isinstance(handlers, dict) else None
+    handlers = getattr(kernel, "shell_handlers", None)
+    if not isinstance(handlers, dict):
+        return False
+    original = handlers.get("comm_info_request")
     if original is None or getattr(original, "_avpviz_limited", False):
         return False
 
