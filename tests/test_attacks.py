@@ -79,7 +79,9 @@ def _notebook(folder: Path) -> Path:
 
 
 def _start(notebook: Path, port: int, log: Path, *args: str, token_file: Path | None = None):
-    env = {k: v for k, v in os.environ.items() if k != "AVPVIZ_TOKEN"}
+    # Kernels as in a classroom: ipykernel redirects their stderr to the page unless it
+    # sees pytest (PYTEST_CURRENT_TEST).
+    env = {k: v for k, v in os.environ.items() if k not in ("AVPVIZ_TOKEN", "PYTEST_CURRENT_TEST")}
     env["AVPVIZ_APP"] = str(notebook)
     cmd = [sys.executable, "-m", "avpviz.cli", "app", "--port", str(port), "--no-browser"]
     if token_file is not None:
@@ -354,7 +356,7 @@ def test_hostile_values_and_errors_reach_the_page_as_sentences_and_the_log_as_tr
         slider_id, state = await client.find(model_id, "FloatSliderModel")
         for value in (float("nan"), float("inf"), "0.5", True, "9" * 2_000_000, [1, 2]):
             await client.comm(slider_id, {"method": "update", "state": {"value": value}})
-            await client.read(1.0)
+            await client.read(10.0, until=lambda m: "the value was not changed" in json.dumps(m))
         refused = [m for m in client.seen if "the value was not changed" in json.dumps(m)]
         # the internal error: logged with an id, a sentence on the page
         await client.comm(slider_id, {"method": "update", "state": {"value": 0.95}})
@@ -366,16 +368,22 @@ def test_hostile_values_and_errors_reach_the_page_as_sentences_and_the_log_as_tr
         # a widget opened by the client, without the protocol version metadata
         opened = {"comm_id": uuid.uuid4().hex, "target_name": "jupyter.widget"}
         await client.send("comm_open", {**opened, "data": {"state": {"_model_name": "X"}}})
+        await client.read(2.0)
         await client.send("comm_info_request", {})
-        await client.read(3.0)
+        await client.read(20.0, until=lambda m: m["header"]["msg_type"] == "comm_info_reply")
         client.ws.close()
         return client, refused
 
     client, refused = _run(attack())
-    assert len(refused) >= 6  # each hostile value answered with the slider's own message
-    assert "Threshold: nan is not a finite number; the value was not changed" in json.dumps(refused)
+    # each hostile value answered with the slider's own message (NaN and inf arrive as
+    # null, the same message: the line does not change, so it is sent once)
+    said = json.dumps(refused)
+    assert len(refused) >= 5, said
+    for text in ("an empty value is not a number", "&#x27;0.5&#x27; is not a number"):
+        assert f"Threshold: {text}; the value was not changed" in said, text
+    assert "Threshold: True is not a number" in said and "Threshold: [1, 2] is not" in said
     leaks = [r for r in client.raw if LEAKS.search(r)]
-    assert leaks == [], leaks[0][:500]
+    assert leaks == [], json.loads(leaks[0])["content"]
     types = {m["header"]["msg_type"] for m in client.seen}
     assert "error" not in types
     streams = [m for m in client.seen if m["header"]["msg_type"] == "stream"]
@@ -392,7 +400,7 @@ def test_hostile_values_and_errors_reach_the_page_as_sentences_and_the_log_as_tr
     log = server["log"].read_text()
     assert f"[{incident}] panel callback failed" in log and "Traceback" in log
     assert "/secret/install/path/model.py exploded" in log
-    assert "refused a client's update: Threshold: nan is not a finite number" in log
+    assert log.count("refused a client's update: Threshold: ") == 6  # each one, on the server
 
 
 def test_the_widget_managers_own_comm_info_request_still_lists_its_widgets(server):

@@ -387,6 +387,11 @@ def main(args) -> int:
     notebook = find_notebook()
     limit = process.memory_limit()
     options, notes = options_from_args(args, limit)
+    if not port_free(options.host, options.port):
+        raise AVPDataError(
+            f"port {options.port} on {options.host} is in use (another server?): "
+            "stop it or choose another --port",
+        )
     for note in notes:
         print(note, file=sys.stderr)
     mem = "unknown memory" if limit is None else f"{limit / 2**30:.1f} GiB"
@@ -394,11 +399,6 @@ def main(args) -> int:
         f"at most {options.max_kernels} kernels ({mem}), {options.pool} preheated",
         file=sys.stderr,
     )
-    if not port_free(options.host, options.port):
-        raise AVPDataError(
-            f"port {options.port} on {options.host} is in use (another server?): "
-            "stop it or choose another --port",
-        )
     suffix = f"?token={options.token}" if options.token else ""
     # The one place the token is shown: the teacher's terminal.
     print(f"serving {notebook.name} on {served_address(options)}{suffix}", file=sys.stderr)

@@ -246,6 +246,8 @@ def server_log() -> logging.Handler | None:
     if _SERVER_HANDLER is not None or not type(sys.stderr).__module__.startswith("ipykernel"):
         return _SERVER_HANDLER
     fd = getattr(sys.stderr, "_original_stdstream_copy", None)
+    if fd is None and not getattr(sys.stderr, "_should_watch", True):
+        fd = 2  # ipykernel does not watch the descriptor (under pytest): it is the original
     if fd is not None:
         stream = open(os.dup(fd), "w", buffering=1, encoding="utf-8", errors="replace")
     else:  # a kernel that keeps no copy: nothing to the page

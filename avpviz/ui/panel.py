@@ -254,8 +254,8 @@ def _descendants(widget):
 
 def _value_refusal(trait, value) -> str | None:
     """Why ``value`` from a client does not fit ``trait``, or None (it may go on)."""
-    if value is None:
-        return None if getattr(trait, "allow_none", False) else "no value"
+    if value is None and getattr(trait, "allow_none", False):
+        return None
     if isinstance(trait, traitlets.Float | traitlets.Int):
         if isinstance(value, bool) or not isinstance(value, int | float):
             return "not a number"
@@ -296,7 +296,9 @@ def state_refusal(widget: W.Widget, state) -> str | None:
         if name in widget.keys and name in traits:
             why = _value_refusal(traits[name], value)
             if why:
-                shown = repr(value) if len(repr(value)) <= 40 else f"{repr(value)[:37]}..."
+                # JSON has no NaN or infinity: Jupyter Server turns them into null.
+                shown = "an empty value" if value is None else repr(value)
+                shown = shown if len(shown) <= 40 else f"{shown[:37]}..."
                 return f"{label}: {shown} is {why}; the value was not changed"
     return None
 
@@ -330,7 +332,51 @@ def harden_widgets() -> bool:
 
     set_state._avpviz_checked = True  # type: ignore[attr-defined]  # marks the patch
     W.Widget.set_state = set_state  # the guard, on purpose
+    _log_widget_errors()
     return True
+
+
+def _undecorated(method):
+    """The function ipywidgets' ``_show_traceback`` decorator wraps (or ``method``)."""
+    for cell in getattr(method, "__closure__", None) or ():
+        if callable(cell.cell_contents):
+            return cell.cell_contents
+    return method
+
+
+def _log_widget_errors() -> None:
+    """Errors in widget messages and callbacks: logged on the server, a sentence on the page.
+
+    ipywidgets hands them to IPython's ``showtraceback``, which sends the
+    traceback (install paths included) to the browser as an ``error`` message:
+    a malformed message (a widget ``comm_msg`` without ``method``) was enough.
+    """
+    handle = _undecorated(W.Widget._handle_msg)
+
+    def _handle_msg(self, msg):
+        try:
+            return handle(self, msg)
+        except Exception as exc:
+            incident = log_error(exc, f"message to {type(self).__name__} failed")
+            line = _INPUT_LINES.get(self)
+            if line is not None:
+                show_error(line, one_line(exc, incident))
+            return None
+
+    W.Widget._handle_msg = _handle_msg  # the guard, on purpose
+
+    def call(self, *args, **kwargs):
+        value = None
+        for callback in self.callbacks:
+            try:
+                local_value = callback(*args, **kwargs)
+            except Exception as exc:
+                log_error(exc, f"widget callback {getattr(callback, '__name__', '?')} failed")
+            else:
+                value = local_value if local_value is not None else value
+        return value
+
+    W.CallbackDispatcher.__call__ = call  # the guard, on purpose
 
 
 def error_line() -> W.HTML:
@@ -349,3 +395,7 @@ def show_error(line: W.HTML, message: str) -> None:
 def clear_error(line: W.HTML) -> None:
     line.value = ""
     line.layout.display = "none"
+
+
+# Before any widget exists: a widget's comm keeps the message handler it had when created.
+harden_widgets()
