@@ -420,8 +420,10 @@ def test_the_widget_managers_own_comm_info_request_still_lists_its_widgets(serve
 
 
 def test_logout_answers_and_same_site_pages_start_no_kernel(server):
-    status, _, body = _get(f"{server['url']}logout")
+    status, _, body = _get(f"{server['url']}logout?token={TOKEN}")
     assert status == 200 and "Signed out" in body and "Traceback" not in body
+    status, _, body = _get(f"{server['url']}logout")  # not signed in: to the login page
+    assert status == 200 and "Traceback" not in body
     # another localhost port's page framing or fetching this one: same-site, refused
     for dest, mode in (("iframe", "navigate"), ("empty", "cors"), ("image", "no-cors")):
         headers = {"Sec-Fetch-Site": "same-site", "Sec-Fetch-Dest": dest, "Sec-Fetch-Mode": mode}
