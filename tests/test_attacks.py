@@ -401,6 +401,10 @@ def test_hostile_values_and_errors_reach_the_page_as_sentences_and_the_log_as_tr
     assert f"[{incident}] panel callback failed" in log and "Traceback" in log
     assert "/secret/install/path/model.py exploded" in log
     assert log.count("refused a client's update: Threshold: ") == 6  # each one, on the server
+    assert "refused a widget the browser asked to create" in log
+    # the client-made widget was closed at once, never created (no state to ask for)
+    closed = [m for m in client.seen if m["header"]["msg_type"] == "comm_close"]
+    assert closed
 
 
 def test_the_widget_managers_own_comm_info_request_still_lists_its_widgets(server):

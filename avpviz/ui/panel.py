@@ -142,6 +142,7 @@ class Panel(W.VBox):
     def __init__(self, state, lazy: bool = False, **kwargs):
         server_log()  # in a kernel: logs go to the server's log, not to the page
         limit_comm_info()
+        refuse_client_widgets()
         self.state = state
         self.error = error_line()
         self.status = W.HTML("")
@@ -333,6 +334,40 @@ def harden_widgets() -> bool:
     set_state._avpviz_checked = True  # type: ignore[attr-defined]  # marks the patch
     W.Widget.set_state = set_state  # the guard, on purpose
     _log_widget_errors()
+    return True
+
+
+_REFUSING: dict = {}
+
+
+def refuse_client_widgets() -> bool:
+    """Widgets a browser asks to create (``comm_open`` to ``jupyter.widget``) are refused.
+
+    Every widget of the app is made here; the page's widget manager only
+    opens its control channel (``jupyter.widget.control``), left alone. A
+    script on the websocket could otherwise fill a kernel with client-made
+    widgets (3,000 of them added 100 MB to one kernel), and one opened
+    without the protocol's version metadata answered with a traceback. The
+    refused comm is closed; the server's log says so. Returns False outside
+    a kernel, or when already done for this kernel's comm manager.
+    """
+    try:
+        import comm
+    except ImportError:  # pragma: no cover - ipywidgets 8 depends on it
+        return False
+    manager = comm.get_comm_manager()
+    if manager is None or _REFUSING.get("manager") is manager:
+        return False
+    if type(manager).__module__.startswith("comm"):  # the no-kernel default
+        return False
+
+    def refuse(opened, msg) -> None:
+        log.warning("refused a widget the browser asked to create (comm %s)", opened.comm_id)
+        with contextlib.suppress(Exception):
+            opened.close()
+
+    manager.register_target("jupyter.widget", refuse)
+    _REFUSING["manager"] = manager
     return True
 
 
