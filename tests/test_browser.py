@@ -437,3 +437,36 @@ def test_12_panels_are_drawn_when_scrolled_near_with_a_button_fallback(page):
     assert "Traceback" not in stuck.content()
     threshold.screenshot(path=str(ARTIFACTS / "12-drawn-by-button.png"))
     stuck.close()
+
+
+def test_13_the_page_answers_while_it_trains_and_stop_keeps_what_finished(page):
+    # Logistic Regression, then the SVC (the slowest: menu order), trained again
+    select = page.locator(".avp-models select")
+    labels = [select.locator("option", has_text=f"({k})").first.inner_text() for k in ("lr", "svc")]
+    select.select_option(label=labels)
+    page.locator(".avp-cv select").select_option(label="runs held out")
+    page.locator(".avp-recompute").click()
+    page.wait_for_function(
+        "document.querySelector('.avp-progress-text').innerText.includes('fold')"
+        " && !document.querySelector('.avp-progress-text').innerText.includes('Logistic')",
+        timeout=TIMEOUT,
+    )
+    assert page.locator(".avp-stop").is_enabled() and page.locator(".avp-train").is_disabled()
+    # the page's own controls answer while its training runs (no queue behind it)
+    select_model = page.locator(".avp-model-select select")
+    option = select_model.locator("option", has_text="Naive").first.inner_text()
+    select_model.select_option(label=option)
+    _set_threshold(page, 0.6)
+    assert "fold" in text(page, ".avp-progress-text")  # still training
+    page.locator(".avp-stop").click()
+    page.wait_for_function(
+        "[...document.querySelectorAll('.avp-error-text')]"
+        ".some(e => e.innerText.includes('Stop pressed'))",
+        timeout=10_000,
+    )
+    shown = [e.inner_text() for e in page.locator(".avp-error-text").all()]
+    message = next(s for s in shown if "Stop pressed" in s)
+    chosen = select.evaluate("s => [...s.selectedOptions].map(o => o.text)")
+    assert "Kept: Logistic Regression; not trained: Support Vector" in message, chosen
+    assert page.locator(".avp-train").is_enabled() and page.locator(".avp-stop").is_disabled()
+    assert "not trained (stopped)" in text(page, ".avp-run-summary")
