@@ -159,6 +159,7 @@ def test_a_run_stopped_on_request_keeps_the_finished_models(small):
 def test_the_oom_priority_puts_a_worker_one_kernel_budget_ahead():
     from avpviz.server.launch import KERNEL_MEMORY
 
+    assert training_worker.KERNEL_BUDGET == KERNEL_MEMORY
     assert training_worker.worker_oom_score_adj(2 * KERNEL_MEMORY) == 500
     assert training_worker.worker_oom_score_adj(KERNEL_MEMORY // 2) == 1000  # capped
     assert training_worker.worker_oom_score_adj(10**15) == 1  # never below a kernel

@@ -68,6 +68,11 @@ START_TIMEOUT = 180.0
 #: bundled data (SVC) takes a few seconds on a quiet machine.
 IDLE_TIMEOUT = 30.0
 
+#: One page's kernel budget [bytes], as :data:`avpviz.server.launch.KERNEL_MEMORY` (this
+#: layer cannot import launch; a test checks they agree): the margin by which a kernel
+#: must outgrow a worker before the out-of-memory killer prefers it.
+KERNEL_BUDGET = 512 * 1024**2
+
 #: What the dynamic loader says when there is no memory to map a library in.
 _MAP_FAILED = "failed to map segment"
 
@@ -366,7 +371,7 @@ def worker_oom_score_adj(limit: int | None = None) -> int:
     ``memory share x 1000 + oom_score_adj``. A worker at
     ``1000 x KERNEL_MEMORY / limit`` goes before any kernel (at 0) that uses
     less than its own memory plus one kernel's budget
-    (:data:`avpviz.server.launch.KERNEL_MEMORY`), so a failing training
+    (:data:`KERNEL_BUDGET`), so a failing training
     costs only that training, never a page's state; but a page that has
     grown past that (uploads, widgets) goes before another page's training,
     so one page cannot get every other page's training killed (at 1000, as
@@ -378,12 +383,10 @@ def worker_oom_score_adj(limit: int | None = None) -> int:
         The memory [bytes] the processes share; default
         :func:`avpviz.server.process.memory_limit`.
     """
-    from avpviz.server import launch
-
     limit = process.memory_limit() if limit is None else limit
     if not limit:
         return 1000
-    return int(min(1000, max(1, round(1000 * launch.KERNEL_MEMORY / limit))))
+    return int(min(1000, max(1, round(1000 * KERNEL_BUDGET / limit))))
 
 
 def _stopped(exitcode: int | None, oom_after: int | None, oom_before: int | None):
