@@ -343,6 +343,27 @@ def test_bad_requests_get_an_error_and_the_template_keeps_serving(template):
     assert template.ping()["ok"] and template.ping()["threads"] == 1
 
 
+def test_a_silent_connection_does_not_hold_the_template(template):
+    import socket
+    import time
+
+    # any process of this user may connect and say nothing; the template answers one
+    # connection at a time, so each silent one must be given up quickly
+    silent = []
+    for _ in range(3):
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        sock.connect(template.path)
+        silent.append(sock)
+    start = time.monotonic()
+    assert kernel_fork._request(template.path, {"op": "ping"})["ok"]
+    waited = time.monotonic() - start
+    for sock in silent:
+        sock.close()
+    # three silent connections ahead: about 3 x FIRST_MESSAGE_TIMEOUT_S, not 3 x 30 s
+    assert kernel_fork.FIRST_MESSAGE_TIMEOUT_S <= 2.0
+    assert waited < 3 * kernel_fork.FIRST_MESSAGE_TIMEOUT_S + 3.0, waited
+
+
 def test_threaded_template_refuses_and_the_kernel_starts_as_usual(tmp_path, caplog):
     helper = tmp_path / "helper_mod"
     helper.mkdir()
