@@ -325,3 +325,98 @@ def test_the_worker_dies_with_its_caller(small, tmp_path):
             break
         time.sleep(0.1)
     assert _state(pid) in (None, "Z")
+
+
+# A process that takes ``mb`` MiB (pages touched) at ``oom_score_adj`` ``adj``, says
+# "ready", then holds it or keeps growing by 32 MiB steps.
+_HOG = """
+import sys, time
+adj, mb, grow = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "grow"
+with open("/proc/self/oom_score_adj", "w") as f:
+    f.write(str(adj))
+blocks = []
+def take(n):
+    b = bytearray(n * 2**20)
+    for i in range(0, len(b), 4096):
+        b[i] = 1
+    blocks.append(b)
+take(mb)
+print("ready", flush=True)
+while True:
+    if grow:
+        take(32)
+    time.sleep(0.01 if grow else 1)
+"""
+
+
+def _memory_cgroup(limit: int):
+    """A new memory cgroup (v1) under this process's own, limited to ``limit`` bytes; or skip."""
+    rel = next(
+        (
+            line.split(":", 2)[2]
+            for line in open("/proc/self/cgroup").read().splitlines()
+            if "memory" in line.split(":", 2)[1].split(",")
+        ),
+        None,
+    )
+    if rel is None:
+        pytest.skip("no cgroup v1 memory controller here")
+    path = f"/sys/fs/cgroup/memory{rel.rstrip('/')}/avpviz-test-{os.getpid()}"
+    try:
+        os.mkdir(path)
+        with open(f"{path}/memory.limit_in_bytes", "w") as f:
+            f.write(str(limit))
+    except OSError as exc:
+        pytest.skip(f"memory cgroups are not writable here ({exc.strerror})")
+    return path
+
+
+def _who_is_killed(path: str, worker_adj: int) -> str:
+    """In the cgroup: another page's worker (60 MiB) at ``worker_adj`` and a kernel that
+    keeps growing at 0; which one the out-of-memory killer ends."""
+
+    def join():  # in the child, before exec: into the cgroup
+        with open(f"{path}/cgroup.procs", "w") as f:
+            f.write(str(os.getpid()))
+
+    procs = {}
+    try:
+        for name, adj, mb, how in (("worker", worker_adj, 60, "hold"), ("kernel", 0, 100, "grow")):
+            procs[name] = subprocess.Popen(
+                [sys.executable, "-c", _HOG, str(adj), str(mb), how],
+                stdout=subprocess.PIPE,
+                text=True,
+                preexec_fn=join,  # before exec, so every page it takes is charged there
+            )
+            assert procs[name].stdout.readline().strip() == "ready"
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            dead = [n for n, p in procs.items() if p.poll() is not None]
+            if dead:
+                (name,) = dead
+                assert procs[name].returncode == -signal.SIGKILL
+                return name
+            time.sleep(0.05)
+        raise AssertionError("no out-of-memory kill within 60 s")
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+            p.wait()
+
+
+def test_one_page_cannot_get_another_pages_training_killed():
+    if not sys.platform.startswith("linux"):
+        pytest.skip("oom_score_adj is Linux's")
+    limit = 1 << 30  # a 1 GiB machine, as Binder's
+    path = _memory_cgroup(limit)
+    try:
+        adj = training_worker.worker_oom_score_adj(limit)
+        assert adj == 500
+        # a kernel grown a whole kernel budget past another page's small worker goes first
+        assert _who_is_killed(path, adj) == "kernel"
+        # with every worker at 1000 (before), the other page's training was killed instead
+        assert _who_is_killed(path, 1000) == "worker"
+    finally:
+        time.sleep(0.2)
+        os.rmdir(path)
