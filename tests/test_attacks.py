@@ -322,15 +322,15 @@ def test_the_token_is_in_no_process_arguments_or_environment(server):
             assert TOKEN.encode() not in Path(f"/proc/{pid}/environ").read_bytes(), pid
 
 
-def test_the_query_websocket_refuses_browsers_and_foreign_hosts(server):
+def test_the_websockets_refuse_browsers_foreign_hosts_and_no_token(server):
     kernel_id, _ = _page(server)
     base = server["url"].replace("http", "ws", 1)
 
-    async def attempt(headers):
+    async def attempt(headers, url=f"{base}voila/query/{kernel_id}"):
         from tornado.httpclient import HTTPClientError, HTTPRequest
         from tornado.websocket import websocket_connect
 
-        req = HTTPRequest(f"{base}voila/query/{kernel_id}", headers=headers)
+        req = HTTPRequest(url, headers=headers)
         try:
             ws = await websocket_connect(req)
         except HTTPClientError as exc:
@@ -341,6 +341,12 @@ def test_the_query_websocket_refuses_browsers_and_foreign_hosts(server):
     assert _run(attempt({"Host": "evil.example"})) == 403
     assert _run(attempt({"Origin": f"http://127.0.0.1:{server['port'] + 1}"})) == 403
     assert _run(attempt({})) == 101  # what the kernel itself opens still works
+    # the page's kernel websocket: the token and the Host header both checked
+    kernels = f"{base}api/kernels/{kernel_id}/channels"
+    for query, headers in (("", {}), (f"?token={TOKEN}", {"Host": "evil.example"})):
+        path = kernels + query
+        assert _run(attempt(headers, path)) in (401, 403), (query, headers)
+    assert _run(attempt({}, f"{kernels}?token={TOKEN}")) == 101
 
 
 # --------------------------------------------------------------------------- 5. errors

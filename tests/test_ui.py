@@ -1024,6 +1024,6 @@ def test_hostile_widget_values_get_the_controls_own_message(small_state, caplog)
     _client_update(text, {"value": "y" * (10**5 + 1)})
     assert text.value != "y" * (10**5 + 1)
     _client_update(train.models, {"index": ["a", None]})
-    assert train.models.value == ("nb",) and "Models: ['a', None] is not a number" in (
+    assert train.models.value == ("nb",) and "Models: [&#x27;a&#x27;, None] is not a number" in (
         train.error.value
     )

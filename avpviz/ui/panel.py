@@ -267,7 +267,7 @@ def _value_refusal(trait, value) -> str | None:
             return "not text"
         if len(value) > MAX_TEXT:
             return f"longer than {MAX_TEXT:,} characters"
-    elif isinstance(trait, traitlets.Tuple | traitlets.List):
+    elif isinstance(trait, traitlets.Container):  # List, Tuple, ipywidgets' TypedTuple
         if not isinstance(value, list | tuple):
             return "not a list"
         if len(value) > MAX_TEXT:

@@ -21,7 +21,7 @@ import pandas as pd
 from avpviz import sensed, vehicle
 from avpviz._imports import lazy_module
 from avpviz.errors import AVPDataError
-from avpviz.ui.panel import clear_error, error_line, one_line, show_error
+from avpviz.ui.panel import clear_error, error_line, log_error, one_line, show_error
 from avpviz.ui.tables import html_table
 from avpviz.ui.upload import Uploader
 from avpviz.ui.vega import chart_widget
@@ -139,9 +139,9 @@ class SensedSection(W.VBox):
         try:
             fn()
         except Exception as exc:  # the UI never shows a traceback
-            if not isinstance(exc, AVPDataError):
-                log.exception("sensed-log action failed")
-            show_error(self.error, one_line(exc))
+            internal = not isinstance(exc, AVPDataError)
+            incident = log_error(exc, "sensed-log action failed") if internal else None
+            show_error(self.error, one_line(exc, incident))
         else:
             clear_error(self.error)
 
