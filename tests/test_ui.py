@@ -1013,7 +1013,7 @@ def test_hostile_widget_values_get_the_controls_own_message(small_state, caplog)
             _client_update(slider, {"value": value})
             assert slider.value == before  # nothing changed
             shown = panel.error.value
-            assert f"{slider.description}: " in shown and "the value was not changed" in shown
+            assert "Threshold: " in shown and "the value was not changed" in shown
             assert "Traceback" not in shown and len(shown) < 400
     assert len(sent) == len(hostile)  # the kept value went back to the browser each time
     assert sum("refused a client's update" in r.getMessage() for r in caplog.records) == 6

@@ -289,7 +289,13 @@ def state_refusal(widget: W.Widget, state) -> str | None:
     values. A value of the right kind but out of range is left to the widget
     (a slider clamps it).
     """
-    label = getattr(widget, "description", "") or type(widget).__name__
+    # The control's own name: its description, else ``avp_label`` (set by a panel for a
+    # custom widget), else its class.
+    label = (
+        getattr(widget, "description", "")
+        or getattr(widget, "avp_label", "")
+        or type(widget).__name__
+    )
     if not isinstance(state, dict):
         return f"{label}: the browser sent something that is not a widget state"
     traits = widget.traits()

@@ -103,6 +103,7 @@ class ThresholdPanel(Panel):
         self.compare.dropdown.description = "Compare"
         self.slider = ThresholdSlider(value=state.threshold)
         self.slider.add_class("avp-threshold")
+        self.slider.avp_label = "Threshold"  # the name a refused value is reported under
         # What the page shows at the settled T, kept here (never sent).
         self.fpfn, self.confusion, self.note = KernelText(), KernelText(), KernelText()
         self.margin = W.FloatRangeSlider(
