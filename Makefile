@@ -16,14 +16,17 @@ install-test:
 	@sh scripts/install-browser.sh
 
 # The whole suite on both cores (pytest-xdist; each test file stays on one worker, so the
-# servers and fitted results a module shares are made once). The 15 slowest tests are listed.
+# servers and fitted results a module shares are made once), then the tests that assert a
+# wall-clock bound, alone (a second worker's load would make them measure it, not the app).
+# The 15 slowest tests are listed.
 TEST_WORKERS ?= 2
 test: install-test
 	$(PYTHON) -m ruff check avpviz tests benchmarks
 	$(PYTHON) -m ruff format --check avpviz tests benchmarks
 	$(PYTHON) -m mypy  # avpviz/, lenient settings in pyproject.toml
 	$(PYTHON) -c "import sys; from importlinter.cli import lint_imports_command; sys.exit(lint_imports_command())"
-	$(PYTHON) -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=15
+	$(PYTHON) -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=15 -m "not timing"
+	$(PYTHON) -m pytest -m timing -q
 
 # The edit loop (under a minute): lint, format, types, layers, and the fast tier (no
 # browser, no server, no spawned worker: tests marked neither slow nor browser).

@@ -20,7 +20,7 @@ playwright_sync = pytest.importorskip("playwright.sync_api")
 from browser import ARTIFACTS, launch_or_skip, stop_group, wait_http  # noqa: E402
 from test_attacks import TOKEN, _notebook, _port, _start, _tree  # noqa: E402
 
-pytestmark = [pytest.mark.browser, pytest.mark.slow]
+pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timing]
 
 NOTICE_S = 2.0
 ROUNDS = 4

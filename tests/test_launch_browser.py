@@ -119,6 +119,7 @@ def _slider_echoes(page, value: int) -> None:
     )
 
 
+@pytest.mark.timing
 def test_killed_kernel_is_announced_within_2_s(browser, notebook):
     with serve(notebook, args=("--pool", "0")) as url:
         page = _open(browser, url)
@@ -150,6 +151,7 @@ def test_killed_kernel_is_announced_within_2_s(browser, notebook):
         page.close()
 
 
+@pytest.mark.timing
 def test_stopped_server_is_announced_within_2_s(browser, notebook):
     with serve(notebook, args=("--pool", "0")) as url:
         page = _open(browser, url)
