@@ -392,8 +392,9 @@ def _add_reproduce_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--cv",
-        default="stratified,runs,blocked",
-        help="comma list of stratified (the paper's), runs (whole runs held out), "
+        default="stratified,runs,recordings,blocked",
+        help="comma list of stratified (the paper's), runs (whole runs held out; a one-run "
+        "subset is cut into chunks), recordings (whole recordings held out, never cut), "
         "blocked (time blocks per class); only these run",
     )
     rep = p.add_mutually_exclusive_group()

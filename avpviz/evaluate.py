@@ -1,6 +1,6 @@
 """Cross-validation of the classifiers: out-of-fold scores, metrics, timings, cache.
 
-Three schemes (:data:`CV_SCHEMES`, described for menus in :data:`CV_DESCRIPTIONS`):
+Four schemes (:data:`CV_SCHEMES`, described for menus in :data:`CV_DESCRIPTIONS`):
 
 ``"stratified"``
     The paper's protocol (Experiment 2): stratified 5-fold cross-validation
@@ -17,7 +17,18 @@ Three schemes (:data:`CV_SCHEMES`, described for menus in :data:`CV_DESCRIPTIONS
     (e.g. one continuous parked log) cannot be held out run by run: its runs
     are cut into ``2 n_splits`` contiguous chunks that act as the groups
     (:func:`run_groups`), and training drops the ``gap`` samples on either
-    side of a test chunk of the same run.
+    side of a test chunk of the same run. So a one-recording subset (the parked
+    car) is tested on chunks of the very recording the folds train on, 0.1 s
+    away: it measures memory of that recording, not detection of a new one.
+``"recordings"``
+    Recordings held out: the groups are recordings (:func:`recording_ids`: a
+    stretch of one subset without a time gap over :data:`RECORDING_GAP_S`), and
+    a recording is never cut. Within each stratum (class x subset) the
+    recordings are dealt to folds with a seed, largest first to the fold with
+    the fewest rows of that stratum; a stratum with fewer recordings than folds
+    is held out one recording per fold (leave-one-recording-out for it), so a
+    subset that is a single recording is tested once, whole, by models that
+    never saw any of it (:func:`recording_plan` says so). No gap is needed.
 ``"blocked"``
     Time blocks per class: the samples of each class, with the subsets joined
     end to end in load order, are cut into ``n_splits`` equal contiguous
@@ -83,6 +94,10 @@ __all__ = [
     "cross_validate",
     "cv_key",
     "fold_coverage",
+    "RECORDING_GAP_S",
+    "recording_folds",
+    "recording_ids",
+    "recording_plan",
     "run_groups",
     "scheme_gap",
     "fold_metrics",
@@ -91,7 +106,10 @@ __all__ = [
 ]
 
 #: Cross-validation schemes accepted by :func:`make_splits` and :func:`cross_validate`.
-CV_SCHEMES: tuple[str, ...] = ("stratified", "runs", "blocked")
+CV_SCHEMES: tuple[str, ...] = ("stratified", "runs", "recordings", "blocked")
+
+#: A time gap longer than this ends a recording [s] (see :func:`recording_ids`).
+RECORDING_GAP_S = 1.0
 
 #: Features the normal-only detectors are trained on by default, wherever they are
 #: trained: they score distance from normal behaviour, which the model residuals and
@@ -109,7 +127,14 @@ CV_DESCRIPTIONS: dict[str, tuple[str, str]] = {
     "runs": (
         "runs held out",
         "whole runs per test fold, stratified by class and subset; a subset with fewer runs "
-        "than folds is cut into contiguous chunks with a gap",
+        "than folds (the one parked recording) is cut into contiguous chunks with a gap, so its "
+        "test chunks are scored by models trained on the other chunks of the same recording",
+    ),
+    "recordings": (
+        "recordings held out",
+        "whole recordings (no time gap over 1 s) per test fold, never cut; a subset with fewer "
+        "recordings than folds is held out one recording per fold, so a one-recording subset "
+        "is tested whole by models that never saw any of it",
     ),
     "blocked": (
         "time blocks per class",
@@ -172,10 +197,10 @@ def _check_classes(y: np.ndarray, n_splits: int) -> np.ndarray:
     return classes
 
 
-def _codes(values: Any, n: int) -> np.ndarray:
+def _codes(values: Any, n: int, what: str = "subset") -> np.ndarray:
     values = np.asarray(values)
     if values.shape != (n,):
-        raise AVPDataError(f"subset must have one entry per sample ({n}), got {values.shape}", "cv")
+        raise AVPDataError(f"{what} must have one entry per sample ({n}), got {values.shape}", "cv")
     return np.unique(values.astype(str), return_inverse=True)[1].ravel().astype(np.int64)
 
 
@@ -228,6 +253,163 @@ def run_groups(
     return groups, chunked
 
 
+def recording_ids(
+    t: Any, y: Any = None, subset: Any = None, gap_s: float = RECORDING_GAP_S
+) -> np.ndarray:
+    """Recording of each row: a stretch of one subset and label without a time gap over ``gap_s``.
+
+    A new recording starts where the subset or the label changes, where time
+    steps back, or where the step to the previous row exceeds ``gap_s``. Runs
+    (:func:`avpviz.dataset.segment_runs`) are cut at 20 median steps (34 ms at
+    600 Hz), so a recording is one or more whole runs: a continuous log is one
+    recording, however long.
+
+    Parameters
+    ----------
+    t : array_like of float, shape (n,)
+        Timestamps [s], in time order within each subset.
+    y : array_like of int, shape (n,), optional
+        Labels.
+    subset : array_like, shape (n,), optional
+        Subset (file) of each row.
+    gap_s : float
+        Longest step inside a recording [s].
+
+    Returns
+    -------
+    numpy.ndarray of int, shape (n,)
+        0, 1, ... in row order.
+    """
+    t = np.asarray(t, dtype=float)
+    n = t.size
+    if t.ndim != 1:
+        raise AVPDataError(f"t must be a 1-D array, got shape {t.shape}", "cv")
+    if not np.isfinite(t).all():
+        raise AVPDataError("recordings need finite timestamps; t has NaN or inf", "cv")
+    if not float(gap_s) > 0:
+        raise AVPDataError(f"the recording gap must be positive, got {gap_s!r} s", "cv")
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    dt = np.diff(t)
+    new = (dt > float(gap_s)) | (dt < 0)
+    for other in (y, subset):
+        if other is not None:
+            codes = _codes(other, n, "y" if other is y else "subset")
+            new |= codes[1:] != codes[:-1]
+    return np.concatenate([[0], np.cumsum(new)]).astype(np.int64)
+
+
+def recording_folds(
+    y: Any, recording: Any, subset: Any = None, n_splits: int = N_SPLITS, seed: int = 0
+) -> np.ndarray:
+    """Test fold of each row under "recordings held out".
+
+    Within each stratum (class x subset) the recordings are dealt largest first
+    (equal sizes in a seeded random order) to the fold holding the fewest rows
+    of that stratum so far (ties: the fold with the fewest rows in all, then
+    the lowest number); the folds are then numbered in a seeded random order,
+    so the seed decides which fold tests what. A stratum with fewer recordings than folds therefore puts each of
+    its recordings in a fold of its own (leave-one-recording-out for it), and
+    one with a single recording is tested once, whole.
+
+    Parameters
+    ----------
+    y : array_like of int, shape (n,)
+    recording : array_like of int, shape (n,)
+        Recording ids (:func:`recording_ids`); rows of one id go to one fold.
+    subset : array_like, shape (n,), optional
+    n_splits : int
+    seed : int
+
+    Returns
+    -------
+    numpy.ndarray of int, shape (n,)
+        Fold 0 .. n_splits - 1 of each row.
+    """
+    y = np.asarray(y).astype(np.int64)
+    n = y.size
+    rec = _codes(recording, n)
+    sub = np.zeros(n, dtype=np.int64) if subset is None else _codes(subset, n)
+    strata = _codes(np.char.add(y.astype(str), np.char.add("|", sub.astype(str))), n)
+    rng = np.random.default_rng(seed)
+    fold_of_rec = np.full(int(rec.max(initial=-1)) + 1, -1, dtype=np.int64)
+    total = np.zeros(n_splits, dtype=np.int64)
+    sizes = np.bincount(rec, minlength=fold_of_rec.size)
+    for st in range(int(strata.max(initial=-1)) + 1):
+        recs = np.unique(rec[strata == st])
+        recs = recs[rng.permutation(recs.size)]
+        recs = recs[np.argsort(-sizes[recs], kind="stable")]
+        here = np.zeros(n_splits, dtype=np.int64)
+        for r in recs:
+            k = int(np.lexsort((np.arange(n_splits), total, here))[0])
+            fold_of_rec[r] = k
+            here[k] += sizes[r]
+            total[k] += sizes[r]
+    return rng.permutation(n_splits)[fold_of_rec[rec]]
+
+
+def recording_plan(
+    y: Any, recording: Any, subset: Any, fold: Any, t: Any = None, n_splits: int = N_SPLITS
+) -> dict:
+    """How "recordings held out" tested each stratum, in words.
+
+    Parameters
+    ----------
+    y, recording, subset, fold : array_like, shape (n,)
+    t : array_like of float, optional
+        Timestamps [s], for the length of a single recording.
+    n_splits : int
+
+    Returns
+    -------
+    dict
+        ``strata``: list of ``{"label", "subset", "recordings", "folds",
+        "held_out_whole"}`` (``held_out_whole``: the stratum is one recording,
+        so its figures come from one fold whose models never saw it), and
+        ``text``: one or two sentences saying so.
+    """
+    y = np.asarray(y).astype(int)
+    rec = np.asarray(recording)
+    sub = np.asarray(subset).astype(str)
+    fold = np.asarray(fold)
+    tt = None if t is None else np.asarray(t, dtype=float)
+    out = []
+    single, loro = [], []
+    for c in (0, 1):
+        for s_ in sorted(set(sub[y == c])):
+            m = (y == c) & (sub == s_)
+            n_rec = int(np.unique(rec[m]).size)
+            folds = sorted(set(fold[m].tolist()))
+            whole = n_rec == 1
+            out.append(
+                {
+                    "label": c,
+                    "subset": s_,
+                    "recordings": n_rec,
+                    "folds": folds,
+                    "held_out_whole": whole,
+                }
+            )
+            what = f"{s_} ({'attack' if c else 'normal'})"
+            if whole:
+                dur = "" if tt is None else f", {float(np.ptp(tt[m])):.1f} s"
+                single.append(f"{what} is one recording{dur}, tested whole in fold {folds[0]}")
+            elif n_rec < n_splits:
+                loro.append(f"{what} has {n_rec} recordings, one per fold")
+    parts = []
+    if single:
+        parts.append(
+            "; ".join(single)
+            + ": it cannot be both trained on and tested, so its figures are those of models "
+            "that never saw any of it, and the other folds train on it."
+        )
+    if loro:
+        parts.append("Fewer recordings than folds: " + "; ".join(loro) + ".")
+    if not parts:
+        parts.append(f"Every subset has at least {n_splits} recordings: no recording is cut.")
+    return {"strata": out, "text": " ".join(parts)}
+
+
 def fold_coverage(y: Any, subset: Any, fold: Any) -> dict:
     """Which attack subsets each test fold holds.
 
@@ -273,6 +455,7 @@ def make_splits(
     gap: int = 0,
     blocks_per_fold: int = 1,
     subset: Any = None,
+    t: Any = None,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Train/test index pairs of a cross-validation scheme.
 
@@ -282,7 +465,7 @@ def make_splits(
         Labels (0 normal, 1 attack).
     run : array_like of int, shape (n,)
         Contiguous segment id of each sample (samples in time order within a run).
-    scheme : {"stratified", "runs", "blocked"}
+    scheme : {"stratified", "runs", "recordings", "blocked"}
         See the module docstring.
     n_splits : int
         Number of folds, at least 2.
@@ -298,8 +481,11 @@ def make_splits(
     blocks_per_fold : int
         Blocked only: contiguous blocks per class in each fold.
     subset : array_like of str, shape (n,), optional
-        Runs only: subset of each sample, the second stratum beside the class
-        (default: one subset).
+        Runs and recordings: subset of each sample, the second stratum beside
+        the class (default: one subset).
+    t : array_like of float, shape (n,), optional
+        Recordings only: timestamps [s], from which :func:`recording_ids` finds
+        the recordings. Without it every run is taken as a recording.
 
     Returns
     -------
@@ -355,6 +541,8 @@ def make_splits(
             train = ~_near(test, run, gap)
             out.append((np.flatnonzero(train), np.sort(te)))
         return out
+    if scheme == "recordings":
+        return _recording_splits(y, run, subset, t, n_splits, seed)
 
     rng = np.random.default_rng(seed)
     fold = np.full(n, -1)
@@ -374,6 +562,40 @@ def make_splits(
         test = fold == k
         train = ~_near(test, run, gap)
         out.append((np.flatnonzero(train), np.flatnonzero(test)))
+    return out
+
+
+def _recording_splits(
+    y: np.ndarray, run: np.ndarray, subset: Any, t: Any, n_splits: int, seed: int
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The "recordings" branch of :func:`make_splits`."""
+    n = y.size
+    sub = np.zeros(n, dtype=np.int64) if subset is None else _codes(subset, n)
+    if t is None:
+        rec = recording_ids(
+            np.zeros(n), y, np.char.add(np.char.add(sub.astype(str), "|"), run.astype(str))
+        )
+    else:
+        tt = np.asarray(t, dtype=float)
+        if tt.shape != y.shape:
+            raise AVPDataError(f"t must have one entry per sample ({n}), got {tt.shape}", "cv")
+        rec = recording_ids(tt, y, sub)
+    n_rec = int(rec.max(initial=-1)) + 1
+    if n_rec < n_splits:
+        raise AVPDataError(f"only {n_rec} recordings for {n_splits} folds", "cv")
+    fold = recording_folds(y, rec, sub, n_splits, seed)
+    out = []
+    for k in range(n_splits):
+        test = fold == k
+        for c in (0, 1):
+            if not np.any(~test & (y == c)):
+                what = "attack" if c == 1 else "normal"
+                raise AVPDataError(
+                    f"every {what} row is in one recording: the fold that tests it has no "
+                    f"{what} rows to train on",
+                    "cv",
+                )
+        out.append((np.flatnonzero(~test), np.flatnonzero(test)))
     return out
 
 
@@ -600,7 +822,7 @@ def cross_validate(
         Registry keys (:data:`avpviz.models.MODELS`). Normal-only detectors
         train on the normal samples of each training fold.
     feature_set : {"paper", "physics", "all"}
-    cv : {"stratified", "runs", "blocked"}
+    cv : {"stratified", "runs", "recordings", "blocked"}
     seed : int
         Seed of the folds and of every model.
     n_splits : int
@@ -658,7 +880,14 @@ def cross_validate(
     X = feats.X[order]
     gap = scheme_gap(cv, feats.window)
     splits = make_splits(
-        y, run, cv, n_splits=n_splits, seed=seed, gap=gap, subset=subset[order].astype(str)
+        y,
+        run,
+        cv,
+        n_splits=n_splits,
+        seed=seed,
+        gap=gap,
+        subset=subset[order].astype(str),
+        t=frame["t"].to_numpy(float)[order],
     )
     fold = np.full(y.size, -1, dtype=np.int64)
     for k, (_, te) in enumerate(splits):

@@ -211,7 +211,10 @@ def neighbour_leak(grid, data) -> Finding | None:
 
 def scheme_f1(grid, data, feature_set: str = "paper") -> Finding | None:
     """Mean F1 of the classifiers and of the best one under each scheme present."""
-    cells = [(s, _clf_cell(grid, feature_set, s)) for s in ("stratified", "runs", "blocked")]
+    cells = [
+        (s, _clf_cell(grid, feature_set, s))
+        for s in ("stratified", "runs", "recordings", "blocked")
+    ]
     cells = [(s, r) for s, r in cells if r is not None]
     if len(cells) < 2:
         return None

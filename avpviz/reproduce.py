@@ -184,6 +184,11 @@ def _scheme_lines(grid: dict[tuple[str, str], CVResult]) -> list[str]:
                 )
             else:
                 extra = " Every stratum has at least as many runs as folds: no run is cut."
+        if scheme == "recordings":
+            rec = evaluate.recording_ids(r.t, r.y, np.asarray(r.subset).astype(str))
+            extra = (
+                " " + evaluate.recording_plan(r.y, rec, r.subset, r.fold, r.t, r.n_splits)["text"]
+            )
         out.append(
             f"- **{scheme}** ({label}): {desc}. Test folds of {min(sizes):,}-{max(sizes):,} "
             f"rows; {share:.0%} of test rows have a neighbour ({dt:.1f} ms) in training; "
