@@ -17,6 +17,7 @@ __all__ = [
     "NORMAL_ONLY_MODELS",
     "NYSTROEM_COMPONENTS",
     "PAPER_MODELS",
+    "RULE_MODELS",
     "ModelSpec",
 ]
 
@@ -38,6 +39,10 @@ class ModelSpec:
         Honest label of any approximation in the default variant ("" when none).
     normal_only : bool
         True for detectors trained on normal data only (no attack labels).
+    rule : bool
+        True for the baselines that are rules, not classifiers (a single
+        column's threshold, flagging everything): trained and scored on the
+        same folds, shown beside the classifiers, never counted among them.
     """
 
     key: str
@@ -45,6 +50,7 @@ class ModelSpec:
     exact: bool
     note: str
     normal_only: bool = False
+    rule: bool = False
 
 
 #: Nystroem components of the fast SVC and one-class SVM.
@@ -109,11 +115,30 @@ MODELS: dict[str, ModelSpec] = {
             "their normal mean (all columns when the feature set has none); normal samples only",
             normal_only=True,
         ),
+        ModelSpec(
+            "rule",
+            "Best single-column rule",
+            True,
+            "a depth-1 decision tree: the one column and threshold that best split each training "
+            "fold (Gini), e.g. 'attack if ArmDisarm <= 0.5'; its score is the attack share of the "
+            "side a row falls on",
+            rule=True,
+        ),
+        ModelSpec(
+            "flagall",
+            "Flag everything",
+            True,
+            "calls every row an attack (score 1): the baseline any detector must beat",
+            rule=True,
+        ),
     )
 }
 
 #: The seven classifiers of the paper's Table III, in its column order.
 PAPER_MODELS: tuple[str, ...] = ("lr", "rf", "xgb", "knn", "svc", "mlp", "nb")
+
+#: Rules beside the classifiers (baselines, not counted among the classifiers).
+RULE_MODELS: tuple[str, ...] = ("rule", "flagall")
 
 #: Detectors trained on normal data only.
 NORMAL_ONLY_MODELS: tuple[str, ...] = ("iforest", "ocsvm", "physres")

@@ -380,8 +380,9 @@ def _add_reproduce_args(p: argparse.ArgumentParser) -> None:
     src.add_argument("--simulated", action="store_true", help="the bundled simulated dataset")
     p.add_argument(
         "--models",
-        default="lr,rf,xgb,knn,svc,mlp,nb,iforest,ocsvm,physres",
-        help="comma-separated keys: the seven classifiers, then the normal-only detectors",
+        default="lr,rf,xgb,knn,svc,mlp,nb,rule,flagall,iforest,ocsvm,physres",
+        help="comma-separated keys: the seven classifiers, the rules beside them (rule: the best "
+        "single-column rule per fold; flagall: flag everything), the normal-only detectors",
     )
     p.add_argument("--features", default="paper", help="paper, physics or all (classifiers)")
     p.add_argument(

@@ -98,6 +98,7 @@ __all__ = [
     "recording_folds",
     "recording_ids",
     "recording_plan",
+    "rule_text",
     "run_groups",
     "scheme_gap",
     "fold_metrics",
@@ -756,6 +757,8 @@ def _run_model(
         m.update(
             fit_seconds=t1 - t0, predict_seconds=t2 - t1, n_train=int(tr.size), n_test=int(te.size)
         )
+        if spec.rule:
+            m["rule"] = model.describe(names, threshold)
         return s, m
 
     # Models that use their own threads (forest, neighbours) run fold by fold; the
@@ -982,6 +985,27 @@ def cross_validate(
 # --------------------------------------------------------------------------- tables
 
 
+def rule_text(result: CVResult, key: str) -> str:
+    """The rule a rule model learnt, per fold, in words.
+
+    ``"attack if ArmDisarm <= 0.5 (every fold)"``, or the folds of each rule
+    when they differ (``"attack if ... (folds 0, 2); attack if ... (fold 1)"``).
+    Empty for a model that is not a rule, or an entry written before rules
+    were recorded.
+    """
+    texts = [f.get("rule") for f in result.per_fold.get(key, [])]
+    if not texts or any(t is None for t in texts):
+        return ""
+    if len(set(texts)) == 1:
+        return f"{texts[0]} (every fold)"
+    by: dict[str, list[int]] = {}
+    for k, t in enumerate(texts):
+        by.setdefault(str(t), []).append(k)
+    return "; ".join(
+        f"{t} (fold{'s' if len(ks) > 1 else ''} {', '.join(map(str, ks))})" for t, ks in by.items()
+    )
+
+
 def table_iii(result: CVResult, metrics: Iterable[str] = METRICS, std: bool = True) -> str:
     """The paper's Table III layout: metrics as rows, models as columns, mean +/- std.
 
@@ -1057,6 +1081,13 @@ def table_iii(result: CVResult, metrics: Iterable[str] = METRICS, std: bool = Tr
         lines.append(
             f"Normal-only detectors ({', '.join(det)}) alarm at score > {DETECTOR_THRESHOLD:g} "
             "(1 % target false-alarm rate); classifiers at > 0.5."
+        )
+    rules = [k for k in keys if _catalog.MODELS.get(k) and _catalog.MODELS[k].rule]
+    for k in rules:
+        text = rule_text(result, k)
+        lines.append(
+            f"{k.upper()} is a rule, not a classifier ({_catalog.MODELS[k].name.lower()})"
+            + (f": {text}." if text else ".")
         )
     if foot:
         lines.append("Approximations (fast defaults; exact variants selectable):")

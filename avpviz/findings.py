@@ -126,7 +126,16 @@ def _kind(data) -> str:
 
 
 def _supervised(result) -> list[str]:
-    return [k for k in result.models if not catalog.MODELS[k].normal_only]
+    """The classifiers of a result: trained on both classes, rules not counted."""
+    return [
+        k
+        for k in result.models
+        if not catalog.MODELS[k].normal_only and not catalog.MODELS[k].rule
+    ]
+
+
+def _rules(result) -> list[str]:
+    return [k for k in result.models if catalog.MODELS[k].rule]
 
 
 def _best(result, supervised_only: bool = True) -> str:

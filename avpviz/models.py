@@ -42,6 +42,7 @@ from avpviz.catalog import (
     NORMAL_ONLY_MODELS,
     NYSTROEM_COMPONENTS,
     PAPER_MODELS,
+    RULE_MODELS,
     ModelSpec,
 )
 from avpviz.errors import AVPDataError
@@ -51,7 +52,10 @@ __all__ = [
     "MULTITHREADED",
     "NORMAL_ONLY_MODELS",
     "PAPER_MODELS",
+    "RULE_MODELS",
     "Detector",
+    "FlagEverything",
+    "SingleColumnRule",
     "HoldoutCalibratedClassifier",
     "IsolationForestDetector",
     "ModelSpec",
@@ -264,6 +268,127 @@ class _ScaledNystroem(Nystroem):
         return {"gamma": 1.0 / max(1, self.n_features_in_)}
 
 
+# --------------------------------------------------------------------------- rules
+
+
+def _column_label(name: str) -> tuple[str, str]:
+    """The real file's header name (without unit) and the unit of a feature column."""
+    from avpviz.schema import COLUMNS, UNITS
+
+    for c in COLUMNS:
+        if c.name == name and c.real_header:
+            return c.real_header.split(" (")[0], UNITS.get(name, "")
+    return name, UNITS.get(name, "")
+
+
+class SingleColumnRule(ClassifierMixin, BaseEstimator):
+    """The best rule on one column: ``attack if x_j <= c`` (or ``> c``), learnt as a depth-1 tree.
+
+    A :class:`~sklearn.tree.DecisionTreeClassifier` with ``max_depth=1``
+    chooses the column ``j`` and threshold ``c`` that split the training rows
+    best (Gini impurity); the score of a row is the attack share of the
+    training rows on its side, so at ``T = 0.5`` the side with more attack rows
+    than normal ones is flagged. :meth:`describe` says the rule in words.
+
+    Parameters
+    ----------
+    random_state : int
+        Seed of the tree's column order (it only breaks ties between equally good splits).
+    """
+
+    def __init__(self, random_state: int = 0):
+        self.random_state = random_state
+
+    def __sklearn_tags__(self):
+        # a baseline: one split (or none) cannot reach the checks' training accuracy
+        tags = super().__sklearn_tags__()
+        tags.classifier_tags.poor_score = True
+        return tags
+
+    def fit(self, X, y):
+        from sklearn.tree import DecisionTreeClassifier
+
+        X, y = validate_data(self, X, y)
+        check_classification_targets(y)
+        self.tree_ = DecisionTreeClassifier(max_depth=1, random_state=self.random_state).fit(X, y)
+        self.classes_ = self.tree_.classes_
+        t = self.tree_.tree_
+        self.column_ = int(t.feature[0]) if t.node_count > 1 else -1
+        self.threshold_ = float(t.threshold[0]) if t.node_count > 1 else float("nan")
+        return self
+
+    def predict_proba(self, X):
+        check_is_fitted(self, "tree_")
+        return self.tree_.predict_proba(validate_data(self, X, reset=False))
+
+    def predict(self, X):
+        proba = self.predict_proba(X)
+        return self.classes_[np.argmax(proba, axis=1)]
+
+    def describe(self, feature_names=None, threshold: float = 0.5) -> str:
+        """The rule in words, e.g. ``"attack if LongitudinalSpeed <= 0.0001 m/s"``.
+
+        Parameters
+        ----------
+        feature_names : list of str, optional
+            Canonical column names (shown with the real file's header and unit).
+        threshold : float
+            Score threshold [-] at which a side counts as flagged.
+        """
+        check_is_fitted(self, "tree_")
+        t = self.tree_.tree_
+        attack = list(self.classes_).index(1) if 1 in self.classes_ else None
+        share = t.value[:, 0, :] / t.value[:, 0, :].sum(axis=1, keepdims=True)
+        p = share[:, attack] if attack is not None else np.zeros(t.node_count)
+        if self.column_ < 0:
+            return "attack everywhere" if p[0] > threshold else "never attack"
+        name = (
+            feature_names[self.column_] if feature_names is not None else f"column {self.column_}"
+        )
+        label, unit = _column_label(str(name))
+        unit = "" if unit in ("", "-") else f" {unit}"
+        left, right = p[t.children_left[0]] > threshold, p[t.children_right[0]] > threshold
+        c = f"{self.threshold_:.4g}{unit}"
+        if left and right:
+            return "attack everywhere"
+        if left:
+            return f"attack if {label} <= {c}"
+        if right:
+            return f"attack if {label} > {c}"
+        return "never attack"
+
+
+class FlagEverything(ClassifierMixin, BaseEstimator):
+    """Calls every row an attack: ``predict_proba`` is ``[0, 1]`` on every row."""
+
+    def __sklearn_tags__(self):
+        # a baseline: one split (or none) cannot reach the checks' training accuracy
+        tags = super().__sklearn_tags__()
+        tags.classifier_tags.poor_score = True
+        return tags
+
+    def fit(self, X, y):
+        X, y = validate_data(self, X, y)
+        check_classification_targets(y)
+        self.classes_ = np.unique(y)
+        return self
+
+    def predict_proba(self, X):
+        check_is_fitted(self, "classes_")
+        X = validate_data(self, X, reset=False)
+        out = np.zeros((X.shape[0], self.classes_.size))
+        out[:, -1] = 1.0
+        return out
+
+    def predict(self, X):
+        proba = self.predict_proba(X)
+        return self.classes_[np.argmax(proba, axis=1)]
+
+    def describe(self, feature_names=None, threshold: float = 0.5) -> str:
+        """``"attack everywhere"``."""
+        return "attack everywhere"
+
+
 # --------------------------------------------------------------------------- detectors
 
 
@@ -449,6 +574,10 @@ def make_model(key: str, seed: int = 0, exact: bool = False):
         return OneClassSVMDetector(exact=exact, random_state=seed)
     if key == "physres":
         return PhysicsResidualDetector()
+    if key == "rule":
+        return SingleColumnRule(random_state=seed)
+    if key == "flagall":
+        return FlagEverything()
     return _supervised(key, seed, exact)
 
 

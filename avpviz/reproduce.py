@@ -206,7 +206,7 @@ def _merge(a: CVResult, b: CVResult) -> CVResult:
 
 def protocol_report(
     data: Dataset | pd.DataFrame,
-    models: Iterable[str] = _models.PAPER_MODELS,
+    models: Iterable[str] = _models.PAPER_MODELS + _models.RULE_MODELS,
     seed: int = 0,
     cache: bool = True,
     progress: Callable[[str, int, int], Any] | None = None,
@@ -381,7 +381,7 @@ def _format_events(ev: dict, key: str) -> str:
 
 def reproduce(
     data: Dataset,
-    models: Iterable[str] = _models.PAPER_MODELS,
+    models: Iterable[str] = _models.PAPER_MODELS + _models.RULE_MODELS,
     feature_set: str = "paper",
     cv: Iterable[str] = CV_SCHEMES,
     seed: int = 0,
@@ -626,7 +626,7 @@ def main(args) -> int:
 
 def ship(
     directory: str | Path | None = None,
-    models: Iterable[str] = _models.PAPER_MODELS + _models.NORMAL_ONLY_MODELS,
+    models: Iterable[str] = _models.PAPER_MODELS + _models.RULE_MODELS + _models.NORMAL_ONLY_MODELS,
     seed: int = 0,
     data_directory: str | Path | None = None,
     cache: bool = True,
@@ -683,7 +683,13 @@ def normal_mix_table(
         other = bundled_dataset(d)
     for s in CV_SCHEMES:
         rows[("with-parked", s)] = evaluate.cross_validate(
-            other, _models.PAPER_MODELS, "paper", s, seed=seed, cache=cache, progress=progress
+            other,
+            _models.PAPER_MODELS + _models.RULE_MODELS,
+            "paper",
+            s,
+            seed=seed,
+            cache=cache,
+            progress=progress,
         )
     return "\n".join(
         [
@@ -696,7 +702,12 @@ def normal_mix_table(
             "data; `with-parked` adds parked, disarmed normal runs, simulated here with the same "
             f"seed ({simulate.DEFAULT_SEED}).",
             "",
-            _grid_table(rows, "f1", first="normal mix / CV", keys=list(_models.PAPER_MODELS)),
+            _grid_table(
+                rows,
+                "f1",
+                first="normal mix / CV",
+                keys=list(_models.PAPER_MODELS + _models.RULE_MODELS),
+            ),
         ]
     )
 

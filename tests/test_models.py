@@ -12,6 +12,7 @@ from avpviz.models import (
     MODELS,
     NORMAL_ONLY_MODELS,
     PAPER_MODELS,
+    RULE_MODELS,
     Detector,
     attack_scores,
     make_model,
@@ -30,18 +31,20 @@ def toy():
     return X, y
 
 
-#: Supervised keys of the registry (the paper's seven and any added later).
-SUPERVISED = tuple(k for k, spec in MODELS.items() if not spec.normal_only)
+#: Supervised keys of the registry (the paper's seven and any added later), rules excluded.
+SUPERVISED = tuple(k for k, spec in MODELS.items() if not spec.normal_only and not spec.rule)
 
 
 def test_registry():
     assert set(PAPER_MODELS) <= set(SUPERVISED)
-    assert set(NORMAL_ONLY_MODELS) == set(MODELS) - set(SUPERVISED)
+    assert set(NORMAL_ONLY_MODELS) == set(MODELS) - set(SUPERVISED) - set(RULE_MODELS)
+    assert RULE_MODELS == ("rule", "flagall")
     assert PAPER_MODELS == ("lr", "rf", "xgb", "knn", "svc", "mlp", "nb")
     for key, spec in MODELS.items():
         assert spec.key == key
         assert spec.name
         assert spec.normal_only == (key in NORMAL_ONLY_MODELS)
+        assert spec.rule == (key in RULE_MODELS)
         # every approximation is labelled
         assert spec.exact or spec.note
 
@@ -83,10 +86,12 @@ def test_svc_probabilities_come_from_calibration(exact):
 
 def _library_default(key: str, seed: int):
     """The library's own estimator for a key labelled exact, built here, not by the registry."""
+    from sklearn.dummy import DummyClassifier
     from sklearn.linear_model import LogisticRegression
     from sklearn.naive_bayes import GaussianNB
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
+    from sklearn.tree import DecisionTreeClassifier
     from xgboost import XGBClassifier
 
     return {
@@ -94,10 +99,12 @@ def _library_default(key: str, seed: int):
         "lr": make_pipeline(StandardScaler(), LogisticRegression(max_iter=1000, random_state=seed)),
         "xgb": XGBClassifier(random_state=seed, verbosity=0),
         "nb": GaussianNB(),
+        "rule": DecisionTreeClassifier(max_depth=1, random_state=seed),
+        "flagall": DummyClassifier(strategy="constant", constant=1),
     }[key]
 
 
-@pytest.mark.parametrize("key", [k for k in SUPERVISED if MODELS[k].exact])
+@pytest.mark.parametrize("key", [k for k in SUPERVISED + RULE_MODELS if MODELS[k].exact])
 def test_models_labelled_exact_give_the_library_default_scores(toy, key):
     """A key labelled exact must score like the library's default estimator (independently built)."""
     X, y = toy
@@ -215,3 +222,37 @@ def test_library_knn_depends_on_row_order_and_ours_does_not():
     ours = [TieSharingKNN().fit(X, yy).predict_proba(q)[0, 1] for yy in (y, y[::-1])]
     assert lib[0] != lib[1]  # the first five rows in tree order win
     assert ours == [0.5, 0.5]
+
+
+# --------------------------------------------------------------------------- rules
+
+
+def test_single_column_rule_finds_the_column_and_says_it_in_words():
+    rng = np.random.default_rng(0)
+    n = 600
+    speed = np.where(np.arange(n) < 200, 0.0, rng.uniform(0.5, 1.5, n))
+    y = (speed == 0).astype(int)
+    noise = rng.standard_normal((n, 2))
+    X = np.column_stack([noise[:, 0], speed, noise[:, 1]])
+    rule = make_model("rule", seed=0).fit(X, y)
+    assert rule.column_ == 1
+    assert 0 < rule.threshold_ < 0.5
+    names = ["armed", "v_x", "psi"]
+    assert rule.describe(names) == f"attack if LongitudinalSpeed <= {rule.threshold_:.4g} m/s"
+    np.testing.assert_array_equal(attack_scores(rule, X) > 0.5, y == 1)
+    # the other side: attacks above the threshold
+    rule2 = make_model("rule").fit(X, 1 - y)
+    assert rule2.describe(names).startswith("attack if LongitudinalSpeed > ")
+    assert rule.describe().startswith("attack if column 1 <= ")
+
+
+def test_rule_without_a_split_and_flag_everything():
+    X = np.zeros((20, 2))
+    y = np.r_[np.zeros(5, int), np.ones(15, int)]
+    rule = make_model("rule").fit(X, y)  # constant columns: no split
+    assert rule.column_ == -1
+    assert rule.describe(["v_x", "psi"]) == "attack everywhere"
+    assert make_model("rule").fit(X, 1 - y).describe() == "never attack"
+    flag = make_model("flagall").fit(np.ones((30, 3)), np.r_[np.zeros(10, int), np.ones(20, int)])
+    np.testing.assert_array_equal(attack_scores(flag, np.ones((4, 3))), np.ones(4))
+    assert flag.describe() == "attack everywhere"

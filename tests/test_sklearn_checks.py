@@ -13,10 +13,12 @@ from sklearn.linear_model import SGDClassifier
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from avpviz.models import (
+    FlagEverything,
     HoldoutCalibratedClassifier,
     IsolationForestDetector,
     OneClassSVMDetector,
     PhysicsResidualDetector,
+    SingleColumnRule,
     TieSharingKNN,
     _ScaledNystroem,
 )
@@ -73,6 +75,8 @@ def _expected_failures(estimator) -> dict[str, str]:
         IsolationForestDetector(n_estimators=10),
         OneClassSVMDetector(),
         PhysicsResidualDetector(),
+        SingleColumnRule(),
+        FlagEverything(),
     ],
     expected_failed_checks=_expected_failures,
 )
