@@ -83,6 +83,12 @@ class CVResult:
     cached : dict of str -> bool
         Whether each model came from the cache.
     feature_names : list of str
+    exact : bool
+    entries : dict of str -> str
+        Cache entry name of each model.
+    scenarios : dict of str -> str
+        What each subset records (:func:`avpviz.dataset.scenario_kinds`:
+        ``"moving"``, ``"parked"`` or ``"normal"``), moving first.
     """
 
     scheme: str
@@ -110,6 +116,7 @@ class CVResult:
     feature_names: list[str] = field(default_factory=list)
     exact: bool = False
     entries: dict[str, str] = field(default_factory=dict)
+    scenarios: dict[str, str] = field(default_factory=dict)
 
     @property
     def n(self) -> int:
@@ -156,6 +163,7 @@ class CVResult:
             "fit_seconds": self.fit_seconds,
             "predict_seconds": self.predict_seconds,
             "cached": self.cached,
+            "scenarios": dict(self.scenarios),
         }
         if scores:
             out["arrays"] = {
@@ -205,6 +213,7 @@ class CVResult:
                 cached=d.get("cached", {}),
                 feature_names=d.get("feature_names", []),
                 exact=bool(d.get("exact", False)),
+                scenarios=dict(d.get("scenarios", {})),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise AVPDataError(

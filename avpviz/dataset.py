@@ -871,3 +871,43 @@ def format_audit(report: dict) -> str:
         ),
     ]
     return "\n".join(lines)
+
+
+#: Speed below which a row counts as standing still [m/s] (the simulated encoder never
+#: reads exactly 0; the real parked file does).
+STILL_SPEED = 0.05
+#: Share of still rows above which an attack subset is the parked-car scenario [-].
+PARKED_SHARE = 0.9
+
+
+def scenario_kinds(frame: pd.DataFrame) -> dict[str, str]:
+    """What each subset records, read from its rows: ``"normal"``, ``"moving"`` or ``"parked"``.
+
+    A normal subset (label 0) is ``"normal"``; an attack subset is ``"parked"``
+    when the car stands still (``|v_x| <`` :data:`STILL_SPEED`) on more than
+    :data:`PARKED_SHARE` of its rows, else ``"moving"`` (the laser on a moving
+    car). Works the same on real, simulated and uploaded subsets.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        Canonical columns with ``label``, ``v_x`` and (optionally) ``subset``.
+
+    Returns
+    -------
+    dict of str -> str
+        Subset name -> kind, in the order moving, parked, normal (names sorted
+        within a kind).
+    """
+    if "label" not in frame or "v_x" not in frame:
+        raise AVPDataError("scenarios need the 'label' and 'v_x' columns", "scenarios")
+    sub = frame["subset"].astype(str) if "subset" in frame else pd.Series("data", index=frame.index)
+    kinds = {}
+    for name, part in frame.groupby(sub.to_numpy(), sort=True):
+        if (part["label"] == 0).all():
+            kinds[str(name)] = "normal"
+            continue
+        still = float(np.mean(np.abs(part["v_x"].to_numpy(float)) < STILL_SPEED))
+        kinds[str(name)] = "parked" if still > PARKED_SHARE else "moving"
+    rank = {"moving": 0, "parked": 1, "normal": 2}
+    return dict(sorted(kinds.items(), key=lambda kv: (rank[kv[1]], kv[0])))

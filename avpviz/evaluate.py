@@ -75,7 +75,7 @@ from avpviz import catalog as _catalog
 from avpviz._imports import lazy_module
 from avpviz._utils import precision_recall_f1, run_ends, run_starts
 from avpviz.cvresult import N_SPLITS, CVResult, summarize
-from avpviz.dataset import Dataset, segment_runs
+from avpviz.dataset import Dataset, scenario_kinds, segment_runs
 from avpviz.errors import AVPDataError
 from avpviz.features import FEATURE_SETS, WINDOWS, build_features
 
@@ -658,6 +658,13 @@ def _frame_of(data: Dataset | pd.DataFrame) -> tuple[pd.DataFrame, str]:
     )
 
 
+def _scenarios_of(frame: pd.DataFrame) -> dict[str, str]:
+    try:
+        return scenario_kinds(frame)
+    except AVPDataError:
+        return {}
+
+
 def canonical_order(frame: pd.DataFrame) -> np.ndarray:
     """Row order that does not depend on the order subsets were loaded in.
 
@@ -979,6 +986,7 @@ def cross_validate(
         feature_names=list(feats.names),
         exact=bool(exact),
         entries=entries,
+        scenarios=_scenarios_of(frame),
     )
 
 

@@ -37,7 +37,10 @@ __all__ = [
     "FINDINGS",
     "Finding",
     "data_source",
+    "normal_note",
     "paper_checks",
+    "rule_vs_classifiers",
+    "verdict",
     "protocol_findings",
 ]
 
@@ -128,9 +131,7 @@ def _kind(data) -> str:
 def _supervised(result) -> list[str]:
     """The classifiers of a result: trained on both classes, rules not counted."""
     return [
-        k
-        for k in result.models
-        if not catalog.MODELS[k].normal_only and not catalog.MODELS[k].rule
+        k for k in result.models if not catalog.MODELS[k].normal_only and not catalog.MODELS[k].rule
     ]
 
 
@@ -553,8 +554,139 @@ def real_vs_simulated(grid, data, seed: int = 0) -> Finding | None:
     )
 
 
+#: Schemes in the order a verdict prefers them (the most honest first).
+VERDICT_SCHEMES: tuple[str, ...] = ("recordings", "runs", "blocked", "stratified")
+
+_SCHEME_WORDS = {
+    "recordings": "Recordings held out",
+    "runs": "Runs held out (the parked recording cut into chunks)",
+    "blocked": "Time blocks held out",
+    "stratified": "Stratified folds (the paper's; near copies in training)",
+}
+
+
+def _normal_subsets(result) -> list[str]:
+    return sorted(set(np.asarray(result.subset)[np.asarray(result.y) == 0].astype(str)))
+
+
+def normal_note(data, result=None) -> str:
+    """``"rests on the simulated normal subset sim-normal ..."`` when the normal class is simulated."""
+    origins = _origins(data)
+    if result is not None:
+        names = _normal_subsets(result)
+    else:
+        frame = _frame(data)
+        if frame is None or "label" not in frame or "subset" not in frame:
+            return ""
+        names = sorted(set(frame.loc[frame["label"] == 0, "subset"].astype(str)))
+    sim = [n for n in names if origins.get(n) == "simulated"]
+    if not sim:
+        return ""
+    return (
+        f"rests on the simulated normal subset{'s' if len(sim) > 1 else ''} {', '.join(sim)} "
+        "(an assumption of the simulator: no real normal file here)"
+    )
+
+
+def _verdict_cell(grid):
+    for scheme in VERDICT_SCHEMES:
+        for fs in ("paper", "physics", "all"):
+            r = _clf_cell(grid, fs, scheme)
+            if r is not None:
+                return fs, scheme, r
+    return None
+
+
+def verdict(grid, data) -> Finding | None:
+    """The detector judged where it matters: laser on a moving car, with the most honest folds.
+
+    The cell with classifiers under the first scheme of :data:`VERDICT_SCHEMES`
+    present; "best" is the largest share of moving-car attack rows flagged minus
+    the share of normal rows flagged, at each model's own threshold
+    (:func:`avpviz.scenarios.best_for`). Beside it the best single-column rule
+    (``rule``) and, where there is one, the parked car.
+    """
+    from avpviz import scenarios as sc
+    from avpviz.evaluate import rule_text
+
+    cell = _verdict_cell(grid)
+    if cell is None:
+        return None
+    fs, scheme, r = cell
+    kinds = sc._kinds(r)
+    moving = [n for n, k in kinds.items() if k == "moving"]
+    best = sc.best_for(r, _supervised(r), "moving")
+    if best is None:
+        return None
+    k, a, n = best
+    text = (
+        f"{_SCHEME_WORDS[scheme]}, laser on a moving car ({', '.join(moving)}; {fs} features): "
+        f"the best classifier, {k.upper()}, flags {a:.1%} of its attack rows at {n:.1%} false "
+        "alarms (normal rows flagged)"
+        + (", no better than flagging rows at random" if a <= n else "")
+    )
+    rules = [q for q in _rules(r) if q == "rule"] or _rules(r)
+    if rules:
+        rb = sc.best_for(r, rules, "moving")
+        if rb is not None:
+            words = rule_text(r, rb[0])
+            text += (
+                f"; the best single-column rule ({words or catalog.MODELS[rb[0]].name}), "
+                f"{rb[1]:.1%} at {rb[2]:.1%}"
+            )
+    else:
+        text += "; no rule was trained beside it"
+    parked = sc.best_for(r, _supervised(r), "parked")
+    if parked is not None:
+        text += (
+            f". On the parked car the best classifier, {parked[0].upper()}, flags "
+            f"{parked[1]:.1%} of its rows"
+        )
+    note = normal_note(data, r)
+    return Finding(
+        "verdict",
+        text + ".",
+        "data",
+        data_source(data, [*moving, *_normal_subsets(r)]) + (f"; {note}" if note else ""),
+    )
+
+
+#: Two F1 figures closer than this count as equal [-].
+F1_TIE = 0.005
+
+
+def rule_vs_classifiers(grid, data) -> Finding | None:
+    """Where the best single-column rule matches or beats every classifier (F1)."""
+    from avpviz.evaluate import rule_text
+
+    hits = []
+    for (fs, scheme), r in sorted(grid.items()):
+        sup = _supervised(r)
+        if "rule" not in r.models or not sup:
+            continue
+        f_rule = r.summary["rule"]["f1"]["mean"]
+        b = _best(r)
+        f_best = r.summary[b]["f1"]["mean"]
+        if np.isfinite(f_rule) and f_rule >= f_best - F1_TIE:
+            hits.append(
+                f"{scheme} CV with the {fs} features: the rule ({rule_text(r, 'rule')}) "
+                f"F1 {f_rule:.3f}, the best classifier {b.upper()} {f_best:.3f}"
+            )
+    if not hits:
+        return None
+    return Finding(
+        "rule_beats_classifiers",
+        "A single-column rule matches or beats every classifier (F1 within "
+        f"{F1_TIE} or above) under " + "; ".join(hits) + ".",
+        "data",
+        data_source(data),
+    )
+
+
 #: The findings in report order: (function, keyword arguments).
 FINDINGS: tuple[tuple[Callable[..., Finding | None], dict[str, Any]], ...] = (
+    (verdict, {}),
+    (rule_vs_classifiers, {}),
     (neighbour_leak, {}),
     (scheme_f1, {"feature_set": "paper"}),
     (scheme_f1, {"feature_set": "physics"}),
@@ -573,13 +705,37 @@ FINDINGS: tuple[tuple[Callable[..., Finding | None], dict[str, Any]], ...] = (
 )
 
 
+#: Findings whose figures come from classifiers trained (or rules fitted) on the normal
+#: class as well, or from the normal rows' share: they say when that class is simulated.
+NORMAL_DEPENDENT: tuple[str, ...] = (
+    "rule_beats_classifiers",
+    "scheme_f1",
+    "blocked_spread",
+    "stratified_gain",
+    "trivial_baseline",
+    "physics_vs_paper",
+    "subset_recall",
+    "armdisarm",
+    "best_detector",
+    "label_clash",
+)
+
+
 def protocol_findings(grid: dict, data: Dataset | pd.DataFrame | None = None) -> list[Finding]:
-    """Every finding the grid and the data support, in report order."""
+    """Every finding the grid and the data support, in report order.
+
+    A finding of :data:`NORMAL_DEPENDENT` gets :func:`normal_note` added to its
+    source when the normal class is simulated (the verdict adds its own).
+    """
     out = []
+    note = normal_note(data)
     for fn, kw in FINDINGS:
         f = fn(grid, data, **kw)
-        if f is not None:
-            out.append(f)
+        if f is None:
+            continue
+        if note and f.key.startswith(NORMAL_DEPENDENT) and note not in f.source_text:
+            f = Finding(f.key, f.text, f.source, f"{f.source_text}; {note}")
+        out.append(f)
     return out
 
 
@@ -625,6 +781,21 @@ def paper_checks() -> list[dict]:
             f"{(1 - recall) * t4_attack:,.0f} of Table IV's {t4_attack:,} attack samples; "
             "lowering T to 0.4 can only recover those with scores in (0.4, 0.5], which near-zero "
             "misses would need for nearly all of them.",
+            "source": "paper",
+        }
+    )
+    recalls = {"LR": 0.872, "RF": 0.894, "XGB": 0.876, "KNN": 0.877, "SVC": 0.913, "MLP": 0.874}
+    recalls["NB"] = 0.923
+    above = sorted((k for k, v in recalls.items() if v > recalls["RF"]), key=lambda k: recalls[k])
+    out.append(
+        {
+            "key": "rf_recall",
+            "claim": "The text says Random Forest achieved the highest accuracy, precision, recall "
+            "and F1 score (Experiment 2), and Table III prints RF's recall in bold.",
+            "check": "Table III's own recall row gives RF "
+            f"{recalls['RF']:.3f}, below "
+            + " and ".join(f"{k} {recalls[k]:.3f}" for k in above)
+            + f": {len(above)} classifiers have a higher recall than RF.",
             "source": "paper",
         }
     )

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from avpviz import evaluate, events, store, threshold
+from avpviz import evaluate, events, scenarios, store, threshold
 from avpviz import findings as _findings
 from avpviz import models as _models
 from avpviz._utils import json_clean
@@ -454,7 +454,7 @@ def reproduce(
             cache_dir=cache_dir,
         )  # fmt: skip
 
-    results, detectors, tables, table_iv, events = {}, {}, {}, {}, {}
+    results, detectors, tables, table_iv, events, scen = {}, {}, {}, {}, {}, {}
     for scheme in schemes:
         parts = []
         if main_keys:
@@ -483,6 +483,7 @@ def reproduce(
             ),
         }
         events[scheme] = {"model": best, "metrics": _events(r, best)}
+        scen[scheme] = _scenario_block(results.get(scheme), detectors.get(scheme))
     have = {(feature_set, s): r for s, r in results.items()}
     rep = None
     # Findings the cells already run support (no further cross-validation).
@@ -495,15 +496,47 @@ def reproduce(
             data, keys, seed=seed, cache=cache, progress=progress, have=have, source=source,
             cache_dir=cache_dir,
         )  # fmt: skip
+    findings = rep["findings"] if rep is not None else found
     return {
         "results": results,
         "detectors": detectors,
         "tables": tables,
         "table_iv": table_iv,
         "events": events,
-        "findings": rep["findings"] if rep is not None else found,
+        "scenarios": scen,
+        "verdict": next((f for f in findings if f.key == "verdict"), None),
+        "findings": findings,
         "report": rep,
     }
+
+
+def _scenario_block(*parts: CVResult | None) -> dict:
+    """Per model of the results given: flagged shares per scenario at its own threshold."""
+    out: dict = {}
+    for r in parts:
+        if r is None:
+            continue
+        for k in r.models:
+            out[k] = {
+                "features": r.feature_set,
+                "threshold": r.thresholds.get(k, 0.5),
+                "rows": scenarios.scenario_summary(r, k),
+            }
+    return out
+
+
+def _format_scenario_block(block: dict, scheme: str) -> str:
+    """Text: the best classifier's and every rule's flagged shares per scenario."""
+    keys = list(block)
+    clf = [k for k in keys if not _models.MODELS[k].normal_only and not _models.MODELS[k].rule]
+    rules = [k for k in keys if _models.MODELS[k].rule]
+    lines = [f"Flagged rows per scenario ({scheme} CV, each model at its own threshold):"]
+    for k in clf + rules:
+        rows = block[k]["rows"]
+        lines.append(
+            scenarios.format_scenarios(rows, f" {k.upper()} (T = {block[k]['threshold']:g}):")
+        )
+    return "\n".join(lines)
 
 
 def to_json(out: dict, data: Dataset | None = None) -> dict:
@@ -517,6 +550,8 @@ def to_json(out: dict, data: Dataset | None = None) -> dict:
             s: {"model": v["model"], "rows": v["rows"]} for s, v in out["table_iv"].items()
         },
         "events": out["events"],
+        "scenarios": out.get("scenarios", {}),
+        "verdict": None if out.get("verdict") is None else out["verdict"].to_json(),
         "findings": [f.to_json() for f in out.get("findings", [])],
         "report": None
         if rep is None
@@ -594,6 +629,11 @@ def main(args) -> int:
         ev = out["events"][scheme]
         if ev["metrics"] is not None:
             blocks.append(_format_events(ev["metrics"], ev["model"]))
+        if out["scenarios"].get(scheme):
+            blocks.append(_format_scenario_block(out["scenarios"][scheme], scheme))
+    if out["verdict"] is not None:
+        v = out["verdict"]
+        blocks.append(f"Verdict: {v.text} [{v.source_text}]")
     if out["findings"]:
         head = (
             "What the protocol hides (each finding with its source):"

@@ -209,6 +209,7 @@ def _read_shipped(d: Path, fingerprint: str | None) -> dict:
         "subset": names[meta["subset"].astype(int)],
         "t": meta["t"].astype(float),
         "laser": meta["laser"].astype(np.int8) if "laser" in meta else None,
+        "scenarios": {str(k): str(v) for k, v in man.get("scenarios", {}).items()},
     }
     out: dict = {}
     for entry in man.get("results", []):
@@ -327,6 +328,7 @@ def write_shipped(
         "fingerprint": any_r.fingerprint,
         "meta": meta,
         "subset_names": names,
+        "scenarios": dict(getattr(any_r, "scenarios", {}) or {}),
         "cache_version": CACHE_VERSION,
         "results": entries,
     }
