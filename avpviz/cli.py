@@ -386,6 +386,13 @@ def _add_reproduce_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--features", default="paper", help="paper, physics or all (classifiers)")
     p.add_argument(
+        "--drop-columns",
+        default="",
+        help="comma list of paper columns to leave out of the classifiers' features (ArmDisarm, "
+        "LongitudinalSpeed, ... or canonical names), or standing-car: ArmDisarm, the speeds, "
+        "throttle and yaw angle, what gives a standing car away",
+    )
+    p.add_argument(
         "--detector-features",
         default=None,
         help="features of the normal-only detectors (default physics: they score distance "

@@ -89,6 +89,8 @@ class CVResult:
     scenarios : dict of str -> str
         What each subset records (:func:`avpviz.dataset.scenario_kinds`:
         ``"moving"``, ``"parked"`` or ``"normal"``), moving first.
+    drop_columns : tuple of str
+        Paper columns left out of the features.
     """
 
     scheme: str
@@ -117,6 +119,7 @@ class CVResult:
     exact: bool = False
     entries: dict[str, str] = field(default_factory=dict)
     scenarios: dict[str, str] = field(default_factory=dict)
+    drop_columns: tuple[str, ...] = ()
 
     @property
     def n(self) -> int:
@@ -164,6 +167,7 @@ class CVResult:
             "predict_seconds": self.predict_seconds,
             "cached": self.cached,
             "scenarios": dict(self.scenarios),
+            "drop_columns": list(self.drop_columns),
         }
         if scores:
             out["arrays"] = {
@@ -214,6 +218,7 @@ class CVResult:
                 feature_names=d.get("feature_names", []),
                 exact=bool(d.get("exact", False)),
                 scenarios=dict(d.get("scenarios", {})),
+                drop_columns=tuple(d.get("drop_columns", ())),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise AVPDataError(

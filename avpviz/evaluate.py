@@ -77,7 +77,7 @@ from avpviz._utils import precision_recall_f1, run_ends, run_starts
 from avpviz.cvresult import N_SPLITS, CVResult, summarize
 from avpviz.dataset import Dataset, scenario_kinds, segment_runs
 from avpviz.errors import AVPDataError
-from avpviz.features import FEATURE_SETS, WINDOWS, build_features
+from avpviz.features import FEATURE_SETS, WINDOWS, build_features, parse_drop_columns
 
 # scikit-learn (through avpviz.models) is imported when a model is first trained, not with
 # this module: the app's page reads results and schemes long before (see avpviz.catalog).
@@ -714,21 +714,27 @@ def cv_key(
     gap: int,
     seed: int,
     n_splits: int,
+    drop_columns: tuple[str, ...] = (),
 ) -> str:
-    """Key of a cross-validation set-up: every input that changes a model's scores."""
-    return store.hash_key(
-        {
-            "v": store.CACHE_VERSION,
-            "data": fingerprint,
-            "features": feature_set,
-            "armed": bool(include_armed),
-            "windows": list(windows) if feature_set != "paper" else None,
-            "cv": cv,
-            "gap": gap,
-            "seed": seed,
-            "n_splits": n_splits,
-        }
-    )
+    """Key of a cross-validation set-up: every input that changes a model's scores.
+
+    ``drop_columns`` enters the key only when not empty, so the keys of the
+    set-ups without dropped columns (and the shipped results) stay as they were.
+    """
+    key = {
+        "v": store.CACHE_VERSION,
+        "data": fingerprint,
+        "features": feature_set,
+        "armed": bool(include_armed),
+        "windows": list(windows) if feature_set != "paper" else None,
+        "cv": cv,
+        "gap": gap,
+        "seed": seed,
+        "n_splits": n_splits,
+    }
+    if drop_columns:
+        key["drop"] = sorted(drop_columns)
+    return store.hash_key(key)
 
 
 def _run_model(
@@ -800,6 +806,35 @@ def _run_model(
     return scores, folds_info
 
 
+def _canonical_splits(frame: pd.DataFrame, cv: str, n_splits: int, seed: int, gap: int):
+    """Rows in :func:`canonical_order`, its inverse, labels, runs, subsets, splits and folds."""
+    order = canonical_order(frame)
+    back = np.empty_like(order)
+    back[order] = np.arange(order.size)
+    y = frame["label"].to_numpy().astype(np.int8)[order]
+    raw_run = frame["run"].to_numpy().astype(np.int64)[order]
+    run = pd.factorize(raw_run)[0].astype(np.int64)  # renumbered in canonical order
+    subset = (
+        frame["subset"].astype(str).to_numpy(dtype=object)
+        if "subset" in frame
+        else np.full(len(frame), "data", dtype=object)
+    )
+    splits = make_splits(
+        y,
+        run,
+        cv,
+        n_splits=n_splits,
+        seed=seed,
+        gap=gap,
+        subset=subset[order].astype(str),
+        t=frame["t"].to_numpy(float)[order],
+    )
+    fold = np.full(y.size, -1, dtype=np.int64)
+    for k, (_, te) in enumerate(splits):
+        fold[te] = k
+    return order, back, y, run, subset, splits, fold
+
+
 def cross_validate(
     data: Dataset | pd.DataFrame,
     models: Iterable[str] = _catalog.PAPER_MODELS,
@@ -815,6 +850,7 @@ def cross_validate(
     windows: tuple[int, int] = WINDOWS,
     use_shipped: bool = True,
     n_jobs: int | None = None,
+    drop_columns: Any = (),
 ) -> CVResult:
     """Cross-validate models on a dataset and collect out-of-fold scores and metrics.
 
@@ -855,6 +891,10 @@ def cross_validate(
         Folds fitted side by side (threads) for single-threaded models; default
         the number of CPUs, at most 2. With ``n_jobs > 1``, ``progress`` reports
         the number of folds done so far instead of the fold about to start.
+    drop_columns : str or iterable of str
+        Paper columns left out of the features
+        (:func:`avpviz.features.parse_drop_columns`: names or the preset
+        ``"standing-car"``); part of the cache key.
 
     Returns
     -------
@@ -875,35 +915,17 @@ def cross_validate(
     frame, fingerprint = _frame_of(data)
     # Features are built per run on the frame as given (they never cross runs), then
     # everything is done in the canonical order and mapped back at the end.
-    feats = build_features(frame, feature_set, include_armed=include_armed, windows=windows)
-    order = canonical_order(frame)
-    back = np.empty_like(order)
-    back[order] = np.arange(order.size)
-    y = frame["label"].to_numpy().astype(np.int8)[order]
-    raw_run = frame["run"].to_numpy().astype(np.int64)[order]
-    run = pd.factorize(raw_run)[0].astype(np.int64)  # renumbered in canonical order
-    subset = (
-        frame["subset"].astype(str).to_numpy(dtype=object)
-        if "subset" in frame
-        else np.full(len(frame), "data", dtype=object)
+    drop = parse_drop_columns(drop_columns)
+    feats = build_features(
+        frame, feature_set, include_armed=include_armed, windows=windows, drop_columns=drop
+    )
+    order, back, y, run, subset, splits, fold = _canonical_splits(
+        frame, cv, n_splits, seed, scheme_gap(cv, feats.window)
     )
     X = feats.X[order]
     gap = scheme_gap(cv, feats.window)
-    splits = make_splits(
-        y,
-        run,
-        cv,
-        n_splits=n_splits,
-        seed=seed,
-        gap=gap,
-        subset=subset[order].astype(str),
-        t=frame["t"].to_numpy(float)[order],
-    )
-    fold = np.full(y.size, -1, dtype=np.int64)
-    for k, (_, te) in enumerate(splits):
-        fold[te] = k
 
-    common = cv_key(fingerprint, feature_set, include_armed, windows, cv, gap, seed, n_splits)
+    common = cv_key(fingerprint, feature_set, include_armed, windows, cv, gap, seed, n_splits, drop)
     where = Path(cache_dir) if cache_dir is not None else store.default_cache_dir()
     readers = [where] + ([store.shipped_dir()] if use_shipped else [])
 
@@ -987,6 +1009,7 @@ def cross_validate(
         exact=bool(exact),
         entries=entries,
         scenarios=_scenarios_of(frame),
+        drop_columns=drop,
     )
 
 
@@ -1069,6 +1092,7 @@ def table_iii(result: CVResult, metrics: Iterable[str] = METRICS, std: bool = Tr
         f"Table III: {result.scheme} {result.n_splits}-fold CV, '{result.feature_set}' features "
         f"({armed} ArmDisarm), seed {result.seed}, {result.n:,} samples"
         + (f", gap {result.gap} samples" if result.scheme == "blocked" else "")
+        + (f", without {', '.join(result.drop_columns)}" if result.drop_columns else "")
     )
     lines = [title]
     lines.append(

@@ -46,8 +46,11 @@ from avpviz.dataset import segment_runs
 from avpviz.errors import AVPDataError
 
 __all__ = [
+    "DROP_PRESETS",
     "FEATURE_SETS",
     "PAPER_COLUMNS",
+    "STANDING_CAR_COLUMNS",
+    "parse_drop_columns",
     "WINDOWS",
     "Features",
     "build_features",
@@ -76,6 +79,57 @@ PAPER_COLUMNS: tuple[str, ...] = (
 WINDOWS: tuple[int, int] = (60, 300)
 
 _PHYSICS_COLUMNS = ("t", "v_x", "v_y", "v", "d_obs", "delta", "r", "throttle", "v_cmd")
+
+#: "What gives a standing car away": the paper columns that are 0 (or exactly constant) when
+#: the car is parked and disarmed, whatever the camera sees: ArmDisarm, the speeds, the
+#: throttle and the yaw angle.
+STANDING_CAR_COLUMNS: tuple[str, ...] = ("armed", "v_des", "v_x", "v_y", "v", "psi", "throttle")
+
+#: Named sets of columns to drop (``--drop-columns standing-car``).
+DROP_PRESETS: dict[str, tuple[str, ...]] = {"standing-car": STANDING_CAR_COLUMNS}
+
+
+def parse_drop_columns(columns) -> tuple[str, ...]:
+    """Canonical names of the paper columns to drop, in table order.
+
+    Parameters
+    ----------
+    columns : str or iterable of str
+        Comma-separated or listed names: canonical (``v_x``), the real file's
+        header with or without unit (``LongitudinalSpeed``), the paper's Table I
+        name, or a preset of :data:`DROP_PRESETS` (``standing-car``). Empty: none.
+
+    Raises
+    ------
+    AVPDataError
+        A name that is not one of the paper columns, or every column dropped.
+    """
+    from avpviz.schema import canonical_name
+
+    items = columns.split(",") if isinstance(columns, str) else list(columns or ())
+    out: set[str] = set()
+    for raw in items:
+        name = str(raw).strip()
+        if not name:
+            continue
+        if name in DROP_PRESETS:
+            out.update(DROP_PRESETS[name])
+            continue
+        canon = name if name in PAPER_COLUMNS else canonical_name(name)
+        if canon not in PAPER_COLUMNS:
+            raise AVPDataError(
+                f"cannot drop '{name}': not one of the paper columns (ArmDisarm, DesiredSpeed, "
+                "LongitudinalSpeed, LateralSpeed, MeasuredSpeed, ObstacleDistance, Steering, "
+                f"YawAngle, YawRate, Throttle) or a preset ({', '.join(DROP_PRESETS)})",
+                "features",
+            )
+        out.add(str(canon))
+    if out == set(PAPER_COLUMNS):
+        raise AVPDataError(
+            "cannot drop every column: nothing would be left to learn from", "features"
+        )
+    return tuple(c for c in PAPER_COLUMNS if c in out)
+
 
 _DESCRIPTIONS = {
     "paper": (
@@ -188,8 +242,10 @@ def _column(frame: pd.DataFrame, name: str) -> np.ndarray:
         raise AVPDataError(f"column '{name}' must be numeric", "features") from None
 
 
-def _paper(frame: pd.DataFrame, include_armed: bool) -> tuple[list[np.ndarray], list[str]]:
-    cols = [c for c in PAPER_COLUMNS if include_armed or c != "armed"]
+def _paper(
+    frame: pd.DataFrame, include_armed: bool, drop: tuple[str, ...] = ()
+) -> tuple[list[np.ndarray], list[str]]:
+    cols = [c for c in PAPER_COLUMNS if (include_armed or c != "armed") and c not in drop]
     out = []
     for c in cols:
         x = _column(frame, c)
@@ -312,6 +368,7 @@ def build_features(
     include_armed: bool = True,
     params=None,
     windows: tuple[int, int] = WINDOWS,
+    drop_columns=(),
 ) -> Features:
     """Build a feature matrix from a log.
 
@@ -333,6 +390,10 @@ def build_features(
         :attr:`Features.vehicle` says which were used.
     windows : (int, int)
         Short and long trailing windows [samples], ``1 <= short <= long``.
+    drop_columns : str or iterable of str
+        Paper columns left out (:func:`parse_drop_columns`: names or a preset).
+        With the physics features a column they are computed from cannot be
+        dropped (they would still carry it).
 
     Returns
     -------
@@ -359,9 +420,18 @@ def build_features(
     if not 1 <= short <= long:
         raise AVPDataError(f"windows must satisfy 1 <= short <= long, got {windows!r}", "features")
     params, source = _vehicle(params)
+    drop = parse_drop_columns(drop_columns)
+    if feature_set in ("physics", "all"):
+        used = [c for c in drop if c in _PHYSICS_COLUMNS]
+        if used:
+            raise AVPDataError(
+                f"the {feature_set} features are computed from {', '.join(used)}: drop those "
+                "columns with the paper features only",
+                "features",
+            )
     needed: list[str] = []
     if feature_set in ("paper", "all"):
-        needed += [c for c in PAPER_COLUMNS if include_armed or c != "armed"]
+        needed += [c for c in PAPER_COLUMNS if (include_armed or c != "armed") and c not in drop]
     if feature_set in ("physics", "all"):
         needed += [c for c in _PHYSICS_COLUMNS if c != "v_cmd"]
     missing = sorted({c for c in needed if c not in frame.columns})
@@ -378,7 +448,7 @@ def build_features(
     names: list[str] = []
     window = 0
     if feature_set in ("paper", "all"):
-        c, nm = _paper(frame, include_armed)
+        c, nm = _paper(frame, include_armed, drop)
         cols += c
         names += nm
     if feature_set in ("physics", "all"):

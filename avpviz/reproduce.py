@@ -39,7 +39,7 @@ from avpviz.cvresult import CVResult, merge_results
 from avpviz.dataset import Dataset, bundled_dataset, read_subset
 from avpviz.errors import AVPDataError
 from avpviz.evaluate import CV_SCHEMES
-from avpviz.features import FEATURE_SETS
+from avpviz.features import FEATURE_SETS, parse_drop_columns
 
 __all__ = [
     "format_margin_table",
@@ -391,6 +391,7 @@ def reproduce(
     source: str = "",
     cache_dir: str | Path | None = None,
     detector_features: str | None = DETECTOR_FEATURES,
+    drop_columns: Any = (),
 ) -> dict:
     """Run the protocol and collect everything ``avpviz reproduce`` prints and writes.
 
@@ -414,6 +415,10 @@ def reproduce(
     detector_features : str, optional
         Features of the normal-only detectors (default :data:`DETECTOR_FEATURES`);
         None: the classifiers' ``feature_set``.
+    drop_columns : str or iterable of str
+        Paper columns left out of the classifiers' features
+        (:func:`avpviz.features.parse_drop_columns`); the report (which needs
+        the full columns) is then not built.
 
     Returns
     -------
@@ -440,10 +445,11 @@ def reproduce(
     split = det_fs != feature_set
     main_keys = [k for k in keys if not (split and _models.MODELS[k].normal_only)]
     det_keys = [k for k in keys if split and _models.MODELS[k].normal_only]
+    drop = parse_drop_columns(drop_columns)
     if report is None:
-        report = set(schemes) == set(CV_SCHEMES)
+        report = set(schemes) == set(CV_SCHEMES) and not drop
 
-    def run(fs: str, scheme: str, ks: list[str]) -> CVResult:
+    def run(fs: str, scheme: str, ks: list[str], dropped: tuple[str, ...] = ()) -> CVResult:
         prog = (
             None
             if progress is None
@@ -451,14 +457,14 @@ def reproduce(
         )
         return evaluate.cross_validate(
             data, ks, feature_set=fs, cv=scheme, seed=seed, cache=cache, progress=prog,
-            cache_dir=cache_dir,
+            cache_dir=cache_dir, drop_columns=dropped,
         )  # fmt: skip
 
     results, detectors, tables, table_iv, events, scen = {}, {}, {}, {}, {}, {}
     for scheme in schemes:
         parts = []
         if main_keys:
-            r = run(feature_set, scheme, main_keys)
+            r = run(feature_set, scheme, main_keys, drop)
             results[scheme] = r
             parts.append(evaluate.table_iii(r))
         if det_keys:
@@ -484,10 +490,10 @@ def reproduce(
         }
         events[scheme] = {"model": best, "metrics": _events(r, best)}
         scen[scheme] = _scenario_block(results.get(scheme), detectors.get(scheme))
-    have = {(feature_set, s): r for s, r in results.items()}
+    have = {} if drop else {(feature_set, s): r for s, r in results.items()}
     rep = None
     # Findings the cells already run support (no further cross-validation).
-    cells = dict(have)
+    cells = {(feature_set, s): r for s, r in results.items()}
     for s, d in detectors.items():
         cells.setdefault((det_fs, s), d)
     found = protocol_findings(cells, data)
@@ -621,6 +627,7 @@ def main(args) -> int:
         report=report,
         source=source,
         detector_features=getattr(args, "detector_features", None) or DETECTOR_FEATURES,
+        drop_columns=getattr(args, "drop_columns", None) or (),
     )
     blocks = []
     for scheme in schemes:
