@@ -386,6 +386,12 @@ def _add_reproduce_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--features", default="paper", help="paper, physics or all (classifiers)")
     p.add_argument(
+        "--moving-only",
+        action="store_true",
+        help="the normal subsets and the moving-car attack subsets only (the parked car left "
+        "out): the laser attack that matters, measured on its own",
+    )
+    p.add_argument(
         "--drop-columns",
         default="",
         help="comma list of paper columns to leave out of the classifiers' features (ArmDisarm, "

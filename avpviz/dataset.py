@@ -911,3 +911,24 @@ def scenario_kinds(frame: pd.DataFrame) -> dict[str, str]:
         kinds[str(name)] = "parked" if still > PARKED_SHARE else "moving"
     rank = {"moving": 0, "parked": 1, "normal": 2}
     return dict(sorted(kinds.items(), key=lambda kv: (rank[kv[1]], kv[0])))
+
+
+def moving_car_only(data: Dataset) -> Dataset:
+    """The normal subsets and the moving-car attack subsets only (:func:`scenario_kinds`).
+
+    The paper's question asked of the attack that matters: the laser on a car
+    that drives. Without the parked car, no column that is simply 0 when the
+    car stands can stand in for the camera.
+
+    Raises
+    ------
+    AVPDataError
+        No moving-car attack subset or no normal subset loaded.
+    """
+    kinds = scenario_kinds(data.frame())
+    keep = [n for n, k in kinds.items() if k in ("moving", "normal")]
+    if "moving" not in kinds.values():
+        raise AVPDataError("no attack subset of a moving car is loaded", "moving-only")
+    if "normal" not in kinds.values():
+        raise AVPDataError("no normal subset is loaded", "moving-only")
+    return Dataset(tuple(s for s in data if s.name in keep))

@@ -36,7 +36,7 @@ from avpviz import findings as _findings
 from avpviz import models as _models
 from avpviz._utils import json_clean
 from avpviz.cvresult import CVResult, merge_results
-from avpviz.dataset import Dataset, bundled_dataset, read_subset
+from avpviz.dataset import Dataset, bundled_dataset, moving_car_only, read_subset
 from avpviz.errors import AVPDataError
 from avpviz.evaluate import CV_SCHEMES
 from avpviz.features import FEATURE_SETS, parse_drop_columns
@@ -614,7 +614,10 @@ def main(args) -> int:
         report = False
     data_dir = getattr(args, "data", None)
     data = load_data(data_dir)
-    source = f"real AVP-Dataset files in {data_dir}" if data_dir else "bundled simulated dataset"
+    source = f"AVP-Dataset files in {data_dir}" if data_dir else "bundled simulated dataset"
+    if getattr(args, "moving_only", False):
+        data = moving_car_only(data)
+        source += f", moving-car attack only ({', '.join(data.names)})"
     print(f"Data: {source}, {data.rows:,} samples", file=sys.stderr)
     out = reproduce(
         data,

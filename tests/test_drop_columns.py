@@ -113,3 +113,16 @@ def test_cli_drop_columns_changes_the_output(tmp_path, capsys, monkeypatch):
     assert kinds == ["moving", "parked", "normal"]
     assert cli.main([*base, "--drop-columns", "Timestamp"]) == 2
     assert "cannot drop 'Timestamp'" in capsys.readouterr().err
+
+
+def test_moving_car_only_keeps_normal_and_moving_subsets(tiny):
+    from avpviz.dataset import moving_car_only
+
+    m = moving_car_only(tiny)
+    assert sorted(m.names) == ["sim-attack-1", "sim-normal"]
+    with pytest.raises(AVPDataError, match="no attack subset of a moving car"):
+        moving_car_only(tiny.remove("sim-attack-1"))
+    with pytest.raises(AVPDataError, match="no normal subset"):
+        moving_car_only(tiny.remove("sim-normal"))
+    r = evaluate.cross_validate(m, ["nb", "rule"], cv="runs", cache=False)
+    assert set(r.scenarios.values()) == {"moving", "normal"}
