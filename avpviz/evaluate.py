@@ -94,6 +94,8 @@ __all__ = [
     "cross_validate",
     "cv_key",
     "fold_coverage",
+    "fold_importance",
+    "mean_importance",
     "RECORDING_GAP_S",
     "recording_folds",
     "recording_ids",
@@ -737,6 +739,72 @@ def cv_key(
     return store.hash_key(key)
 
 
+#: Held-out rows per fold behind the permutation importance (a seeded, stratified subsample).
+IMPORTANCE_ROWS = 1000
+#: Shuffles of each column in the permutation importance.
+IMPORTANCE_REPEATS = 2
+
+
+def fold_importance(
+    model: Any,
+    X_test: np.ndarray,
+    y_test: np.ndarray,
+    seed: int,
+    rows: int = IMPORTANCE_ROWS,
+    repeats: int = IMPORTANCE_REPEATS,
+) -> list[float] | None:
+    """Permutation importance of each column on a held-out fold: the drop in ROC AUC [-].
+
+    :func:`sklearn.inspection.permutation_importance` on a seeded subsample of
+    ``rows`` test rows (the same share of each class as the fold), each column
+    shuffled ``repeats`` times; the score is the ROC AUC of
+    :func:`avpviz.models.attack_scores`, so classifiers, rules and detectors are
+    measured alike. A column the model does not look at scores 0.
+
+    Returns
+    -------
+    list of float or None
+        Mean drop in ROC AUC per column; None when the fold holds one class.
+    """
+    from sklearn.inspection import permutation_importance
+    from sklearn.metrics import roc_auc_score
+
+    y_test = np.asarray(y_test).astype(int)
+    if not 0 < y_test.sum() < y_test.size:
+        return None
+    rng = np.random.default_rng(seed)
+    idx = np.arange(y_test.size)
+    if y_test.size > rows:
+        from sklearn.model_selection import train_test_split
+
+        idx, _ = train_test_split(idx, train_size=rows, stratify=y_test, random_state=seed)
+        idx = np.sort(idx)
+    Xs, ys = X_test[idx], y_test[idx]
+    if not 0 < ys.sum() < ys.size:
+        return None
+
+    def auc(est: Any, X: np.ndarray, y: np.ndarray) -> float:
+        return float(roc_auc_score(y, _models.attack_scores(est, X)))
+
+    res = permutation_importance(
+        model, Xs, ys, scoring=auc, n_repeats=repeats, random_state=int(rng.integers(2**31))
+    )
+    return [float(v) for v in res.importances_mean]
+
+
+def mean_importance(result: Any, key: str) -> dict[str, float] | None:
+    """Mean permutation importance per feature over the folds (see :func:`fold_importance`).
+
+    None for an entry computed without it (or folds of one class only).
+    """
+    per = [f.get("importance") for f in result.per_fold.get(key, [])]
+    per = [p for p in per if p is not None]
+    if not per or len(per[0]) != len(result.feature_names):
+        return None
+    mean = np.mean(np.asarray(per, dtype=float), axis=0)
+    return {n: float(v) for n, v in zip(result.feature_names, mean, strict=True)}
+
+
 def _run_model(
     key: str,
     X: np.ndarray,
@@ -748,6 +816,7 @@ def _run_model(
     threshold: float,
     jobs: int,
     progress: Callable[[str, int, int], Any] | None,
+    importance: bool = True,
 ) -> tuple[np.ndarray, list[dict]]:
     """Fit ``key`` on every training fold; out-of-fold scores and per-fold metrics."""
     spec = _models.MODELS[key]
@@ -772,6 +841,10 @@ def _run_model(
         )
         if spec.rule:
             m["rule"] = model.describe(names, threshold)
+        if importance:
+            t3 = time.perf_counter()
+            m["importance"] = fold_importance(model, X[te], y[te], seed + k)
+            m["importance_seconds"] = time.perf_counter() - t3
         return s, m
 
     # Models that use their own threads (forest, neighbours) run fold by fold; the
@@ -851,6 +924,7 @@ def cross_validate(
     use_shipped: bool = True,
     n_jobs: int | None = None,
     drop_columns: Any = (),
+    importance: bool = True,
 ) -> CVResult:
     """Cross-validate models on a dataset and collect out-of-fold scores and metrics.
 
@@ -895,6 +969,10 @@ def cross_validate(
         Paper columns left out of the features
         (:func:`avpviz.features.parse_drop_columns`: names or the preset
         ``"standing-car"``); part of the cache key.
+    importance : bool
+        Also compute each fitted model's permutation importance on its
+        held-out fold (:func:`fold_importance`), stored per fold with the
+        results (``per_fold[k]["importance"]``; :func:`mean_importance` averages it).
 
     Returns
     -------
@@ -954,8 +1032,9 @@ def cross_validate(
                 progress(key, n_splits, n_splits)
             continue
         scores, folds_info = _run_model(
-            key, X, y, splits, list(feats.names), seed, exact, thr[key], jobs, progress
-        )
+            key, X, y, splits, list(feats.names), seed, exact, thr[key], jobs, progress,
+            importance,
+        )  # fmt: skip
         per_fold[key] = folds_info
         fit_s[key] = float(sum(f["fit_seconds"] for f in folds_info))
         pred_s[key] = float(sum(f["predict_seconds"] for f in folds_info))

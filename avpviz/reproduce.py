@@ -557,6 +557,11 @@ def to_json(out: dict, data: Dataset | None = None) -> dict:
         },
         "events": out["events"],
         "scenarios": out.get("scenarios", {}),
+        "importance": {
+            s: {k: evaluate.mean_importance(r, k) for k in r.models}
+            for group in ("results", "detectors")
+            for s, r in out.get(group, {}).items()
+        },
         "verdict": None if out.get("verdict") is None else out["verdict"].to_json(),
         "findings": [f.to_json() for f in out.get("findings", [])],
         "report": None

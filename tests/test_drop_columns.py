@@ -126,3 +126,32 @@ def test_moving_car_only_keeps_normal_and_moving_subsets(tiny):
         moving_car_only(tiny.remove("sim-normal"))
     r = evaluate.cross_validate(m, ["nb", "rule"], cv="runs", cache=False)
     assert set(r.scenarios.values()) == {"moving", "normal"}
+
+
+# --------------------------------------------------------------------------- importance
+
+
+def test_fold_importance_known_answer_and_seeded():
+    from avpviz.models import make_model
+
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((3000, 3))
+    y = (X[:, 1] > 0.3).astype(int)
+    rule = make_model("rule").fit(X[:2000], y[:2000])
+    imp = evaluate.fold_importance(rule, X[2000:], y[2000:], seed=1)
+    assert imp[0] == 0.0 and imp[2] == 0.0  # columns the rule does not look at
+    assert imp[1] > 0.3  # shuffling its column costs ROC AUC
+    assert imp == evaluate.fold_importance(rule, X[2000:], y[2000:], seed=1)
+    assert evaluate.fold_importance(rule, X[2000:], np.zeros(1000, int), seed=1) is None
+
+
+def test_importance_is_cached_with_the_results(tiny, tmp_path):
+    a = evaluate.cross_validate(tiny, ["rule", "nb"], cv="runs", cache_dir=tmp_path)
+    b = evaluate.cross_validate(tiny, ["rule", "nb"], cv="runs", cache_dir=tmp_path)
+    assert b.cached == {"rule": True, "nb": True}
+    for k in ("rule", "nb"):
+        ia, ib = evaluate.mean_importance(a, k), evaluate.mean_importance(b, k)
+        assert ia is not None and ia == ib
+        assert set(ia) == set(a.feature_names)
+    off = evaluate.cross_validate(tiny, ["nb"], cv="runs", cache=False, importance=False)
+    assert evaluate.mean_importance(off, "nb") is None
