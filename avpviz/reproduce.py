@@ -281,6 +281,17 @@ def protocol_report(
         "scores; k-NN merges identical training rows and lets rows tied at the 5th distance share "
         "the last places by their counts, so its vote does not depend on row order either.",
         "",
+        "## The verdict",
+        "",
+        *[f"{f.text} *[{f.source_text}]*" for f in findings if f.key == "verdict"],
+        "",
+        "## Flagged rows per scenario (paper features, each model at its own threshold)",
+        "",
+        "The share of each subset's rows flagged, moving-car attack first; the normal column is "
+        "the false-alarm share. A rule (RULE, FLAGALL) is trained and scored on the same folds.",
+        "",
+        scenario_markdown(grid, "paper"),
+        "",
         "## Findings",
         "",
         "Each finding names its source: the data as loaded (real or simulated subsets), or an "
@@ -322,6 +333,30 @@ def protocol_report(
         },
         "grid": grid,
     }
+
+
+def scenario_markdown(grid: dict[tuple[str, str], CVResult], feature_set: str = "paper") -> str:
+    """Markdown table: per scheme and model, the share of each subset's rows flagged."""
+    order = {s: i for i, s in enumerate(CV_SCHEMES)}
+    cells = sorted(
+        ((s, r) for (fs, s), r in grid.items() if fs == feature_set), key=lambda c: order[c[0]]
+    )
+    if not cells:
+        return ""
+    names = list(scenarios._kinds(cells[0][1]))
+    kinds = scenarios._kinds(cells[0][1])
+    head = "| CV | model | " + " | ".join(
+        f"{scenarios.KIND_LABELS.get(kinds[n], kinds[n])} ({n})" for n in names
+    )
+    lines = [head + " |", "|---|---|" + "---:|" * len(names)]
+    for scheme, r in cells:
+        for k in r.models:
+            if _models.MODELS[k].normal_only:
+                continue
+            rows = {x["subset"]: x for x in scenarios.scenario_rates(r, k).at()}
+            vals = [f"{rows[n]['share']:.1%}" if n in rows else "-" for n in names]
+            lines.append(f"| {scheme} | {k.upper()} | " + " | ".join(vals) + " |")
+    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------- tables IV, events
