@@ -61,6 +61,26 @@ class KernelText:
         self.value = ""
 
 
+def verdict_html(results: dict, data) -> str:
+    """The verdict of :func:`avpviz.findings.verdict` on the results trained so far, with its source."""
+    from avpviz import findings  # a panel on screen only (see _draw)
+
+    grid: dict = {}
+    for r in results.values():
+        grid.setdefault((r.feature_set, r.scheme), r)
+    v = findings.verdict(grid, data)
+    if v is None:
+        return (
+            "<div class='avp-help'><b>Verdict.</b> Needs a classifier trained on data with a "
+            "moving-car attack subset and a normal subset (train with <i>recordings held "
+            "out</i> for the honest figure).</div>"
+        )
+    return (
+        f"<div class='avp-help'><b>Verdict.</b> {html.escape(v.text)} "
+        f"<small>[{html.escape(v.source_text)}]</small></div>"
+    )
+
+
 class ThresholdPanel(Panel):
     """Tune the detection threshold T on out-of-fold attack probabilities.
 
@@ -69,7 +89,8 @@ class ThresholdPanel(Panel):
     with its ``avp-fpfn`` plain-text readout, ``avp-confusion`` 2 x 2 matrix and
     ``avp-scenarios`` table), ``avp-margin`` (range slider), ``avp-margin-table``,
     ``avp-cost``, ``avp-min-cost``, ``avp-target-far`` (the false-alarm-rate target),
-    ``avp-for-far`` (its button), ``avp-max-f1``, ``avp-error``.
+    ``avp-for-far`` (its button), ``avp-max-f1``, ``avp-verdict`` (the verdict on the
+    method, computed from the results trained so far), ``avp-error``.
 
     The slider moves in the page: the kernel sends the counts at every slider
     position once per shown model (:meth:`show_model`) and hears the settled T
@@ -119,6 +140,8 @@ class ThresholdPanel(Panel):
         self.margin.add_class("avp-margin")
         self.margin_table = W.HTML()
         self.margin_table.add_class("avp-margin-table")
+        self.verdict = W.HTML()
+        self.verdict.add_class("avp-verdict")
 
     def _choice_widgets(self) -> None:
         self.cost = W.BoundedFloatText(
@@ -173,6 +196,7 @@ class ThresholdPanel(Panel):
             self.slider,
             self.error,
             *self._gate(),
+            self.verdict,
             W.HTML(HELP),
             self.charts,
             W.HTML(
@@ -209,6 +233,7 @@ class ThresholdPanel(Panel):
         current, other = self.state.current, self.state.compare
         results = self.state.results
         self._scores = self._shown_scores()
+        self.verdict.value = verdict_html(results, self.state.dataset)
         if not current or current[0] not in results:
             self.view = self.compared_view = None
             self.fpfn.value = "Train a model first (panel 3)."
