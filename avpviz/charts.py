@@ -34,6 +34,8 @@ from avpviz import _utils
 from avpviz.errors import AVPDataError
 
 __all__ = [
+    "importance_bars",
+    "importance_data",
     "HEIGHT",
     "MAX_ROWS",
     "sensed_free_run_chart",
@@ -1471,3 +1473,51 @@ def threshold_charts(
         rates_vs_threshold(grid, lines, bands, threshold=threshold, line_label="All folds pooled"),
         *curves,
     ]
+
+
+def importance_data(importance: Mapping[str, Mapping[str, float] | None]) -> pd.DataFrame:
+    """Rows ``model, feature, drop`` of the permutation importances that exist, largest first.
+
+    Parameters
+    ----------
+    importance : dict
+        model -> feature -> mean drop in ROC AUC [-] (:func:`avpviz.evaluate.mean_importance`;
+        None for a model computed without it, left out).
+    """
+    rows = [
+        {"model": str(m), "feature": str(f), "drop": float(v)}
+        for m, per in importance.items()
+        if per
+        for f, v in per.items()
+    ]
+    if not rows:
+        raise AVPDataError("no permutation importance in these results; train the models again")
+    data = pd.DataFrame(rows)
+    order = data.groupby("feature")["drop"].apply(lambda v: v.abs().max()).sort_values()
+    data["rank"] = data["feature"].map({f: i for i, f in enumerate(order.index[::-1])})
+    return data.sort_values(["rank", "model"]).reset_index(drop=True)
+
+
+def importance_bars(
+    importance: Mapping[str, Mapping[str, float] | None], width: int = WIDTH
+) -> alt.Chart:
+    """What each model looks at: permutation importance per feature, one bar per model.
+
+    The drop in ROC AUC when a column is shuffled on the held-out folds; a bar
+    below 0 means the model does better without that column's order (it learnt
+    something that does not carry over to the held-out recordings).
+    """
+    data = importance_data(importance)
+    features = list(dict.fromkeys(data["feature"]))
+    return (
+        alt.Chart(data)
+        .mark_bar()
+        .encode(
+            y=alt.Y("feature:N", sort=features, title=None),
+            x=alt.X("drop:Q", title="drop in ROC AUC when the column is shuffled (held-out folds)"),
+            color=alt.Color("model:N", title="model"),
+            yOffset=alt.YOffset("model:N"),
+            tooltip=["model", "feature", alt.Tooltip("drop:Q", format=".3f")],
+        )
+        .properties(width=width, height=max(120, 14 * len(features) * data["model"].nunique()))
+    )

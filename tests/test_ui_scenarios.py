@@ -45,3 +45,54 @@ def test_scenario_table_moves_with_the_slider_and_verdict_is_shown(state):
     assert "Recordings held out, laser on a moving car (attack.csv" in panel.verdict.value
     assert "avp-verdict" in panel.verdict._dom_classes
     assert "avp-scenarios" in panel.scenarios._dom_classes
+
+
+def test_drop_columns_preset_train_importance_and_share_link(state):
+    from avpviz.features import STANDING_CAR_COLUMNS
+
+    train = TrainPanel(state)
+    train.reveal()
+    assert "does not hide a standing car" in train.include_armed.description
+    train.drop_preset.click()
+    assert train.drop.value == (
+        "ArmDisarm, DesiredSpeed, LongitudinalSpeed, LateralSpeed, MeasuredSpeed, YawAngle, "
+        "Throttle"
+    )
+    train.models.value = ("nb",)
+    train.cv.value = "runs"
+    train.button.click()
+    assert train.error.value == ""
+    label = "paper/runs/drop-" + "+".join(STANDING_CAR_COLUMNS)
+    assert label in state.results
+    assert state.results[label].drop_columns == STANDING_CAR_COLUMNS
+    assert "avp-importance" in train.importance_box._dom_classes
+    assert len(train.importance_box.children) == 2  # heading and chart
+    # the share link carries the dropped columns, and a link asks for them back
+    q = state.query()
+    assert "drop=armed,v_des,v_x,v_y,v,psi,throttle" in q
+    state.current = None
+    assert state.apply_query(q) == []
+    assert state.current == (label, "nb")
+    msgs = state.apply_query("model=nb&cv=runs&drop=Throttle")
+    assert state.requested == ("nb", "paper", "runs", ("throttle",))
+    assert "without throttle under runs CV is not trained" in msgs[0]
+    assert train.drop.value == "throttle"
+    bad = state.apply_query("model=nb&cv=runs&drop=Timestamp")
+    assert any("drop='Timestamp'" in m and "cannot drop 'Timestamp'" in m for m in bad)
+    train.drop.value = "nonsense"
+    train.button.click()
+    assert "cannot drop &#x27;nonsense&#x27;" in train.error.value
+
+
+def test_importance_data_known_answer():
+    from avpviz import charts
+    from avpviz.errors import AVPDataError
+
+    d = charts.importance_data(
+        {"NB": {"a": 0.1, "b": -0.3}, "RULE": {"a": 0.0, "b": 0.0}, "X": None}
+    )
+    assert list(dict.fromkeys(d["feature"])) == ["b", "a"]  # largest |drop| first
+    assert set(d["model"]) == {"NB", "RULE"}
+    assert charts.importance_bars({"NB": {"a": 0.1}}).to_dict()["mark"]["type"] == "bar"
+    with pytest.raises(AVPDataError, match="no permutation importance"):
+        charts.importance_data({"NB": None})

@@ -3,9 +3,16 @@
 from __future__ import annotations
 
 
-def result_label(feature_set: str, cv: str, include_armed: bool = True) -> str:
-    """The key a training result is filed under (as the shipped results are)."""
-    return f"{feature_set}/{cv}" + ("" if include_armed else "/no-armed")
+def result_label(feature_set: str, cv: str, include_armed: bool = True, drop=()) -> str:
+    """The key a training result is filed under (as the shipped results are).
+
+    ``drop``: paper columns left out (``paper/runs/drop-armed+v_x``).
+    """
+    return (
+        f"{feature_set}/{cv}"
+        + ("" if include_armed else "/no-armed")
+        + (f"/drop-{'+'.join(drop)}" if drop else "")
+    )
 
 
 def scheme_label(scheme: str) -> str:
@@ -21,7 +28,11 @@ def pretty_label(label: str) -> str:
     if len(parts) < 2:
         return label
     text = f"{parts[0]} features, {scheme_label(parts[1])}"
-    return text + (", no ArmDisarm" if "no-armed" in parts[2:] else "")
+    text += ", no ArmDisarm" if "no-armed" in parts[2:] else ""
+    for p in parts[2:]:
+        if p.startswith("drop-"):
+            text += ", without " + ", ".join(p[5:].split("+"))
+    return text
 
 
 def model_name(key: str) -> str:

@@ -10,9 +10,10 @@ import traitlets
 
 from avpviz import vehicle
 from avpviz.dataset import Dataset, bundled_dataset
+from avpviz.errors import AVPDataError
 
 #: Query-string keys the page reads on load (and writes into its share link).
-URL_KEYS = ("model", "cv", "features", "T", "margin")
+URL_KEYS = ("model", "cv", "features", "drop", "T", "margin")
 DEFAULT_MARGIN = (0.4, 0.5)
 
 
@@ -126,6 +127,8 @@ class AppState(traitlets.HasTraits):
             label, key = self.current
             result = self.results[label]
             out.update(model=key, cv=result.scheme, features=result.feature_set)
+            if getattr(result, "drop_columns", ()):
+                out["drop"] = ",".join(result.drop_columns)
         out["T"] = f"{self.threshold:.3f}"
         out["margin"] = f"{self.margin[0]:g},{self.margin[1]:g}"
         return urllib.parse.urlencode(out, safe=",")
@@ -156,6 +159,12 @@ class AppState(traitlets.HasTraits):
                 f"features={fs!r} is not a feature set ({', '.join(features.FEATURE_SETS)})."
             )
             fs = None
+        drop: tuple[str, ...] = ()
+        if get.get("drop"):
+            try:
+                drop = features.parse_drop_columns(get["drop"])
+            except AVPDataError as exc:
+                messages.append(f"drop={get['drop']!r}: {exc}")
         key = get.get("model")
         if key is not None and key not in catalog.MODELS:
             messages.append(f"model={key!r} is not a model key ({', '.join(catalog.MODELS)}).")
@@ -166,15 +175,17 @@ class AppState(traitlets.HasTraits):
             key = key or (cur[1] if cur else "nb")
             cv = cv or (cur_result.scheme if cur_result else "stratified")
             fs = fs or (cur_result.feature_set if cur_result else "paper")
-            label = result_label(fs, cv)
+            label = result_label(fs, cv, True, drop)
             if label in self.results and key in self.results[label].scores:
                 self.current = (label, key)
             else:
+                without = f" without {', '.join(drop)}" if drop else ""
                 messages.append(
-                    f"{catalog.MODELS[key].name} with {fs} features under {cv} CV is not trained "
-                    "on the data loaded here yet: train it in panel 3 (its settings are chosen)."
+                    f"{catalog.MODELS[key].name} with {fs} features{without} under {cv} CV is not "
+                    "trained on the data loaded here yet: train it in panel 3 (its settings are "
+                    "chosen)."
                 )
-                self.requested = (key, fs, cv)
+                self.requested = (key, fs, cv, drop)
         if "T" in get:
             try:
                 t = float(get["T"])

@@ -70,10 +70,27 @@ class TrainPanel(Panel):
         self.features.add_class("avp-features")
         self.include_armed = W.Checkbox(
             value=True,
-            description="include ArmDisarm (can give the subset away)",
+            description="include ArmDisarm (unticking it alone does not hide a standing car: "
+            "see Drop columns)",
             indent=False,
             layout=W.Layout(width="auto"),
         )
+        self.drop = W.Text(
+            value="",
+            placeholder="e.g. ArmDisarm, Throttle",
+            description="Drop columns",
+            layout=W.Layout(width="440px"),
+            style={"description_width": "90px"},
+        )
+        self.drop.add_class("avp-drop-columns")
+        self.drop_preset = W.Button(description="What gives a standing car away")
+        self.drop_preset.tooltip = (
+            "ArmDisarm, the speeds, the yaw angle and the throttle: 0 whenever the car stands, "
+            "whatever the camera sees"
+        )
+        self.drop_preset.add_class("avp-drop-preset")
+        self.importance_box = W.VBox()
+        self.importance_box.add_class("avp-importance")
         self.cv = W.Dropdown(options=cv_options(), value="stratified", description="CV")
         self.cv.add_class("avp-cv")
         self.button = W.Button(description="Train", button_style="primary", icon="play")
@@ -103,6 +120,7 @@ class TrainPanel(Panel):
         self.metrics.add_class("avp-metrics")
         self.chart_box = W.VBox()
 
+        self.drop_preset.on_click(self.guard(lambda _b: self._preset_drop()))
         self.button.on_click(self.guard(lambda _b: self.train()))
         self.recompute.on_click(self.guard(lambda _b: self.train(recompute=True)))
         self.stop_button.on_click(self.guard(lambda _b: self.stop()))
@@ -130,6 +148,13 @@ class TrainPanel(Panel):
                 ],
                 layout=W.Layout(flex_flow="row wrap"),
             ),
+            W.HBox([self.drop, self.drop_preset], layout=W.Layout(flex_flow="row wrap")),
+            W.HTML(
+                "<small>Drop columns: paper columns left out of the features (names as in the "
+                "file header). In the AVP data the parked car is the only attack subset that "
+                "stands still, so any column that is 0 when the car stands can tell it apart "
+                "without the camera; the button drops them all.</small>"
+            ),
             self.feature_help,
             W.HBox([self.progress, self.progress_text]),
             self.error,
@@ -138,6 +163,7 @@ class TrainPanel(Panel):
             *self._gate(),
             self.metrics,
             self.chart_box,
+            self.importance_box,
         ]
         self._describe()
         self._on_results()
@@ -175,9 +201,10 @@ class TrainPanel(Panel):
         """A link asked for a model not trained here: preset the controls for it."""
         if self.state.requested is None:
             return
-        key, fs, cv = self.state.requested
+        key, fs, cv, *rest = self.state.requested
         self.models.value = (key,)
         self.features.value = fs
+        self.drop.value = ", ".join(rest[0]) if rest else ""
         if cv in [v for _, v in self.cv.options]:
             self.cv.value = cv
 
@@ -209,7 +236,8 @@ class TrainPanel(Panel):
         if not keys:
             raise models_error()
         self.state.dataset.check_trainable()
-        label = result_label(self.features.value, self.cv.value, self.include_armed.value)
+        drop = features.parse_drop_columns(self.drop.value)
+        label = result_label(self.features.value, self.cv.value, self.include_armed.value, drop)
         self._folds_done: dict[str, int] = {}
         self.progress.max = evaluate.N_SPLITS * len(keys)
         self.progress.value = 0
@@ -220,6 +248,7 @@ class TrainPanel(Panel):
             cv=self.cv.value,
             n_splits=evaluate.N_SPLITS,
             include_armed=self.include_armed.value,
+            drop_columns=drop,
             cache=not recompute,
             use_shipped=not recompute,
         )
@@ -399,7 +428,7 @@ class TrainPanel(Panel):
     def _last_label(self) -> str:
         last = self.last
         assert last is not None  # called only once a run is shown
-        return result_label(last.feature_set, last.scheme, last.include_armed)
+        return result_label(last.feature_set, last.scheme, last.include_armed, last.drop_columns)
 
     def show(self) -> None:
         if not self._drawn:
@@ -417,6 +446,27 @@ class TrainPanel(Panel):
 
         named = {model_name(k): result.summary[k] for k in result.models if k in result.summary}
         self.chart_box.children = [chart_widget(charts.metric_bars(named, metric="f1"))]
+        imp = {k.upper(): evaluate.mean_importance(result, k) for k in result.models}
+        if any(imp.values()):
+            self.importance_box.children = [
+                W.HTML(
+                    "<b>What each model looks at</b> <small>(permutation importance on the "
+                    "held-out folds: how much ROC AUC drops when one column is shuffled)</small>"
+                ),
+                chart_widget(charts.importance_bars(imp)),
+            ]
+        else:
+            self.importance_box.children = [
+                W.HTML("<small>No permutation importance in these results (precomputed "
+                       "without it): press Recompute.</small>")
+            ]  # fmt: skip
+
+    def _preset_drop(self) -> None:
+        """Fill Drop columns with what gives a standing car away (file header names)."""
+        from avpviz.schema import COLUMNS
+
+        header = {c.name: str(c.real_header).split(" (")[0] for c in COLUMNS}
+        self.drop.value = ", ".join(header[c] for c in features.STANDING_CAR_COLUMNS)
 
 
 RUN = "__this_run__"
