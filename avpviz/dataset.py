@@ -15,6 +15,7 @@ import csv
 import gzip
 import hashlib
 import io
+import math
 import os
 import zlib
 from collections.abc import Iterable, Mapping
@@ -932,3 +933,58 @@ def moving_car_only(data: Dataset) -> Dataset:
     if "normal" not in kinds.values():
         raise AVPDataError("no normal subset is loaded", "moving-only")
     return Dataset(tuple(s for s in data if s.name in keep))
+
+
+def behaviour_note(
+    frame: pd.DataFrame, rmse: Mapping[str, Mapping[str, float]], convention: str
+) -> str:
+    """What the behaviour panel's RMSE table can and cannot show on these rows, in words.
+
+    Parameters
+    ----------
+    frame : pandas.DataFrame
+        The rows behind the table (canonical columns).
+    rmse : dict
+        ``signal -> {"model", "previous", "zero"}`` one-step RMSE of the model,
+        of the previous-sample baseline and of the zero predictor, for
+        ``"v_y"`` [m/s] and ``"r"`` [rad/s].
+    convention : str
+        The model's matrices (``"textbook"`` couples ``v_y`` to ``-v_x r``).
+
+    Returns
+    -------
+    str
+        One or more sentences, computed from ``frame`` (:func:`derived_findings`) and ``rmse``.
+    """
+    d = derived_findings(frame)
+    parts = []
+    for sig, unit in (("v_y", "m/s"), ("r", "rad/s")):
+        e = rmse.get(sig, {})
+        m, p, z = (float(e.get(k, math.nan)) for k in ("model", "previous", "zero"))
+        if not all(math.isfinite(v) for v in (m, p, z)):
+            continue
+        best = min((("the model", m), ("the previous sample", p), ("0", z)), key=lambda kv: kv[1])
+        parts.append(
+            f"{sig}: model {m:.4g}, previous sample {p:.4g}, predicting 0 {z:.4g} {unit}, "
+            f"best {best[0]}"
+        )
+    text = "One-step RMSE here: " + "; ".join(parts) + "." if parts else ""
+    if d["computed"]:
+        text += (
+            f" The audit finds the lateral states computed, not sensed, on these rows "
+            f"(LateralSpeed = |v_x tan(delta)| on {d['vy_formula_share']:.1%}, YawAngle = "
+            f"atan(v_x tan(delta)) on {d['psi_formula_share']:.1%}, YawRate = "
+            f"{d['r_diff_k']:.2f} x the yaw angle's step on {d['r_diff_share']:.1%}): this panel "
+            "cannot validate a dynamics model on them, since what it is compared with is a "
+            "formula of speed and steering."
+        )
+        e = rmse.get("v_y", {})
+        if convention == "textbook" and float(e.get("model", 0)) > float(e.get("previous", 0)):
+            text += (
+                " The textbook v_y is worse than the previous sample because its -v_x r term is "
+                "fed the logged yaw rate, whose spikes are that factor times a step of a "
+                "computed angle."
+            )
+    elif d["moving_rows"]:
+        text += " The audit does not find the lateral states computed from speed and steering here."
+    return text.strip()

@@ -57,6 +57,7 @@ __all__ = [
     "free_run",
     "one_step_ahead",
     "previous_sample_rmse",
+    "zero_rmse",
     "yaw_rate_steps",
     "state_space",
     "steady_state",
@@ -825,6 +826,13 @@ def previous_sample_rmse(x: np.ndarray, run: np.ndarray | None = None) -> float:
         ok &= run[1:] == run[:-1]
     e = (x[1:] - x[:-1])[ok]
     return float(np.sqrt(np.mean(e**2))) if e.size else math.nan
+
+
+def zero_rmse(x: np.ndarray) -> float:
+    """RMSE of the zero predictor (every sample predicted as 0), i.e. the RMS of ``x`` [x's unit]."""
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    return float(np.sqrt(np.mean(x**2))) if x.size else math.nan
 
 
 #: The logged yaw rate is this factor times the step of the logged yaw angle (the real files).

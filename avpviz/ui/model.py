@@ -11,6 +11,7 @@ import pandas as pd
 
 from avpviz import vehicle
 from avpviz._imports import lazy_module
+from avpviz.dataset import behaviour_note
 from avpviz.errors import AVPDataError
 from avpviz.ui.panel import Panel
 from avpviz.ui.sensed import SensedSection
@@ -219,6 +220,8 @@ class ModelPanel(Panel):
         self.spikes = W.HTML()
         self.spikes.add_class("avp-spikes")
         self.sensed = SensedSection(state)
+        self.behaviour_note = W.HTML()
+        self.behaviour_note.add_class("avp-behaviour-note")
 
         self.convention.observe(self.guard(lambda _c: self._refresh_all()), names="value")
         for w in (self.subset, self.method, self.range, self.delay):
@@ -236,6 +239,7 @@ class ModelPanel(Panel):
             W.HBox([self.subset, self.method]),
             self.range,
             self.residual,
+            self.behaviour_note,
             self.spikes,
             *self._gate(),
             self.chart_box,
@@ -373,10 +377,13 @@ class ModelPanel(Panel):
         )
         shown = frame.iloc[max(0, lo) : hi + 1]
         rows = []
+        errors: dict[str, dict[str, float]] = {}
         for sig, unit in (("v_y", "m/s"), ("r", "rad/s")):
             rmse = _rmse(est[f"{sig}_hat"], est[sig])
             base = vehicle.previous_sample_rmse(shown[sig].to_numpy(), shown["run"].to_numpy())
-            row = [f"{sig} [{unit}]", f"{rmse:.4g}", f"{base:.4g}"]
+            zero = vehicle.zero_rmse(est[sig].to_numpy())
+            errors[sig] = {"model": rmse, "previous": base, "zero": zero}
+            row = [f"{sig} [{unit}]", f"{rmse:.4g}", f"{base:.4g}", f"{zero:.4g}"]
             for conv in vehicle.CONVENTIONS:
                 row.append(f"{_rmse(free[f'{sig}_{conv}'], free[sig]):.4g}")
             row.append(
@@ -392,6 +399,7 @@ class ModelPanel(Panel):
                 "signal",
                 "one-step RMSE",
                 "previous-sample RMSE",
+                "zero-predictor RMSE",
                 "free run RMSE, paper",
                 "free run RMSE, textbook",
                 "one-step RMSE vs true (simulated)",
@@ -401,8 +409,13 @@ class ModelPanel(Panel):
             f"sample estimated from the measured state at the previous one "
             f"({html.escape(self.method.value)}, {convention} matrices). Previous sample: the "
             "baseline that predicts each sample by the one before; a model that does not beat "
-            f"it adds nothing at this step. Free run: samples {lo}-{lo + n_free - 1} "
+            f"it adds nothing at this step. Zero predictor: every sample predicted as 0 "
+            "(v_y = 0, r = 0). Free run: samples "
+            f"{lo}-{lo + n_free - 1} "
             f"({n_free / 600:.0f} s at 600 Hz), command delay {self.delay.value:g} s.</small>"
+        )
+        self.behaviour_note.value = (
+            f"<div class='avp-help'>{html.escape(behaviour_note(shown, errors, convention))}</div>"
         )
         self._show_free_run(free, free_run_ids)
         self._show_spikes(shown)
