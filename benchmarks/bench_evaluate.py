@@ -15,6 +15,11 @@ Usage::
     python benchmarks/bench_evaluate.py                      # both (the naive part takes long)
     python benchmarks/bench_evaluate.py --part naive --out /tmp/naive.json
     python benchmarks/bench_evaluate.py --part fast --naive-json /tmp/naive.json
+    python benchmarks/bench_evaluate.py --part fast --cv runs,recordings --no-importance
+
+The default model list is the seven classifiers and the two rules (``rule``,
+``flagall``); the permutation importance on the held-out folds runs unless
+``--no-importance`` (its total seconds are in the JSON, ``importance_seconds``).
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from avpviz import evaluate, models
 from avpviz.dataset import bundled_dataset
 
 
-def run(ds, exact: bool, seed: int, keys, cv: str = "stratified") -> dict:
+def run(ds, exact: bool, seed: int, keys, cv: str = "stratified", importance: bool = True) -> dict:
     start = time.perf_counter()
 
     def progress(model, fold, n):
@@ -55,6 +60,7 @@ def run(ds, exact: bool, seed: int, keys, cv: str = "stratified") -> dict:
         progress=progress,
         # The naive reference fits fold after fold, as a plain scikit-learn loop would.
         n_jobs=1 if exact else None,
+        importance=importance,
     )
     wall = time.perf_counter() - t0
     cpu = time.process_time() - c0
@@ -63,6 +69,10 @@ def run(ds, exact: bool, seed: int, keys, cv: str = "stratified") -> dict:
         "cv": cv,
         "exact": exact,
         "wall_seconds": wall,
+        "importance": importance,
+        "importance_seconds": float(
+            sum(f.get("importance_seconds", 0.0) for k in keys for f in res.per_fold[k])
+        ),
         "models": {
             k: {
                 "f1": res.summary[k]["f1"]["mean"],
@@ -111,7 +121,12 @@ def main(argv=None) -> int:
     p.add_argument(
         "--cv", default="stratified", help="comma list of schemes for the fast part (runs, blocked)"
     )
-    p.add_argument("--models", default=",".join(models.PAPER_MODELS))
+    p.add_argument("--models", default=",".join(models.PAPER_MODELS + models.RULE_MODELS))
+    p.add_argument(
+        "--no-importance",
+        action="store_true",
+        help="skip the permutation importance (its seconds are reported when it runs)",
+    )
     p.add_argument("--naive-json", type=Path, default=None, help="reuse a recorded naive run")
     p.add_argument("--out", type=Path, default=None, help="write the figures as JSON")
     args = p.parse_args(argv)
@@ -129,13 +144,13 @@ def main(argv=None) -> int:
     if "fast" in parts:
         for cv in schemes:
             print(f"fast defaults, {cv} CV ...", file=sys.stderr)
-            out[f"fast_{cv}"] = run(ds, False, args.seed, keys, cv)
+            out[f"fast_{cv}"] = run(ds, False, args.seed, keys, cv, not args.no_importance)
         out["fast"] = out[f"fast_{schemes[0]}"]
     if args.naive_json:
         out["naive"] = json.loads(args.naive_json.read_text()).get("naive")
     elif "naive" in parts:
         print("naive reference (exact estimators) ...", file=sys.stderr)
-        out["naive"] = run(ds, True, args.seed, keys)
+        out["naive"] = run(ds, True, args.seed, keys, importance=not args.no_importance)
     for cv in schemes if "fast" in parts else []:
         print(f"\n{cv} CV:")
         print(table(out[f"fast_{cv}"], out.get("naive") if cv == "stratified" else None))
