@@ -43,6 +43,10 @@ def test_scenario_table_moves_with_the_slider_and_verdict_is_shown(state):
         seen.add(html)
     assert len(seen) > 1  # the table changed when the slider moved
     assert "Recordings held out, laser on a moving car (attack.csv" in panel.verdict.value
+    # the Train results hold the same shares, per model at its own threshold
+    at = scenarios.scenario_rates(result, "rule").at()
+    assert "avp-train-scenarios" in train.metrics.value
+    assert f"<td>{at[0]['share']:.1%}</td>" in train.metrics.value
     assert "avp-verdict" in panel.verdict._dom_classes
     assert "avp-scenarios" in panel.scenarios._dom_classes
 

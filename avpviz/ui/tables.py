@@ -135,3 +135,31 @@ def scenario_html(rows: Sequence[dict], T: float) -> str:
         + f"<small>At T = {T:.3f}, out-of-fold scores. The normal row is the false-alarm share; "
         "an attack row above it is what the model adds to flagging rows at random.</small>"
     )
+
+
+def result_scenarios_html(result) -> str:
+    """Per model of a result: the share of each scenario's rows flagged at its own threshold."""
+    from avpviz.scenarios import KIND_LABELS, scenario_rates
+
+    keys = [k for k in result.models if k in result.scores]
+    if not keys:
+        return ""
+    rates = {k: scenario_rates(result, k) for k in keys}
+    first = rates[keys[0]]
+    header = ["Model"] + [
+        f"{KIND_LABELS.get(kind, kind)} ({name})"
+        for name, kind in zip(first.names, first.kinds, strict=True)
+    ]
+    rows = []
+    for k in keys:
+        at = rates[k].at()
+        rows.append(
+            [model_name(k)]
+            + ["n/a" if r["share"] != r["share"] else f"{r['share']:.1%}" for r in at]
+        )
+    return (
+        "<b>Rows flagged per scenario</b> "
+        + html_table(rows, header, css="avp-table avp-train-scenarios")
+        + "<small>Each model at its own alarm threshold (0.5 for classifiers and rules), "
+        "out-of-fold scores; the last column is the false-alarm share.</small>"
+    )

@@ -18,7 +18,7 @@ from avpviz.server.process import release_memory
 from avpviz.ui.labels import model_name, pretty_label, result_label
 from avpviz.ui.panel import Panel, error_line
 from avpviz.ui.style import STYLE
-from avpviz.ui.tables import metrics_table
+from avpviz.ui.tables import metrics_table, result_scenarios_html
 from avpviz.ui.vega import chart_widget
 
 
@@ -441,7 +441,11 @@ class TrainPanel(Panel):
             return
         # What the scheme did on these data, computed from the result's folds.
         cov = evaluate.fold_coverage(result.y, result.subset, result.fold)["text"]
-        self.metrics.value = metrics_table(result) + f"<small>{html.escape(cov)}</small>"
+        self.metrics.value = (
+            metrics_table(result)
+            + f"<small>{html.escape(cov)}</small>"
+            + result_scenarios_html(result)
+        )
         from avpviz import charts
 
         named = {model_name(k): result.summary[k] for k in result.models if k in result.summary}
