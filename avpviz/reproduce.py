@@ -592,11 +592,7 @@ def to_json(out: dict, data: Dataset | None = None) -> dict:
         },
         "events": out["events"],
         "scenarios": out.get("scenarios", {}),
-        "importance": {
-            s: {k: evaluate.mean_importance(r, k) for k in r.models}
-            for group in ("results", "detectors")
-            for s, r in out.get(group, {}).items()
-        },
+        "importance": _importance_json(out),
         "verdict": None if out.get("verdict") is None else out["verdict"].to_json(),
         "findings": [f.to_json() for f in out.get("findings", [])],
         "report": None
@@ -614,6 +610,15 @@ def to_json(out: dict, data: Dataset | None = None) -> dict:
             "fingerprint": data.fingerprint(),
         }
     return json_clean(doc)
+
+
+def _importance_json(out: dict) -> dict:
+    """Scheme -> model -> feature -> mean permutation importance (classifiers and detectors)."""
+    doc: dict = {}
+    for group in ("results", "detectors"):
+        for s, r in out.get(group, {}).items():
+            doc.setdefault(s, {}).update({k: evaluate.mean_importance(r, k) for k in r.models})
+    return doc
 
 
 def scores_frame(out: dict) -> pd.DataFrame:

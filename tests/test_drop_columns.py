@@ -110,6 +110,8 @@ def test_cli_drop_columns_changes_the_output(tmp_path, capsys, monkeypatch):
     assert b["results"]["runs"]["drop_columns"] == list(STANDING_CAR_COLUMNS)
     assert a["verdict"]["key"] == "verdict" and a["verdict"]["text"].startswith("Runs held out")
     kinds = [r["kind"] for r in a["scenarios"]["runs"]["nb"]["rows"]]
+    assert set(a["importance"]["runs"]) == {"nb", "rule"}
+    assert set(a["importance"]["runs"]["rule"]) == set(a["results"]["runs"]["feature_names"])
     assert kinds == ["moving", "parked", "normal"]
     assert cli.main([*base, "--drop-columns", "Timestamp"]) == 2
     assert "cannot drop 'Timestamp'" in capsys.readouterr().err
