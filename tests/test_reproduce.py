@@ -17,8 +17,15 @@ ROWS = {"normal": 2400, "attack1": 1200, "attack2": 1200}
 
 @pytest.fixture(scope="module")
 def sim_dir(tmp_path_factory):
+    """Small simulated files, each cut into recordings of 400 rows by 2 s gaps, so that the
+    recordings scheme has recordings enough for 5 folds (a small run of the simulator logs
+    one or two)."""
     d = tmp_path_factory.mktemp("simdata")
     simulate.write_dataset(d, seed=3, rows=ROWS)
+    for f in sorted(d.glob("sim-*.csv.gz")):
+        frame = pd.read_csv(f)
+        frame["Timestamp (s)"] += 2.0 * (np.arange(len(frame)) // 400)
+        frame.to_csv(f, index=False, compression="gzip", lineterminator="\r\n")
     return d
 
 
@@ -45,13 +52,18 @@ def test_reproduce_simulated_writes_tables_json_scores(env, capsys):
     )
     out = capsys.readouterr().out
     assert code == 0
-    for scheme in ("stratified", "runs", "blocked"):
+    for scheme in CV_SCHEMES:
         assert f"Table III: {scheme} 5-fold CV, 'paper'" in out
         assert f"Table III: {scheme} 5-fold CV, 'physics'" in out  # the detector
-    assert out.count("Table IV: detection margins") == 3
+    assert out.count("Table IV: detection margins") == len(CV_SCHEMES)
+    assert "Verdict: Recordings held out, laser on a moving car (sim-attack-1" in out
     assert "What the protocol hides (each finding with its source):" in out
     doc = json.loads(js.read_text())
-    assert set(doc["results"]) == {"stratified", "runs", "blocked"}
+    assert set(doc["results"]) == set(CV_SCHEMES)
+    assert doc["verdict"]["key"] == "verdict"
+    assert [r["kind"] for r in doc["scenarios"]["recordings"]["lr"]["rows"]] == [
+        "moving", "parked", "normal",
+    ]  # fmt: skip
     for d in doc["detectors"].values():
         assert d["feature_set"] == "physics" and set(d["summary"]) == {"physres"}
     for f in doc["report"]["findings"]:
@@ -68,7 +80,7 @@ def test_reproduce_simulated_writes_tables_json_scores(env, capsys):
         "0.4 - 0.5", "0.3 - 0.5", "0.4 - 0.6", "0.3 - 0.6",
     }  # fmt: skip
     scores = pd.read_csv(sc)
-    assert len(scores) == 6 * sum(ROWS.values())  # 3 schemes x (classifiers, detectors)
+    assert len(scores) == 2 * len(CV_SCHEMES) * sum(ROWS.values())  # (classifiers, detectors)
     assert {"cv", "label", "subset", "run", "fold", "score_lr", "score_nb", "score_physres"} <= set(
         scores.columns
     )
@@ -106,7 +118,8 @@ def test_findings_are_sentences(sim_dir):
     for f in rep["findings"]:
         assert f.text.endswith(".") and f.text.count(". ") <= 1  # one sentence (decimals aside)
         assert f.source_text.startswith(("data as loaded", "simulator assumption"))
-    assert "stratified" in rep["findings"][0].text
+    assert rep["findings"][0].key == "verdict"
+    assert "stratified" in next(f for f in rep["findings"] if f.key == "neighbour_leak").text
     assert set(rep["f1"]) == {f"{fs}/{s}" for fs in ("paper", "physics") for s in CV_SCHEMES}
     assert "| features / CV |" in rep["markdown"]
 
