@@ -37,3 +37,22 @@ def test_note_on_sensed_states():
     text = behaviour_note(frame, {"v_y": {"model": 1, "previous": 1, "zero": 1}}, "textbook")
     assert "does not find the lateral states computed" in text
     assert "cannot validate" not in text
+
+
+def test_model_panel_shows_the_zero_predictor_and_the_note(tmp_path):
+    from conftest import to_real_csv
+
+    from avpviz import dataset
+    from avpviz.ui import AppState, ModelPanel
+
+    path = tmp_path / "attack.csv"
+    to_real_csv(synthetic_log(1500, seed=2, label=1), path)
+    state = AppState(dataset=dataset.Dataset().load(path), dataset_label="test")
+    panel = ModelPanel(state)
+    panel.reveal()
+    panel.range.value = (100, 400)
+    assert "zero-predictor RMSE" in panel.residual.value
+    shown = state.dataset["attack.csv"].frame.iloc[100:401]
+    assert f"{vehicle.zero_rmse(shown['r'].to_numpy()):.4g}" in panel.residual.value
+    assert "avp-behaviour-note" in panel.behaviour_note._dom_classes
+    assert "cannot validate a dynamics model" in panel.behaviour_note.value
