@@ -32,12 +32,12 @@ def page():
 
 
 def _set_threshold(page, value: float):
-    readout = page.locator(".avp-threshold .widget-readout")
-    readout.click()
-    readout.fill(f"{value}")
-    readout.press("Enter")
+    box = page.locator(".avp-threshold .avp-t-input")  # the slider's number box (0.001 steps)
+    box.click()
+    box.fill(f"{value}")
+    box.press("Enter")
     page.wait_for_function(
-        f"document.querySelector('.avp-scenarios').innerText.includes('T = {value:.3f}')"
+        f"document.querySelector('.avp-fpfn').innerText.includes('T = {value:.3f}')"
     )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 from conftest import synthetic_log, to_real_csv
 
@@ -31,24 +32,23 @@ def test_scenario_table_moves_with_the_slider_and_verdict_is_shown(state):
     assert train.error.value == ""
     result = next(iter(state.results.values()))
     key = state.current[1]
-    seen = set()
-    for T in (0.05, 0.5, 0.95):
-        panel.slider.value = T
-        html = panel.scenarios.value
-        rows = scenarios.scenario_rates(result, key).at(T)
-        assert rows[0]["kind"] == "moving"  # the moving-car attack first
-        for r in rows:
-            assert f"{r['flagged']:,} / {r['rows']:,}" in html
-        assert html.index("laser on a moving car") < html.index("normal driving")
-        seen.add(html)
-    assert len(seen) > 1  # the table changed when the slider moved
+    # the page's table: rows flagged per scenario at every slider position, moving car first
+    header = panel.slider.header
+    scen = header["scenarios"][0]
+    rates = scenarios.scenario_rates(result, key)
+    assert scen["names"] == list(rates.names) and rates.kinds[0] == "moving"
+    assert scen["labels"][0] == "laser on a moving car"
+    G = header["steps"] + 1
+    buf = np.frombuffer(panel.slider.table, dtype="<i4")
+    flagged = buf[2 * G * len(header["names"]) :][: len(scen["names"]) * G].reshape(-1, G)
+    np.testing.assert_array_equal(flagged, rates.on_grid(np.arange(G) / header["steps"]))
+    assert len({tuple(flagged[:, k]) for k in (50, 500, 950)}) > 1  # it moves with T
     assert "Recordings held out, laser on a moving car (attack.csv" in panel.verdict.value
+    assert "avp-verdict" in panel.verdict._dom_classes
     # the Train results hold the same shares, per model at its own threshold
     at = scenarios.scenario_rates(result, "rule").at()
     assert "avp-train-scenarios" in train.metrics.value
     assert f"<td>{at[0]['share']:.1%}</td>" in train.metrics.value
-    assert "avp-verdict" in panel.verdict._dom_classes
-    assert "avp-scenarios" in panel.scenarios._dom_classes
 
 
 def test_drop_columns_preset_train_importance_and_share_link(state):

@@ -117,26 +117,6 @@ def confusion_html(r: th.Rates) -> str:
     )
 
 
-def scenario_html(rows: Sequence[dict], T: float) -> str:
-    """The share of each scenario's rows flagged at ``T`` (rows of
-    :meth:`avpviz.scenarios.ScenarioRates.at`), moving-car attack first."""
-    from avpviz.scenarios import KIND_LABELS
-
-    table = [
-        [
-            f"{KIND_LABELS.get(r['kind'], r['kind'])} ({r['subset']})",
-            f"{r['flagged']:,} / {r['rows']:,}",
-            "n/a" if r["share"] != r["share"] else f"{r['share']:.1%}",
-        ]
-        for r in rows
-    ]
-    return (
-        html_table(table, ["Scenario", "Rows flagged", "Share"], css="avp-table avp-scenario-table")
-        + f"<small>At T = {T:.3f}, out-of-fold scores. The normal row is the false-alarm share; "
-        "an attack row above it is what the model adds to flagging rows at random.</small>"
-    )
-
-
 def result_scenarios_html(result) -> str:
     """Per model of a result: the share of each scenario's rows flagged at its own threshold."""
     from avpviz.scenarios import KIND_LABELS, scenario_rates
