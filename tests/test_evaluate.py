@@ -30,6 +30,26 @@ def small(small_dir):
     return bundled_dataset(small_dir)
 
 
+@pytest.fixture(scope="module")
+def small_recordings_dir(tmp_path_factory):
+    """The small files cut into recordings of 400 rows by 2 s gaps (a small run of the
+    simulator logs one or two recordings per file, too few for 5 folds)."""
+    import pandas as pd
+
+    d = tmp_path_factory.mktemp("sim-rec")
+    simulate.write_dataset(d, seed=7, rows=SMALL_ROWS)
+    for f in sorted(d.glob("sim-*.csv.gz")):
+        frame = pd.read_csv(f)
+        frame["Timestamp (s)"] += 2.0 * (np.arange(len(frame)) // 400)
+        frame.to_csv(f, index=False, compression="gzip", lineterminator="\r\n")
+    return d
+
+
+@pytest.fixture(scope="module")
+def small_recordings(small_recordings_dir):
+    return bundled_dataset(small_recordings_dir)
+
+
 def _labels_runs(seed=0):
     rng = np.random.default_rng(seed)
     lengths = rng.integers(80, 400, size=12)
@@ -213,9 +233,10 @@ def test_fold_metrics_one_class_gives_nan_auc():
 
 
 @pytest.mark.parametrize("cv", evaluate.CV_SCHEMES)
-def test_same_seed_same_numbers(small, cv):
-    a = cross_validate(small, FAST, "physics", cv, seed=2, cache=False)
-    b = cross_validate(small, FAST, "physics", cv, seed=2, cache=False)
+def test_same_seed_same_numbers(small, small_recordings, cv):
+    data = small_recordings if cv == "recordings" else small
+    a = cross_validate(data, FAST, "physics", cv, seed=2, cache=False)
+    b = cross_validate(data, FAST, "physics", cv, seed=2, cache=False)
     for k in FAST:
         np.testing.assert_array_equal(a.scores[k], b.scores[k])
         assert a.summary[k] == b.summary[k]
@@ -338,13 +359,13 @@ def test_table_iii_layout(small):
         table_iii(r, metrics=["auc"])
 
 
-def test_shipped_results_round_trip(small_dir, tmp_path, monkeypatch):
+def test_shipped_results_round_trip(small_recordings_dir, tmp_path, monkeypatch):
     import shutil
 
     from avpviz.reproduce import ship
 
     data = tmp_path / "data"
-    shutil.copytree(small_dir, data)
+    shutil.copytree(small_recordings_dir, data)
     monkeypatch.setenv("AVPVIZ_DATA", str(data))
     out = ship(models=FAST)
     assert out == data / "results"
