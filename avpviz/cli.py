@@ -230,6 +230,26 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_simulate)
 
+    _add_compare_parser(sub)
+    _add_fit_parser(sub)
+
+    p = sub.add_parser("fetch", help="download the real AVP-Dataset files")
+    p.add_argument("--dir", type=Path, default=None, help="target folder (default: user cache)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_fetch)
+
+    p = sub.add_parser("reproduce", help="run the paper's evaluation protocol")
+    _add_reproduce_args(p)
+    p.set_defaults(func=_cmd_reproduce)
+
+    _add_lesson_parser(sub)
+
+    _add_app_parser(sub)
+    return parser
+
+
+def _add_compare_parser(sub) -> None:
+    """``avpviz compare SIM REAL``: the realism verdict."""
     p = sub.add_parser(
         "compare",
         help="compare a simulated log with a real one (exit 0 realistic, 1 not, 2 bad input)",
@@ -255,17 +275,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_compare)
 
-    _add_fit_parser(sub)
 
-    p = sub.add_parser("fetch", help="download the real AVP-Dataset files")
-    p.add_argument("--dir", type=Path, default=None, help="target folder (default: user cache)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_fetch)
-
-    p = sub.add_parser("reproduce", help="run the paper's evaluation protocol")
-    _add_reproduce_args(p)
-    p.set_defaults(func=_cmd_reproduce)
-
+def _add_lesson_parser(sub) -> None:
+    """``avpviz lesson``: the threshold lesson as one HTML file."""
     p = sub.add_parser("lesson", help="write the threshold lesson as one HTML file (no server)")
     src = p.add_mutually_exclusive_group()
     src.add_argument("--data", type=Path, help="folder with the three real AVP files")
@@ -278,6 +290,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, type=Path, help="the HTML file to write")
     p.set_defaults(func=_cmd_lesson)
 
+
+def _add_app_parser(sub) -> None:
+    """``avpviz app``: serve the app with Voila."""
     p = sub.add_parser("app", help="serve the app with Voila")
     p.add_argument(
         "--host",
@@ -329,7 +344,6 @@ def build_parser() -> argparse.ArgumentParser:
     # Refused with a message: a token on the command line is in every user's `ps`.
     p.add_argument("--token", default=None, help=argparse.SUPPRESS)
     p.set_defaults(func=_cmd_app)
-    return parser
 
 
 def _add_fit_parser(sub) -> None:

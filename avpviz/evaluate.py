@@ -64,7 +64,7 @@ import warnings
 from collections.abc import Callable, Iterable
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -908,7 +908,91 @@ def _canonical_splits(frame: pd.DataFrame, cv: str, n_splits: int, seed: int, ga
     return order, back, y, run, subset, splits, fold
 
 
-def cross_validate(
+class _Setup(NamedTuple):
+    """What every model of one :func:`cross_validate` call shares (canonical row order)."""
+
+    X: np.ndarray
+    y: np.ndarray
+    splits: list
+    names: list[str]
+    fold: np.ndarray
+    back: np.ndarray
+    common: str
+    where: Path
+    readers: list
+    cache: bool
+
+
+class _ModelRun(NamedTuple):
+    """One model's record in a :class:`CVResult` (scores in the caller's row order)."""
+
+    scores: np.ndarray
+    per_fold: list[dict]
+    fit_seconds: float
+    predict_seconds: float
+    note: str
+    threshold: float
+    cached: bool
+    entry: str
+
+
+def _model_run(key, setup: _Setup, seed, exact, n_splits, jobs, progress, importance) -> _ModelRun:
+    """One model of :func:`cross_validate`: its stored entry if there is one, else its folds."""
+    spec = _models.MODELS[key]
+    proto = _models.make_model(key, seed=seed, exact=exact)
+    name = store.entry_name(setup.common, key, _models.model_params(proto))
+    threshold = DETECTOR_THRESHOLD if spec.normal_only else CLASSIFIER_THRESHOLD
+    note = "" if (exact or spec.exact) and not spec.normal_only else spec.note
+    if exact and spec.normal_only:
+        note = "trained on normal samples only"
+    # Entries hold scores in the caller's row order (what the app and the shipped
+    # results index), so the fold hash is of that order too.
+    fold_out = setup.fold[setup.back]
+    hit = store.find_entry(name, fold_out, setup.readers) if setup.cache else None
+    if hit is not None:
+        scores_in, info = hit
+        if progress is not None:
+            progress(key, n_splits, n_splits)
+        return _ModelRun(
+            scores_in, info["per_fold"], float(info["fit_seconds"]),
+            float(info["predict_seconds"]), note, threshold, True, name,
+        )  # fmt: skip
+    scores, folds_info = _run_model(
+        key, setup.X, setup.y, setup.splits, setup.names, seed, exact, threshold, jobs,
+        progress, importance,
+    )  # fmt: skip
+    run = _ModelRun(
+        scores[setup.back],
+        folds_info,
+        float(sum(f["fit_seconds"] for f in folds_info)),
+        float(sum(f["predict_seconds"] for f in folds_info)),
+        note,
+        threshold,
+        False,
+        name,
+    )
+    if setup.cache:
+        try:
+            store.save_entry(
+                setup.where / name,
+                run.scores,
+                fold_out,
+                {
+                    "per_fold": folds_info,
+                    "fit_seconds": run.fit_seconds,
+                    "predict_seconds": run.predict_seconds,
+                    "model": key,
+                    "params": _models.model_params(proto),
+                },
+            )
+        except OSError:
+            pass  # a read-only cache only costs the next run its time
+    if progress is not None:
+        progress(key, n_splits, n_splits)
+    return run
+
+
+def cross_validate(  # long: a 55-line numpydoc docstring (every argument); the code is 81 lines
     data: Dataset | pd.DataFrame,
     models: Iterable[str] = _catalog.PAPER_MODELS,
     feature_set: str = "paper",
@@ -1007,57 +1091,11 @@ def cross_validate(
     where = Path(cache_dir) if cache_dir is not None else store.default_cache_dir()
     readers = [where] + ([store.shipped_dir()] if use_shipped else [])
 
-    result_scores, per_fold, fit_s, pred_s, notes, thr, cached = {}, {}, {}, {}, {}, {}, {}
-    entries: dict[str, str] = {}
-    for key in keys:
-        spec = _models.MODELS[key]
-        proto = _models.make_model(key, seed=seed, exact=exact)
-        name = store.entry_name(common, key, _models.model_params(proto))
-        entries[key] = name
-        thr[key] = DETECTOR_THRESHOLD if spec.normal_only else CLASSIFIER_THRESHOLD
-        notes[key] = "" if (exact or spec.exact) and not spec.normal_only else spec.note
-        if exact and spec.normal_only:
-            notes[key] = "trained on normal samples only"
-        # Entries hold scores in the caller's row order (what the app and the
-        # shipped results index), so the fold hash is of that order too.
-        hit = store.find_entry(name, fold[back], readers) if cache else None
-        if hit is not None:
-            scores_in, info = hit
-            per_fold[key] = info["per_fold"]
-            fit_s[key] = float(info["fit_seconds"])
-            pred_s[key] = float(info["predict_seconds"])
-            result_scores[key] = scores_in
-            cached[key] = True
-            if progress is not None:
-                progress(key, n_splits, n_splits)
-            continue
-        scores, folds_info = _run_model(
-            key, X, y, splits, list(feats.names), seed, exact, thr[key], jobs, progress,
-            importance,
-        )  # fmt: skip
-        per_fold[key] = folds_info
-        fit_s[key] = float(sum(f["fit_seconds"] for f in folds_info))
-        pred_s[key] = float(sum(f["predict_seconds"] for f in folds_info))
-        result_scores[key] = scores[back]
-        cached[key] = False
-        if cache:
-            try:
-                store.save_entry(
-                    where / name,
-                    result_scores[key],
-                    fold[back],
-                    {
-                        "per_fold": folds_info,
-                        "fit_seconds": fit_s[key],
-                        "predict_seconds": pred_s[key],
-                        "model": key,
-                        "params": _models.model_params(proto),
-                    },
-                )
-            except OSError:
-                pass  # a read-only cache only costs the next run its time
-        if progress is not None:
-            progress(key, n_splits, n_splits)
+    setup = _Setup(X, y, splits, list(feats.names), fold, back, common, where, readers, cache)
+    runs = {
+        key: _model_run(key, setup, seed, exact, n_splits, jobs, progress, importance)
+        for key in keys
+    }
 
     # Laser truth where a subset has it (simulated), -1 where it is unknown (real files).
     laser = frame["laser"].fillna(-1).to_numpy() if "laser" in frame else None
@@ -1072,21 +1110,21 @@ def cross_validate(
         t=frame["t"].to_numpy(float),
         laser=None if laser is None else laser.astype(np.int8),
         fold=fold[back],
-        scores=result_scores,
-        per_fold=per_fold,
-        summary={k: summarize(per_fold[k]) for k in keys},
-        fit_seconds=fit_s,
-        predict_seconds=pred_s,
-        notes=notes,
-        thresholds=thr,
+        scores={k: r.scores for k, r in runs.items()},
+        per_fold={k: r.per_fold for k, r in runs.items()},
+        summary={k: summarize(r.per_fold) for k, r in runs.items()},
+        fit_seconds={k: r.fit_seconds for k, r in runs.items()},
+        predict_seconds={k: r.predict_seconds for k, r in runs.items()},
+        notes={k: r.note for k, r in runs.items()},
+        thresholds={k: r.threshold for k, r in runs.items()},
         n_splits=n_splits,
         include_armed=bool(include_armed),
         gap=gap,
         fingerprint=fingerprint,
-        cached=cached,
+        cached={k: r.cached for k, r in runs.items()},
         feature_names=list(feats.names),
         exact=bool(exact),
-        entries=entries,
+        entries={k: r.entry for k, r in runs.items()},
         scenarios=_scenarios_of(frame),
         drop_columns=drop,
     )

@@ -129,7 +129,7 @@ def _episodes(on: np.ndarray, start: np.ndarray) -> list[tuple[int, int]]:
     return [(int(b), int(e)) for b, e in zip(begins, ends, strict=True)]
 
 
-def event_metrics(
+def event_metrics(  # long: a 43-line numpydoc docstring (the episode rules); the code is 88 lines
     t: Any,
     labels: Any,
     scores: Any,

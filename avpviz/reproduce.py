@@ -204,7 +204,7 @@ def _merge(a: CVResult, b: CVResult) -> CVResult:
     return merge_results(a, b)
 
 
-def protocol_report(
+def protocol_report(  # long: one report assembled in the order it prints (tables, findings, notes)
     data: Dataset | pd.DataFrame,
     models: Iterable[str] = _models.PAPER_MODELS + _models.RULE_MODELS,
     seed: int = 0,
@@ -414,7 +414,7 @@ def _format_events(ev: dict, key: str) -> str:
 # --------------------------------------------------------------------------- run
 
 
-def reproduce(
+def reproduce(  # long: the protocol run in the order it prints; 37 lines are its docstring
     data: Dataset,
     models: Iterable[str] = _models.PAPER_MODELS + _models.RULE_MODELS,
     feature_set: str = "paper",
