@@ -358,6 +358,15 @@ def downsample(
 # --------------------------------------------------------------------------- histogram
 
 
+def count_decades(top: float) -> list[int]:
+    """Axis ticks 0, 1, 10, 100, ... up to the first power of ten at or above ``top`` [count]."""
+    ticks, v = [0, 1], 1
+    while v < top:
+        v *= 10
+        ticks.append(v)
+    return ticks
+
+
 def score_histogram(
     hist: Mapping[str, Any],
     threshold: float = 0.5,
@@ -448,6 +457,12 @@ def _histogram_bars(
     """The two classes' bars, light fills with a solid outline each."""
     y_title = "Density [-]" if density else "Count [samples]"
     y_scale = alt.Scale(type="symlog") if log_y else alt.Undefined
+    y_axis: Any = alt.Undefined
+    if log_y and not density:
+        # Symlog's own ticks read 0, 5,000, 10,000, 20,000 with nothing between:
+        # label every decade instead, so a student reads the axis as a log one.
+        y_title = "Count [samples, log scale]"
+        y_axis = alt.Axis(values=count_decades(float(data["value"].max())), format=",d")
     classes = alt.Scale(domain=["normal", "attack"], range=[PALETTE["normal"], PALETTE["attack"]])
     # Where the classes overlap both outlines stay visible (opaque bars blended into an
     # unnamed brown).
@@ -457,7 +472,7 @@ def _histogram_bars(
         .encode(
             x=alt.X("lo:Q", title=score_title, scale=alt.Scale(domain=[edges[0], edges[-1]])),
             x2="hi:Q",
-            y=alt.Y("value:Q", stack=None, title=y_title, scale=y_scale),
+            y=alt.Y("value:Q", stack=None, title=y_title, scale=y_scale, axis=y_axis),
             y2=alt.datum(0),
             color=alt.Color("class:N", title="Class", scale=classes, legend=_BOTTOM_LEGEND),
             stroke=alt.Color("class:N", scale=classes, legend=None),

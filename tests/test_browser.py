@@ -85,7 +85,7 @@ def test_3_training_fills_the_metrics_table(page):
     page.locator(".avp-cv select").select_option(label="runs held out")
     page.locator(".avp-train").click()
     page.wait_for_function(
-        "document.querySelector('.avp-progress-text').innerText.startsWith('done')",
+        "['done', 'looked up'].includes(document.querySelector('.avp-progress-text').innerText)",
         timeout=TIMEOUT,
     )
     table = text(page, ".avp-metrics")
@@ -324,11 +324,11 @@ def test_9_layout_at_800_px_one_column_legends_inside(page):
 def test_10_copied_link_opens_the_same_state(page):
     _set_threshold(page, 0.3)
     page.locator("button.avp-share").click()
-    page.wait_for_function("document.querySelector('.avp-share-url').value.includes('T=0.300')")
+    page.wait_for_function("document.querySelector('.avp-share-url').value.includes('T=0.3&')")
     link = page.locator(".avp-share-url").input_value()
     assert "model=nb" in link and "cv=runs" in link and "features=paper" in link
     # the address bar follows the state once the slider rests: a reload restores it
-    page.wait_for_function("window.location.search.includes('T=0.300')")
+    page.wait_for_function("window.location.search.includes('T=0.3&')")
     other = page.context.browser.new_page(viewport={"width": 1280, "height": 2400})
     other.set_default_timeout(TIMEOUT)
     other.goto(link, timeout=TIMEOUT)

@@ -726,3 +726,30 @@ def test_sensed_free_run_chart_rows_and_clip():
         sensed_free_run_chart(runs, models=["missing"])
     with pytest.raises(AVPDataError, match="runs need columns"):
         sensed_free_run_chart(runs.drop(columns="window"))
+
+
+def test_log_count_axis_labels_every_decade():
+    import numpy as np
+
+    from avpviz import charts
+    from avpviz import threshold as th
+
+    y = np.r_[np.zeros(3000, int), np.ones(40, int)]
+    s = np.r_[np.linspace(0, 0.4, 3000), np.linspace(0.6, 1, 40)]
+    spec = charts.score_histogram(th.histograms(y, s), log_y=True).to_dict()
+    axes = [
+        layer["encoding"]["y"]
+        for layer in spec.get("layer", [spec])
+        if "y" in layer.get("encoding", {})
+    ]
+    y_enc = next(a for a in axes if a.get("scale", {}).get("type") == "symlog")
+    assert y_enc["axis"]["values"][:4] == [0, 1, 10, 100]
+    assert "log scale" in y_enc["title"]
+    assert charts.count_decades(5) == [0, 1, 10] and charts.count_decades(10_000) == [
+        0,
+        1,
+        10,
+        100,
+        1000,
+        10_000,
+    ]

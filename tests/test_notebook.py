@@ -22,7 +22,7 @@ def test_notebook_executes_without_errors():
     widgets = [
         o for o in outputs if "application/vnd.jupyter.widget-view+json" in o.get("data", {})
     ]
-    assert len(widgets) == 7  # one per panel and the share bar
+    assert len(widgets) == 8  # one per panel, the share bar and the setup line
 
 
 def test_notebook_is_thin_and_committed_without_outputs():

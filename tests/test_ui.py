@@ -164,7 +164,8 @@ def test_training_more_models_keeps_the_earlier_ones(small_state, tmp_path, monk
     # the same settings again: precomputed (the cache), said so, no time claimed
     train.button.click()
     assert train.last.cached["lr"]
-    assert "precomputed with these settings" in train.run_summary.value
+    assert "computed before with these settings" in train.run_summary.value
+    assert train.progress_text.value == "looked up"
     assert "precomputed" in train.metrics.value
     train.recompute.click()  # really trains
     assert not train.last.cached["lr"] and "trained now" in train.run_summary.value
@@ -358,7 +359,7 @@ def test_url_state_round_trip_and_bad_values(trained):
     assert params["threshold"] == 0.3 and (params["margin_lo"], params["margin_hi"]) == (0.2, 0.6)
     assert state.current == ("paper/stratified", "lr")
     assert state.threshold == 0.3 and state.margin == (0.2, 0.6)
-    assert share.sync.query == "model=lr&cv=stratified&features=paper&T=0.300&margin=0.2,0.6"
+    assert share.sync.query == "model=lr&cv=stratified&features=paper&T=0.3&margin=0.2,0.6"
     # a fresh state reads its own link back
     other = AppState(dataset=state.dataset, results=dict(state.results))
     assert other.apply_query(share.sync.query) == []
@@ -775,7 +776,8 @@ def test_train_panel_in_a_worker_gives_the_in_process_numbers(small_state, tmp_p
         panel.button.click()
         assert panel.error.value == ""
         assert panel.progress.value == panel.progress.max == 10
-        assert panel.progress_text.value.startswith("done in")
+        assert panel.progress_text.value == "done"
+        assert "trained now: Naive Bayes, Logistic Regression in" in panel.run_summary.value
         panels[isolated] = panel
     a, b = panels[True].last, panels[False].last
     assert a.models == b.models == ["nb", "lr"] and not any(a.cached.values())

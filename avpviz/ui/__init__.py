@@ -10,6 +10,7 @@ from avpviz.ui.data import DataPanel
 from avpviz.ui.export import ExportPanel
 from avpviz.ui.model import ModelPanel
 from avpviz.ui.replay import ReplayPanel
+from avpviz.ui.setup import SetupLine
 from avpviz.ui.share import ShareBar
 from avpviz.ui.state import AppState
 from avpviz.ui.threshold import ThresholdPanel
@@ -21,6 +22,7 @@ __all__ = [
     "ExportPanel",
     "ModelPanel",
     "ReplayPanel",
+    "SetupLine",
     "ShareBar",
     "ThresholdPanel",
     "TrainPanel",

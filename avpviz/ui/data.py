@@ -75,6 +75,24 @@ def realism_cells(dataset: ds.Dataset, verdicts: dict) -> list[str]:
     return cells
 
 
+BUNDLED_LABEL = "bundled simulated QCar data"
+
+
+def browser_message(message: str) -> str:
+    """``message`` with the server's cache folder replaced by what a browser's user can do.
+
+    :mod:`avpviz.fetch` says "download URL by hand into DIR/" for a terminal user; in
+    the page, DIR is a folder of the server (e.g. its ``~/.cache/avpviz/``).
+    """
+    import re
+
+    return re.sub(
+        r"download (\S+) by hand into \S+",
+        r"download \1 to your computer and upload it here (Upload as: from file)",
+        message,
+    )
+
+
 AUDIT_HEADER = [
     "subset",
     "label",
@@ -102,6 +120,8 @@ class DataPanel(Panel):
     resamples of the real runs), kept in :attr:`verdicts` by the subsets'
     names and contents, and shown in the audit from then on.
     """
+
+    page_name = "data"
 
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
@@ -158,6 +178,7 @@ class DataPanel(Panel):
         self.realism_button.on_click(self.guard(lambda _b: self.judge_realism()))
         self.uploader.on_file(self.guard(self._on_file))
         state.observe(self.guard(lambda _c: self.refresh()), names="dataset")
+        state.observe(self.guard(lambda _c: self._from_link()), names="data_request")
 
         self.children = [
             STYLE,
@@ -186,7 +207,7 @@ class DataPanel(Panel):
     def use_bundled(self) -> None:
         self.clear_error()
         self.notice.value = ""
-        self.state.set_dataset(ds.bundled_dataset(), "bundled simulated QCar data")
+        self.state.set_dataset(ds.bundled_dataset(), BUNDLED_LABEL)
         self.state.load_shipped_results()
 
     def clear(self) -> None:
@@ -218,8 +239,26 @@ class DataPanel(Panel):
             raise AVPDataError(refused)
         self.load_bytes(name, data, self.upload_label.value)  # type: ignore[arg-type]  # set unless refused
 
+    def _from_link(self) -> None:
+        """A link asked for the bundled or the real data (``?data=bundled|real``)."""
+        want = self.state.data_request
+        if want == "real":
+            self.fetch()
+        elif want == "bundled" and self.state.dataset_label != BUNDLED_LABEL:
+            self.use_bundled()
+
     def fetch(self) -> None:
-        """Download the real AVP files (internet needed) and load them."""
+        """Download the real AVP files (internet needed) and load them.
+
+        A failure is one line that names no folder of the server (the browser's
+        user cannot reach it): download the file and upload it here instead.
+        """
+        try:
+            self._fetch()
+        except AVPDataError as exc:
+            raise AVPDataError(browser_message(str(exc))) from exc
+
+    def _fetch(self) -> None:
         from avpviz import fetch
 
         self.clear_error()

@@ -179,6 +179,8 @@ class ExportPanel(Panel):
     ``avp-error``.
     """
 
+    page_name = "export"
+
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
         self.chooser = ModelChooser(state, "avp-export-model")

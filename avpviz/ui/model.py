@@ -15,7 +15,7 @@ from avpviz.dataset import behaviour_note
 from avpviz.errors import AVPDataError
 from avpviz.ui.panel import Panel
 from avpviz.ui.sensed import SensedSection
-from avpviz.ui.style import STYLE
+from avpviz.ui.style import STYLE, details_html
 from avpviz.ui.tables import html_table
 from avpviz.ui.vega import chart_widget
 
@@ -80,6 +80,29 @@ def moving_range(frame: pd.DataFrame, width: int = 200, v_min: float = 0.3) -> t
     hits = np.flatnonzero(counts == width)
     lo = int(hits[0]) if hits.size else 0
     return lo, lo + width
+
+
+#: The instance range of the paper's Fig. 4 [samples].
+PAPER_RANGE = (5000, 5200)
+
+
+def paper_range_note(frame: pd.DataFrame, name: str, opened: tuple[int, int]) -> str:
+    """Plain text: does the car drive in the paper's range of this subset, and where the panel opened.
+
+    Computed from the logged ``v_x`` [m/s] of ``frame`` over :data:`PAPER_RANGE`.
+    """
+    lo, hi = PAPER_RANGE
+    where = f"The panel opened on samples {opened[0]}-{opened[1]}, where the car drives."
+    if len(frame) <= hi:
+        return f"The paper plots samples {lo}-{hi}; {name} has only {len(frame):,}. {where}"
+    v = np.abs(frame["v_x"].to_numpy(float)[lo : hi + 1])
+    mean = float(np.nanmean(v)) if np.isfinite(v).any() else 0.0
+    if mean < 0.1:
+        return (
+            f"The paper plots samples {lo}-{hi}. In {name} the car stands still there "
+            f"(mean speed {mean:.2g} m/s), so every lateral state is 0. {where}"
+        )
+    return f"The paper plots samples {lo}-{hi}; in {name} the car drives there (mean speed {mean:.2f} m/s)."
 
 
 #: Length of the free run [samples]: at least this many from the range's start (about
@@ -150,6 +173,8 @@ class ModelPanel(Panel):
     when the panel is first shown.
     """
 
+    page_name = "model"
+
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
         self.convention = W.ToggleButtons(
@@ -176,6 +201,7 @@ class ModelPanel(Panel):
             ],
             description="Preset",
         )
+        self.preset.add_class("avp-preset")
         self.preset.observe(self.guard(self._on_preset), names="value")
         params_box = W.GridBox(
             list(self.fields.values()),
@@ -191,6 +217,7 @@ class ModelPanel(Panel):
             style={"description_width": "70px"},
             layout=W.Layout(width="420px"),
         )
+        self.method.add_class("avp-method")
         self.range = W.IntRangeSlider(
             value=(5000, 5200),
             min=0,
@@ -201,6 +228,8 @@ class ModelPanel(Panel):
             layout=W.Layout(width="600px"),
         )
         self.range.add_class("avp-range")
+        self.paper_range = W.HTML()
+        self.paper_range.add_class("avp-paper-range")
         self._range_of = None  # the subset the range was last placed on
         self.delay = W.BoundedFloatText(
             value=0.0,
@@ -214,9 +243,11 @@ class ModelPanel(Panel):
         self.delay.add_class("avp-delay")
         self.chart_box = W.VBox()
         self.residual = W.HTML()
+        self.residual.add_class("avp-residual")
         self.free_box = W.VBox()
         self.free_box.add_class("avp-free-run")
         self.free_text = W.HTML()
+        self.free_text.add_class("avp-free-text")
         self.spikes = W.HTML()
         self.spikes.add_class("avp-spikes")
         self.sensed = SensedSection(state)
@@ -228,6 +259,7 @@ class ModelPanel(Panel):
             w.observe(self.guard(lambda _c: self._on_control()), names="value")
         state.observe(self.guard(lambda _c: self._on_dataset()), names="dataset")
         state.observe(self.guard(lambda _c: self._refresh_all()), names="params")
+        state.observe(self.guard(lambda _c: self._range_from_state()), names="model_range")
 
         self.children = [
             STYLE,
@@ -238,6 +270,7 @@ class ModelPanel(Panel):
             self.matrices,
             W.HBox([self.subset, self.method]),
             self.range,
+            self.paper_range,
             self.residual,
             self.behaviour_note,
             self.spikes,
@@ -308,6 +341,20 @@ class ModelPanel(Panel):
                 f"A = [[{A[0, 0]:.4f}, {A[0, 1]:.4f}], [{A[1, 0]:.4f}, {A[1, 1]:.4f}]], "
                 f"B = [{B[0]:.4f}, {B[1]:.4f}], eigenvalues {eig} 1/s {badge}</div>"
             )
+        parts.append(
+            f"<small>At v_x = {params.v_nominal:g} m/s. Only the yaw rate's steady state can "
+            "agree; the eigenvalues and the free run below tell the models apart.</small>"
+        )
+        parts.append(
+            details_html(
+                "How avpviz reads the paper's matrices (for reviewers)",
+                self._matrix_notes(params),
+            )
+        )
+        self.matrices.value = "".join(parts)
+
+    @staticmethod
+    def _matrix_notes(params) -> str:
         gains = {c: vehicle.model_report(params, convention=c) for c in ("paper", "textbook")}
         g_r = {c: g["yaw_rate_gain"] for c, g in gains.items()}
         g_v = {c: g["lateral_velocity_gain"] for c, g in gains.items()}
@@ -315,8 +362,8 @@ class ModelPanel(Panel):
         def fmt(v, unit):
             return "none" if v is None else f"{v:+.3f} {unit}"
 
-        parts.append(
-            f"<small>At v_x = {params.v_nominal:g} m/s. The paper prints "
+        return (
+            "The paper prints "
             "[[0.7407, 0], [0, 1.1598]] and [-0.3703, -3.6244]: the -v_x coupling is dropped, "
             "and avpviz's 'paper' matrices put a + inside D (eq. 15 prints a minus, which gives "
             "D = 0 for Table II's lf = lr, Cf = Cr; the printed 1.1598 needs the plus). With "
@@ -325,10 +372,8 @@ class ModelPanel(Panel):
             "For the parameters above, steady-state yaw-rate gains: paper "
             f"{fmt(g_r['paper'], '1/s')}, textbook {fmt(g_r['textbook'], '1/s')}; "
             f"lateral-velocity gains: paper {fmt(g_v['paper'], 'm/s/rad')}, textbook "
-            f"{fmt(g_v['textbook'], 'm/s/rad')}. Only the yaw rate's steady state can agree; "
-            "eigenvalues and the free run below tell the models apart.</small>"
+            f"{fmt(g_v['textbook'], 'm/s/rad')}."
         )
-        self.matrices.value = "".join(parts)
 
     def _on_dataset(self) -> None:
         names = self.state.dataset.names
@@ -345,6 +390,25 @@ class ModelPanel(Panel):
             return
         with self._quietly():
             self._fit_range(reset=self.subset.value != self._range_of)
+        if self.subset.value:  # the share link carries the view
+            lo, hi = self.range.value
+            self.state.model_range = f"{self.subset.value}:{lo}-{hi}"
+        self.show_estimates()
+
+    def _range_from_state(self) -> None:
+        """A link set ``subset:lo-hi``: show it (a subset not loaded here is refused)."""
+        view = self.state.model_range
+        if not view or view == f"{self.subset.value}:{self.range.value[0]}-{self.range.value[1]}":
+            return
+        name, _, span = view.rpartition(":")
+        if name not in self.state.dataset.names:
+            raise AVPDataError(f"the link's range names {name!r}, which is not loaded here")
+        lo, hi = (int(x) for x in span.split("-"))
+        with self._quietly():
+            self.subset.value = name
+            self._fit_range(reset=True)
+            top = self.range.max
+            self.range.value = (min(lo, top), min(max(lo, hi), top))
         self.show_estimates()
 
     def _fit_range(self, reset: bool = False) -> None:
@@ -354,8 +418,13 @@ class ModelPanel(Panel):
             if self.range.max != top:
                 self.range.max = top
             if reset:
-                self.range.value = moving_range(self.state.dataset[self.subset.value].frame)
+                frame = self.state.dataset[self.subset.value].frame
+                self.range.value = moving_range(frame)
                 self._range_of = self.subset.value
+                note = paper_range_note(frame, self.subset.value, self.range.value)
+                self.paper_range.value = f"<small>{html.escape(note)}</small>"
+        else:
+            self.paper_range.value = ""
 
     def show_estimates(self) -> None:
         if not self._drawn:
@@ -393,6 +462,7 @@ class ModelPanel(Panel):
             )
             rows.append(row)
         n_free = len(free)
+        free_span = float(free["t"].iloc[-1] - free["t"].iloc[0]) if n_free else 0.0
         self.residual.value = html_table(
             rows,
             [
@@ -412,7 +482,7 @@ class ModelPanel(Panel):
             f"it adds nothing at this step. Zero predictor: every sample predicted as 0 "
             "(v_y = 0, r = 0). Free run: samples "
             f"{lo}-{lo + n_free - 1} "
-            f"({n_free / 600:.0f} s at 600 Hz), command delay {self.delay.value:g} s.</small>"
+            f"({free_span:.1f} s, one run), command delay {self.delay.value:g} s.</small>"
         )
         self.behaviour_note.value = (
             f"<div class='avp-help'>{html.escape(behaviour_note(shown, errors, convention))}</div>"
@@ -457,6 +527,11 @@ class ModelPanel(Panel):
                 else ""
             )
         )
+        if any("paper peak" in n and "clipped" in n for n in notes):
+            grow += (
+                "The paper model's free run leaves the chart (drawn clipped at 3 x the "
+                "measured peak): it grows without bound, it does not settle. "
+            )
         self.free_text.value = (
             f"<small>Window: one run, {span:.1f} s from the first sample of the range, started "
             "from the measured state there; below 0.1 m/s the state is held (the dynamic model "

@@ -154,6 +154,17 @@ class Panel(W.VBox):
         self.gate = LazyGate(self.guard(self.reveal)) if self._lazy else None
         super().__init__(**kwargs)
         self.add_class("avp-panel")
+        if self.page_name:  # ?panels=... in a link shows only the panels it names
+            self.add_class(f"avp-page-{self.page_name}")
+            state.observe(lambda _c: self._show_if_listed(), names="panels")
+            self._show_if_listed()
+
+    #: The panel's name in a link's ``?panels=`` list (see avpviz.ui.state.PANELS).
+    page_name = ""
+
+    def _show_if_listed(self) -> None:
+        listed = getattr(self.state, "panels", ())
+        self.layout.display = None if not listed or self.page_name in listed else "none"
 
     def _gate(self) -> list:
         """The placeholder, as a list of children ([] for a panel drawn at once)."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ipywidgets as W
 
+from avpviz.ui.style import details_html
 from avpviz.ui.tables import html_table
 
 
@@ -32,13 +33,15 @@ def paper_checks_widget(checks: list[dict] | None = None) -> W.HTML:
         checks = findings.paper_checks()
     rows = [[c["claim"], c["check"]] for c in checks]
     out = W.HTML(
-        "<b>The paper beside avpviz</b>"
-        # sentences, not numbers: these cells wrap (the number tables' cells do not)
-        + html_table(
-            rows, ["What the paper prints", "The check (computed)"], css="avp-table avp-prose"
+        details_html(
+            "The paper beside avpviz (for reviewers)",
+            # sentences, not numbers: these cells wrap (the number tables' cells do not)
+            html_table(
+                rows, ["What the paper prints", "The check (computed)"], css="avp-table avp-prose"
+            )
+            + "<small>Source: the paper's own tables and equations; the checks are computed "
+            "from its printed numbers, not from the data loaded here.</small>",
         )
-        + "<small>Source: the paper's own tables and equations; the checks are computed from "
-        "its printed numbers, not from the data loaded here.</small>"
     )
     out.add_class("avp-paper")
     return out

@@ -53,6 +53,8 @@ class ReplayPanel(Panel):
     panel is first shown.
     """
 
+    page_name = "replay"
+
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
         self.chooser = ModelChooser(state, "avp-replay-model")
@@ -65,10 +67,10 @@ class ReplayPanel(Panel):
         self.cursor = W.IntSlider(value=0, min=0, max=100, description="Step", readout=False)
         W.jslink((self.play, "value"), (self.cursor, "value"))
         self.k = W.BoundedIntText(
-            value=1, min=1, max=100, description="k", layout=W.Layout(width="130px")
+            value=state.kofn[0], min=1, max=100, description="k", layout=W.Layout(width="130px")
         )
         self.n = W.BoundedIntText(
-            value=1, min=1, max=100, description="of n", layout=W.Layout(width="130px")
+            value=state.kofn[1], min=1, max=100, description="of n", layout=W.Layout(width="130px")
         )
         kofn = W.HBox(
             [self.k, self.n, W.HTML("<small>alarm when k of the last n samples exceed T</small>")]
@@ -88,7 +90,8 @@ class ReplayPanel(Panel):
         self.cursor.observe(self.guard(self._on_cursor), names="value")
         self.redraw.on_click(self.guard(lambda _b: self.show_run(), self.kofn_error))
         for w in (self.k, self.n):
-            w.observe(self.guard(lambda _c: self.show_run(), self.kofn_error), names="value")
+            w.observe(self.guard(lambda _c: self._on_kofn(), self.kofn_error), names="value")
+        state.observe(self.guard(self._kofn_from_state), names="kofn")
         state.observe(self.guard(self._on_threshold), names="threshold")
         # a link set T: rebuild (a chart takes its params from its spec when drawn)
         state.observe(self.guard(lambda _c: self.show_run()), names="url_applied")
@@ -111,6 +114,22 @@ class ReplayPanel(Panel):
 
     def _draw(self) -> None:
         self.show_run()
+
+    def _on_kofn(self) -> None:
+        if self._quiet:
+            return
+        self.show_run()  # says so when k > n
+        if self.k.value <= self.n.value:
+            self.state.kofn = (int(self.k.value), int(self.n.value))
+
+    def _kofn_from_state(self, change) -> None:
+        k, n = change["new"]
+        if (self.k.value, self.n.value) != (k, n):
+            with self._quietly():
+                self.n.value = max(n, self.n.value)
+                self.k.value = k
+                self.n.value = n
+            self.show_run()
 
     def _scores_now(self):
         choice = self.state.current

@@ -51,6 +51,25 @@ class UrlSync(anywidget.AnyWidget):
         }
         if (url.value) url.value = link();
       };
+      // ?panels=...: hide each unlisted panel's cell and the cells back to its heading
+      // (cells in page order: Voila's templates nest them differently).
+      const hideCells = () => {
+        const cells = [...document.querySelectorAll(".jp-Cell, .cell")];
+        for (const name of model.get("hide")) {
+          const panel = document.querySelector(".avp-page-" + name);
+          const at = panel ? cells.findIndex((c) => c.contains(panel)) : -1;
+          if (at < 0) continue;
+          const hide = (c) => { c.style.display = "none"; c.classList.add("avp-hidden-cell"); };
+          hide(cells[at]);
+          for (let i = at - 1; i >= 0; i--) {
+            if (cells[i].querySelector(".avp-panel")) break;
+            hide(cells[i]);
+            if (cells[i].querySelector("h2")) break;
+          }
+        }
+      };
+      model.on("change:hide", hideCells);
+      hideCells();
       // Once the slider rests: browsers throttle frequent history updates.
       model.on("change:query", () => { clearTimeout(timer); timer = setTimeout(mirror, 250); });
       mirror();
@@ -69,6 +88,8 @@ class UrlSync(anywidget.AnyWidget):
     """
     query = traitlets.Unicode("").tag(sync=True)
     mirror = traitlets.Bool(True).tag(sync=True)
+    #: Page names of the panels a link left out (their cells are hidden).
+    hide = traitlets.List(traitlets.Unicode()).tag(sync=True)
 
 
 class ShareBar(Panel):
@@ -88,13 +109,27 @@ class ShareBar(Panel):
         self.message.add_class("avp-url-message")
         state.observe(
             self.guard(lambda _c: self._update()),
-            names=["current", "threshold", "margin", "results"],
+            names=[
+                "current",
+                "compare",
+                "threshold",
+                "margin",
+                "results",
+                "cost",
+                "target_far",
+                "kofn",
+                "model_range",
+                "panels",
+                "data_request",
+            ],
         )
         self.children = [
             STYLE,
             W.HTML(
-                "<small>The link holds the model, features, CV scheme, threshold T and margin "
-                "shown below; send it to open the same operating point.</small>"
+                "<small>The link holds every setting that changes a number below: the model "
+                "and its features, CV scheme and ArmDisarm, the compared model, T, the margin, "
+                "the cost and target FP rate, k of n and the model panel's range. Send it to "
+                "open the same page.</small>"
             ),
             self.sync,
             self.message,
@@ -102,7 +137,11 @@ class ShareBar(Panel):
         ]
 
     def _update(self) -> None:
+        from avpviz.ui.state import PANELS
+
         self.sync.query = self.state.query()
+        listed = self.state.panels
+        self.sync.hide = [p for p in PANELS if listed and p not in listed]
 
     def read_url(self, query: str | None = None) -> None:
         """Apply the page's query string (or ``query``); show what was wrong with it.

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import urllib.parse
 
 import traitlets
@@ -13,8 +14,38 @@ from avpviz.dataset import Dataset, bundled_dataset
 from avpviz.errors import AVPDataError
 
 #: Query-string keys the page reads on load (and writes into its share link).
-URL_KEYS = ("model", "cv", "features", "drop", "T", "margin")
+URL_KEYS = (
+    "model",
+    "cv",
+    "features",
+    "drop",
+    "armed",
+    "compare",
+    "T",
+    "margin",
+    "cost",
+    "far",
+    "kofn",
+    "range",
+    "panels",
+    "data",
+)
+#: The panels a link can show (``?panels=data,train,threshold``), in page order.
+PANELS = ("data", "model", "train", "threshold", "replay", "export")
+#: What ``?data=`` can ask for: the bundled simulated files or the real AVP files.
+DATA_SOURCES = ("bundled", "real")
 DEFAULT_MARGIN = (0.4, 0.5)
+DEFAULT_COST = 1.0
+DEFAULT_FAR = 0.01
+#: The paper's setup (its Experiment 3): Random Forest, its best classifier, on its
+#: logged columns under its stratified 5-fold CV. The page opens on it when present.
+PAPER_SETUP = ("paper/stratified", "rf")
+
+
+def opening_model(results: dict) -> tuple[str, str] | None:
+    """:data:`PAPER_SETUP` when ``results`` hold it, else None."""
+    label, key = PAPER_SETUP
+    return PAPER_SETUP if label in results and key in results[label].scores else None
 
 
 class AppState(traitlets.HasTraits):
@@ -47,6 +78,17 @@ class AppState(traitlets.HasTraits):
     url_applied = traitlets.Int(0)
     #: What happened to earlier results on the last dataset change (plain text).
     results_note = traitlets.Unicode("")
+    #: Inputs of the threshold choices: the cost of a FP (a FN costs 1) and a target FP rate.
+    cost = traitlets.Float(DEFAULT_COST)
+    target_far = traitlets.Float(DEFAULT_FAR)
+    #: The replay's alarm rule: k of the last n samples above T.
+    kofn = traitlets.Tuple(traitlets.Int(), traitlets.Int(), default_value=(1, 1))
+    #: The behaviour model's view, ``subset:lo-hi`` ("" until the panel places it).
+    model_range = traitlets.Unicode("")
+    #: The panels a link asked for (empty: all).
+    panels = traitlets.Tuple()
+    #: The data a link asked for ("bundled", "real"; "" when it asked for none).
+    data_request = traitlets.Unicode("")
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -64,7 +106,7 @@ class AppState(traitlets.HasTraits):
         from avpviz.ui.labels import best_model
 
         if self.current is None or self.current[0] not in self.results:
-            self.current = best_model(self.results)
+            self.current = opening_model(self.results) or best_model(self.results)
         if self.compare is not None and self.compare[0] not in self.results:
             self.compare = None
 
@@ -121,7 +163,14 @@ class AppState(traitlets.HasTraits):
     # ------------------------------------------------------------------ URL state
 
     def query(self) -> str:
-        """The query string of the current state (``model``, ``cv``, ``features``, ``T``, ``margin``)."""
+        """The query string of every setting that changes a number on the page.
+
+        ``model``, ``features``, ``cv`` (and ``armed=0`` without ArmDisarm) name the
+        result shown; ``compare`` the second one (``key:label``); ``T``, ``margin``;
+        ``cost`` and ``far`` (the threshold choices' inputs) and ``kofn`` when not
+        their defaults; ``range`` (the behaviour model's ``subset:lo-hi``);
+        ``panels`` and ``data`` as the link that opened the page gave them.
+        """
         out: dict[str, str] = {}
         if self.current and self.current[0] in self.results:
             label, key = self.current
@@ -129,9 +178,25 @@ class AppState(traitlets.HasTraits):
             out.update(model=key, cv=result.scheme, features=result.feature_set)
             if getattr(result, "drop_columns", ()):
                 out["drop"] = ",".join(result.drop_columns)
-        out["T"] = f"{self.threshold:.3f}"
-        out["margin"] = f"{self.margin[0]:g},{self.margin[1]:g}"
-        return urllib.parse.urlencode(out, safe=",")
+            if not result.include_armed:
+                out["armed"] = "0"
+        if self.compare and self.compare[0] in self.results:
+            out["compare"] = f"{self.compare[1]}:{self.compare[0]}"
+        out["T"] = _exact(self.threshold)  # a rounded T is another operating point
+        out["margin"] = f"{_exact(self.margin[0])},{_exact(self.margin[1])}"
+        if self.cost != DEFAULT_COST:
+            out["cost"] = _exact(self.cost)
+        if self.target_far != DEFAULT_FAR:
+            out["far"] = _exact(self.target_far)
+        if tuple(self.kofn) != (1, 1):
+            out["kofn"] = f"{self.kofn[0]},{self.kofn[1]}"
+        if self.model_range:
+            out["range"] = self.model_range
+        if self.panels:
+            out["panels"] = ",".join(self.panels)
+        if self.data_request:
+            out["data"] = self.data_request
+        return urllib.parse.urlencode(out, safe=",:/")
 
     def apply_query(self, query: str | None) -> list[str]:
         """Set the state from a query string; returns plain messages for bad values.
@@ -139,6 +204,35 @@ class AppState(traitlets.HasTraits):
         Unknown keys are ignored; a bad or unknown value keeps the default and
         adds a message naming it.
         """
+        q = urllib.parse.parse_qs((query or "").lstrip("?"), keep_blank_values=True)
+        get = {k: v[-1] for k, v in q.items() if k in URL_KEYS}
+        messages: list[str] = []
+        # The page's layout and data first: a data change resets what is shown.
+        messages += self._apply_layout(get)
+        messages += self._apply_model(get)
+        messages += self._apply_compare(get)
+        messages += self._apply_numbers(get)
+        return messages
+
+    def _apply_layout(self, get: dict) -> list[str]:
+        messages = []
+        if "panels" in get:
+            names = [p.strip() for p in get["panels"].split(",") if p.strip()]
+            bad = [p for p in names if p not in PANELS]
+            if bad or not names:
+                messages.append(
+                    f"panels={get['panels']!r} names no panel list ({', '.join(PANELS)})."
+                )
+            else:
+                self.panels = tuple(names)
+        if "data" in get:
+            if get["data"] in DATA_SOURCES:
+                self.data_request = get["data"]
+            else:
+                messages.append(f"data={get['data']!r} is not {' or '.join(DATA_SOURCES)}.")
+        return messages
+
+    def _apply_model(self, get: dict) -> list[str]:
         from avpviz import (
             catalog,  # the registry, without scikit-learn
             evaluate,
@@ -146,8 +240,6 @@ class AppState(traitlets.HasTraits):
         )
         from avpviz.ui.labels import result_label
 
-        q = urllib.parse.parse_qs((query or "").lstrip("?"), keep_blank_values=True)
-        get = {k: v[-1] for k, v in q.items() if k in URL_KEYS}
         messages = []
         cv = get.get("cv")
         if cv is not None and cv not in evaluate.CV_SCHEMES:
@@ -169,42 +261,103 @@ class AppState(traitlets.HasTraits):
         if key is not None and key not in catalog.MODELS:
             messages.append(f"model={key!r} is not a model key ({', '.join(catalog.MODELS)}).")
             key = None
-        if key is not None or cv is not None or fs is not None:
-            cur = self.current
-            cur_result = self.results.get(cur[0]) if cur else None
-            key = key or (cur[1] if cur else "nb")
-            cv = cv or (cur_result.scheme if cur_result else "stratified")
-            fs = fs or (cur_result.feature_set if cur_result else "paper")
-            label = result_label(fs, cv, True, drop)
-            if label in self.results and key in self.results[label].scores:
-                self.current = (label, key)
-            else:
-                without = f" without {', '.join(drop)}" if drop else ""
-                messages.append(
-                    f"{catalog.MODELS[key].name} with {fs} features{without} under {cv} CV is not "
-                    "trained on the data loaded here yet: train it in panel 3 (its settings are "
-                    "chosen)."
-                )
-                self.requested = (key, fs, cv, drop)
+        armed = get.get("armed")
+        if armed is not None and armed not in ("0", "1"):
+            messages.append(f"armed={armed!r} is not 0 (without ArmDisarm) or 1.")
+            armed = None
+        if key is None and cv is None and fs is None and armed is None and not drop:
+            return messages
+        cur = self.current
+        cur_result = self.results.get(cur[0]) if cur else None
+        key = key or (cur[1] if cur else "rf")
+        cv = cv or (cur_result.scheme if cur_result else "stratified")
+        fs = fs or (cur_result.feature_set if cur_result else "paper")
+        with_armed = armed != "0" if armed is not None else True
+        label = result_label(fs, cv, with_armed, drop)
+        if label in self.results and key in self.results[label].scores:
+            self.current = (label, key)
+        else:
+            armed_text = "" if with_armed else " without ArmDisarm"
+            if drop:
+                armed_text += f" without {', '.join(drop)}"
+            messages.append(
+                f"{catalog.MODELS[key].name} with {fs} features under {cv} CV{armed_text} is "
+                "not trained on the data loaded here yet: train it in panel 3 (its settings "
+                "are chosen)."
+            )
+            self.requested = (key, fs, cv, drop, with_armed)
+        return messages
+
+    def _apply_compare(self, get: dict) -> list[str]:
+        if "compare" not in get:
+            return []
+        key, _, label = get["compare"].partition(":")
+        if label in self.results and key in self.results[label].scores:
+            self.compare = (label, key)
+            return []
+        return [f"compare={get['compare']!r} is not a result of the data loaded here."]
+
+    def _apply_numbers(self, get: dict) -> list[str]:
+        messages = []
         if "T" in get:
-            try:
-                t = float(get["T"])
-                if not (math.isfinite(t) and 0.0 <= t <= 1.0):
-                    raise ValueError
+            t = _number(get["T"])
+            if t is not None and 0.0 <= t <= 1.0:
                 self.threshold = t
-            except ValueError:
+            else:
                 messages.append(f"T={get['T']!r} is not a number from 0 to 1.")
         if "margin" in get:
-            try:
-                lo, hi = (float(x) for x in get["margin"].split(","))
-                if not (0.0 <= lo <= hi <= 1.0):
-                    raise ValueError
-                self.margin = (lo, hi)
-            except ValueError:
+            lo_hi = [_number(x) for x in get["margin"].split(",")]
+            if len(lo_hi) == 2 and None not in lo_hi and 0.0 <= lo_hi[0] <= lo_hi[1] <= 1.0:  # type: ignore[operator]
+                self.margin = (lo_hi[0], lo_hi[1])
+            else:
                 messages.append(
                     f"margin={get['margin']!r} is not two numbers lo,hi with 0 <= lo <= hi <= 1."
                 )
+        if "cost" in get:
+            c = _number(get["cost"])
+            if c is not None and c >= 0:
+                self.cost = c
+            else:
+                messages.append(f"cost={get['cost']!r} is not a number of 0 or more.")
+        if "far" in get:
+            f = _number(get["far"])
+            if f is not None and 0 <= f <= 1:
+                self.target_far = f
+            else:
+                messages.append(f"far={get['far']!r} is not a number from 0 to 1.")
+        if "kofn" in get:
+            try:
+                k, n = (int(x) for x in get["kofn"].split(","))
+                if not 1 <= k <= n <= 100:
+                    raise ValueError
+                self.kofn = (k, n)
+            except ValueError:
+                messages.append(f"kofn={get['kofn']!r} is not k,n with 1 <= k <= n <= 100.")
+        if "range" in get:
+            if _RANGE.fullmatch(get["range"]):
+                self.model_range = get["range"]
+            else:
+                messages.append(
+                    f"range={get['range']!r} is not subset:lo-hi (e.g. sim-normal:0-200)."
+                )
         return messages
+
+
+_RANGE = re.compile(r"[^:]+:\d+-\d+")
+
+
+def _exact(x: float) -> str:
+    """The shortest text that reads back as the same float (``0.3``, ``0.53551``)."""
+    return repr(float(x))
+
+
+def _number(text: str) -> float | None:
+    """A finite float, or None."""
+    try:
+        x = float(text)
+    except ValueError:
+        return None
+    return x if math.isfinite(x) else None
 
 
 def page_query(wait: bool = True) -> str:

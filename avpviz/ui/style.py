@@ -23,5 +23,18 @@ STYLE = W.HTML(
 .avp-current-model {font-size: 13px;}
 .avp-downloads a, a.avp-download {color: #0b5cad; text-decoration: underline; cursor: pointer;}
 .avp-help {font-size: 12px; color: #333;}
+details.avp-details {margin: 4px 0; font-size: 12px; color: #333;}
+details.avp-details > summary {cursor: pointer; color: #0b5cad;}
 </style>"""
 )
+
+
+def details_html(summary: str, body: str) -> str:
+    """Reviewer material, folded by default: ``<details class="avp-details">``.
+
+    ``summary`` is plain text (escaped); ``body`` is HTML. A student reads the
+    panel without it; a reviewer opens it with one click.
+    """
+    import html
+
+    return f'<details class="avp-details"><summary>{html.escape(summary)}</summary>{body}</details>'

@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from avpviz import _utils
 from avpviz import threshold as th
 from avpviz.ui.labels import model_name
+from avpviz.ui.style import details_html
 
 
 def html_table(
@@ -67,7 +68,14 @@ def metrics_table(result) -> str:
         + "<small>Mean ± std over the folds, each fold scored at its own alarm threshold "
         "(0.5 for classifiers); 'precomputed': taken from the shipped results or the cache, "
         "so no time was spent in this run.</small>"
-        + (f"<ul class='avp-notes'>{''.join(notes)}</ul>" if notes else "")
+        + (
+            details_html(
+                f"{len(notes)} of these models are approximations: how each differs",
+                f"<ul class='avp-notes'>{''.join(notes)}</ul>",
+            )
+            if notes
+            else ""
+        )
     )
 
 

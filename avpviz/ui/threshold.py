@@ -6,6 +6,7 @@ import html
 import math
 
 import ipywidgets as W
+import traitlets
 
 from avpviz import threshold as th
 from avpviz._imports import lazy_module
@@ -13,7 +14,7 @@ from avpviz.errors import AVPDataError
 from avpviz.slider import GRID_STEPS, scenario_rates_of, slider_table
 from avpviz.threshold import ThresholdView, operating_xy
 from avpviz.ui.chooser import ModelChooser
-from avpviz.ui.labels import model_name
+from avpviz.ui.labels import distinct_names
 from avpviz.ui.live import ParamBus, ThresholdSlider, live_chart
 from avpviz.ui.panel import Panel, error_line
 from avpviz.ui.style import STYLE
@@ -98,6 +99,8 @@ class ThresholdPanel(Panel):
     checks are drawn when the panel is first shown (:meth:`Panel.reveal`).
     """
 
+    page_name = "threshold"
+
     def __init__(self, state, **kwargs):
         super().__init__(state, **kwargs)
         self.view: ThresholdView | None = None
@@ -144,26 +147,26 @@ class ThresholdPanel(Panel):
         self.verdict.add_class("avp-verdict")
 
     def _choice_widgets(self) -> None:
-        self.cost = W.BoundedFloatText(
+        # Plain number boxes: a bad number is refused with a message (choose), not clamped.
+        self.cost = W.FloatText(
             value=1.0,
-            min=0.0,
-            max=1e6,
             description="Cost of a FP",
             style={"description_width": "90px"},
         )
         self.cost.add_class("avp-cost")
         self.min_cost = W.Button(description="Minimum cost")
         self.min_cost.add_class("avp-min-cost")
-        self.false_alarm_target = W.BoundedFloatText(
+        self.false_alarm_target = W.FloatText(
             value=0.01,
-            min=0.0,
-            max=1.0,
             step=0.005,
             description="Target FP rate",
             style={"description_width": "100px"},
         )
         self.false_alarm_target.add_class("avp-target-far")
         self.meet_false_alarm_target = W.Button(description="Meet target FP rate")
+        # The choices' inputs live in the state (the share link carries them).
+        traitlets.link((self.state, "cost"), (self.cost, "value"))
+        traitlets.link((self.state, "target_far"), (self.false_alarm_target, "value"))
         self.meet_false_alarm_target.add_class("avp-for-far")
         self.max_f1 = W.Button(description="Maximum F1")
         self.max_f1.add_class("avp-max-f1")
@@ -234,10 +237,12 @@ class ThresholdPanel(Panel):
         results = self.state.results
         self._scores = self._shown_scores()
         self.verdict.value = verdict_html(results, self.state.dataset)
+        # A choice ("minimum total cost ... T = ...") belongs to the model it was made on.
+        self.choice.value = ""
         if not current or current[0] not in results:
             self.view = self.compared_view = None
             self.fpfn.value = "Train a model first (panel 3)."
-            self.confusion.value = self.note.value = ""
+            self.confusion.value = self.note.value = self.margin_table.value = ""
             self.charts.children = []
             self._charts = []
             self.bus.attach([])
@@ -249,9 +254,8 @@ class ThresholdPanel(Panel):
         if other and other != current and other[0] in results:
             self.compared_view = ThresholdView(results[other[0]], other[1])
         views = self._views()
-        names = [model_name(w.key) for w in views]
-        if len(set(names)) < len(names):
-            names = [f"{n} ({i + 1})" for i, n in enumerate(names)]
+        picks = [p for p in (current, other if self.compared_view is not None else None) if p]
+        names = distinct_names(picks, results)  # the setting where two could be confused
         T = self.slider.value
         built = charts.threshold_charts(views, names, T, self.margin.value)
         css = ("avp-hist-chart", "avp-rates-chart", "avp-roc-chart", "avp-pr-chart")
@@ -393,6 +397,7 @@ class ThresholdPanel(Panel):
         if self.view is None:
             raise AVPDataError("train a model first (panel 3)")
         s = self.view.sweep
+        check_choice_inputs(how, self.cost.value, self.false_alarm_target.value)
         if how == "cost":
             r = th.threshold_min_cost(s, self.cost.value)
             what = (
@@ -413,8 +418,30 @@ class ThresholdPanel(Panel):
                 "(recall 0). No lower T meets the goal better."
             )
         elif r.threshold == -math.inf:
-            extra = " 'Below all scores': every sample is flagged, so the slider goes to 0."
+            extra = below_all_note(s)
         self.choice.value = (
             f"<small>{html.escape(what)}: T = {_fmt_t(r.threshold)}.{html.escape(extra)}</small>"
         )
         self.set_threshold(T)
+
+
+def check_choice_inputs(how: str, cost: float, far: float) -> None:
+    """Refuse a cost below 0 or a target FP rate outside [0, 1] (never clamp them)."""
+    if how == "cost" and not (math.isfinite(cost) and cost >= 0):
+        raise AVPDataError(
+            f"the cost of a FP must be a number of 0 or more (a missed attack costs 1); got {cost:g}"
+        )
+    if how == "false_alarm_rate" and not (math.isfinite(far) and 0 <= far <= 1):
+        raise AVPDataError(f"the target FP rate must be a number from 0 to 1; got {far:g}")
+
+
+def below_all_note(sweep) -> str:
+    """What the slider shows when the choice is 'below all scores' (T = 0 flags only scores > 0)."""
+    r0 = sweep.at(0.0)
+    kept = r0.tn + r0.fn
+    if kept == 0:
+        return " 'Below all scores': every sample is flagged; the slider shows it at T = 0."
+    return (
+        f" 'Below all scores': every sample is flagged. The slider stops at T = 0, where the "
+        f"{kept:,} samples scoring exactly 0 are not flagged, so the readout there differs."
+    )

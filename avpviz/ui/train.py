@@ -51,6 +51,8 @@ class TrainPanel(Panel):
     was, with a one-line message.
     """
 
+    page_name = "train"
+
     def __init__(self, state, isolated: bool | None = None, **kwargs):
         super().__init__(state, **kwargs)
         #: Train in a worker process (see :mod:`avpviz.server.training_worker`); False: in this kernel.
@@ -131,6 +133,7 @@ class TrainPanel(Panel):
         self.cv.observe(self.guard(lambda _c: self._describe()), names="value")
         self.result_select.observe(self.guard(lambda _c: self.show()), names="value")
         state.observe(self.guard(lambda _c: self._on_results()), names="results")
+        state.observe(self.guard(lambda _c: self._on_dataset()), names="dataset")
 
         self.children = [
             STYLE,
@@ -205,6 +208,8 @@ class TrainPanel(Panel):
         self.models.value = (key,)
         self.features.value = fs
         self.drop.value = ", ".join(rest[0]) if rest else ""
+        if len(rest) > 1:
+            self.include_armed.value = rest[1]
         if cv in [v for _, v in self.cv.options]:
             self.cv.value = cv
 
@@ -385,34 +390,30 @@ class TrainPanel(Panel):
         seconds = time.perf_counter() - job.start
         if not missing:
             self.progress.value = self.progress.max
-            self.progress_text.value = f"done in {seconds:.1f} s"
+            # The time is said once, in the summary; the bar says what happened.
+            pre = all(result.cached.get(k) for k in keys)
+            self.progress_text.value = "looked up" if pre else "done"
         self.last = result
-        names = ", ".join(model_name(k) for k in keys)
-        pre = [k for k in keys if result.cached.get(k)]
-        if len(pre) == len(keys):
-            how = (
-                "precomputed with these settings (shipped results or the cache): nothing was "
-                "trained. Press <i>Recompute</i> to train again"
-            )
-        elif pre:
-            how = (
-                f"trained {', '.join(model_name(k) for k in keys if k not in pre)}; "
-                f"{', '.join(model_name(k) for k in pre)} precomputed with these settings"
-            )
-        else:
-            how = "trained now"
+        summary = run_summary_html(result, keys, job.label, seconds)
         if missing:
-            how += f"; not trained (stopped): {', '.join(model_name(k) for k in missing)}"
-        self.run_summary.value = (
-            f"<b>This run</b>: {html.escape(names)} · {html.escape(pretty_label(job.label))} · "
-            f"{how} ({seconds:.1f} s). Threshold, Replay and Export now show "
-            f"{html.escape(model_name(keys[0]))}."
-        )
+            summary += (
+                f" Not trained (stopped): {html.escape(', '.join(model_name(k) for k in missing))}."
+            )
+        self.run_summary.value = summary
         self.state.requested = None
         self.state.add_result(job.label, merge_results(self.state.results.get(job.label), result))
         self.state.current = (job.label, keys[0])
         self.result_select.value = RUN
         self.show()
+
+    def _on_dataset(self) -> None:
+        """New data: nothing of the last run is current any more (its data are gone)."""
+        self.last = None
+        self.run_summary.value = ""
+        self.progress.value = 0
+        self.progress_text.value = ""
+        self.clear_error()
+        self._on_results()
 
     def _on_results(self) -> None:
         labels = list(self.state.results)
@@ -443,7 +444,7 @@ class TrainPanel(Panel):
         cov = evaluate.fold_coverage(result.y, result.subset, result.fold)["text"]
         self.metrics.value = (
             metrics_table(result)
-            + f"<small>{html.escape(cov)}</small>"
+            + f"<br><small>{html.escape(cov)}</small>"
             + result_scenarios_html(result)
         )
         from avpviz import charts
@@ -474,6 +475,36 @@ class TrainPanel(Panel):
 
 
 RUN = "__this_run__"
+
+
+def run_summary_html(result, keys: list[str], label: str, seconds: float) -> str:
+    """What one press of Train did: what was trained now and how long it took, what was looked up.
+
+    ``seconds`` [s] is the wall time of the press. A model looked up (shipped results
+    or the cache) was not trained: its fit time is the one recorded when it was computed.
+    """
+    pre = [k for k in keys if result.cached.get(k)]
+    fresh = [k for k in keys if k not in pre]
+
+    def names(ks):
+        return html.escape(", ".join(model_name(k) for k in ks))
+
+    def fitted(ks):
+        return sum(result.fit_seconds.get(k, 0.0) + result.predict_seconds.get(k, 0.0) for k in ks)
+
+    parts = []
+    if fresh:
+        parts.append(f"trained now: {names(fresh)} in {seconds:.1f} s")
+    if pre:
+        parts.append(
+            f"looked up{'' if fresh else f' in {seconds:.1f} s'}: {names(pre)}, computed "
+            f"before with these settings (shipped results or the cache; training took "
+            f"{fitted(pre):.1f} s then). Press <i>Recompute</i> to train {'them' if len(pre) > 1 else 'it'} again"
+        )
+    return (
+        f"<b>This run</b> ({html.escape(pretty_label(label))}): " + "; ".join(parts) + ". "
+        f"Threshold, Replay and Export now show {html.escape(model_name(keys[0]))}."
+    )
 
 
 @dataclasses.dataclass
