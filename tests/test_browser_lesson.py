@@ -187,10 +187,10 @@ def _train(page, models: list[str], cv: str, features: str = "paper") -> str:
 
 
 def _set_t(page, value: float) -> str:
-    readout = page.locator(".avp-threshold .widget-readout")
-    readout.click()
-    readout.fill(f"{value}")
-    readout.press("Enter")
+    box = page.locator(".avp-threshold .avp-t-input")  # the slider's number box
+    box.click()
+    box.fill(f"{value}")
+    box.press("Enter")
     _wait_text(page, ".avp-fpfn", f"T = {value:.3f}")
     return _text(page, ".avp-fpfn")
 
