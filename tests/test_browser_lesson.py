@@ -256,6 +256,8 @@ def test_try_walk_10_to_14_threshold(full_page):
     page = full_page
     page.locator(".avp-setup-paper").click()  # back to the paper's setup: one click
     _wait_text(page, ".avp-setup", "This is the paper's setup")
+    _wait_text(page, ".avp-page-threshold .avp-current-model", "Random Forest")
+    page.wait_for_timeout(2000)  # the slider's table of the new model reaches the page
     low, high = _counts(_set_t(page, 0.2)), _counts(_set_t(page, 0.8))  # Try 10
     assert high["FP"] < low["FP"] and high["FN"] > low["FN"]
     cost = page.locator(".avp-cost input")  # Try 11
