@@ -180,7 +180,7 @@ def test_4b_slider_in_the_page_is_the_library_at_20_random_positions(page):
         assert moved == {"text": fpfn_text(sw.at(T)), "sent": 0}, key
     # the kernel hears the settled T (the share link follows it)
     _set_threshold(page, 0.37)
-    page.wait_for_function("window.location.search.includes('T=0.370')")
+    page.wait_for_function("window.location.search.includes('T=0.37&')")  # exact, not rounded
 
 
 def test_5_malformed_upload_shows_error_and_keeps_data(page, tmp_path):
