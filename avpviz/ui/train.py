@@ -397,7 +397,7 @@ class TrainPanel(Panel):
         summary = run_summary_html(result, keys, job.label, seconds)
         if missing:
             summary += (
-                f" Not trained (stopped): {html.escape(', '.join(model_name(k) for k in missing))}."
+                f" Models not trained (stopped): {html.escape(', '.join(model_name(k) for k in missing))}."
             )
         self.run_summary.value = summary
         self.state.requested = None
