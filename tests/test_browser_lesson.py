@@ -292,8 +292,8 @@ def test_try_walk_10_to_14_threshold(full_page):
     handle = page.locator(".avp-margin .noUi-handle").last
     for _ in range(5):
         handle.press("ArrowRight")
-    after = _wait_change(page, ".avp-margin-table", before)
-    assert "0.4 - 0.55" in after
+    _wait_change(page, ".avp-margin-table", before)
+    _wait_text(page, ".avp-margin-table", "0.4 - 0.55")  # five steps of 0.01, the first row
     page.locator(".avp-setup-runs").click()  # Try 14
     _wait_text(page, ".avp-setup", "runs held out")
     page.locator(".avp-compare select").select_option(

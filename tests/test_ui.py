@@ -819,7 +819,9 @@ def test_a_worker_killed_mid_training_leaves_the_panel_usable(small_state, tmp_p
     assert small_state.results[label].models == ["nb"] and panel.last is not first
     assert panel.last.models == ["nb"] and not panel.last.cached["nb"]
     assert panel.button.disabled is False and "Naive Bayes" in panel.metrics.value
-    assert "not trained (stopped): Logistic Regression" in panel.run_summary.value  # issue 24 wording
+    assert (
+        "not trained (stopped): Logistic Regression" in panel.run_summary.value
+    )  # issue 24 wording
     monkeypatch.undo()  # the next training works, and clears the message
     monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path / "cache"))
     panel.button.click()
