@@ -76,7 +76,18 @@ def test_a_threshold_off_the_grid_carries_its_own_counts(panel, sent):
     panel.set_threshold(0.43217)
     assert [w for w, _ in sent] == [panel.slider]  # value and exact in one message
     r = panel.view.sweep.at(0.43217)
-    assert panel.slider.exact == {"T": 0.43217, "tp": [r.tp], "fp": [r.fp], "flagged": [None]}
+    from avpviz.scenarios import scenario_rates
+
+    label, key = panel.state.current
+    per_subset = scenario_rates(panel.state.results[label], key).on_grid([0.43217])[:, 0]
+    assert panel.slider.exact == {
+        "T": 0.43217,
+        "tp": [r.tp],
+        "fp": [r.fp],
+        "flagged": [[int(v) for v in per_subset]],
+    }
+    # the page's table shows these, not the grid's nearest position
+    assert int(per_subset.sum()) == r.tp + r.fp
     panel.set_threshold(0.4)
     assert panel.slider.exact == {}
 

@@ -45,7 +45,7 @@ def _same(a: CVResult, b: CVResult) -> None:
     for k in a.models:
         assert np.array_equal(a.scores[k], b.scores[k], equal_nan=True), k
         assert a.summary[k] == b.summary[k], k
-        timing = {"fit_seconds", "predict_seconds"}
+        timing = {"fit_seconds", "predict_seconds", "importance_seconds"}
         assert [{m: v for m, v in f.items() if m not in timing} for f in a.per_fold[k]] == [
             {m: v for m, v in f.items() if m not in timing} for f in b.per_fold[k]
         ], k
