@@ -437,7 +437,7 @@ def _f1_in_every_order(files, keys):
         ds = Dataset()
         for path, label in perm:
             ds = ds.load(path, label=label)
-        r = cross_validate(ds, keys, "paper", "stratified", cache=False)
+        r = cross_validate(ds, keys, "paper", "stratified", cache=False, importance=False)
         np.testing.assert_array_equal(r.subset, ds.frame()["subset"].to_numpy())  # as loaded
         out.append({k: r.summary[k]["f1"]["mean"] for k in keys})
     return out
