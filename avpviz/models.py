@@ -281,7 +281,17 @@ def _column_label(name: str) -> tuple[str, str]:
     return name, UNITS.get(name, "")
 
 
-class SingleColumnRule(ClassifierMixin, BaseEstimator):
+class _Baseline(ClassifierMixin, BaseEstimator):
+    """A rule that stands beside the classifiers as a baseline (so told to scikit-learn's checks)."""
+
+    def __sklearn_tags__(self):
+        # a baseline: one split (or none) cannot reach the checks' training accuracy
+        tags = super().__sklearn_tags__()
+        tags.classifier_tags.poor_score = True
+        return tags
+
+
+class SingleColumnRule(_Baseline):
     """The best rule on one column: ``attack if x_j <= c`` (or ``> c``), learnt as a depth-1 tree.
 
     A :class:`~sklearn.tree.DecisionTreeClassifier` with ``max_depth=1``
@@ -298,12 +308,6 @@ class SingleColumnRule(ClassifierMixin, BaseEstimator):
 
     def __init__(self, random_state: int = 0):
         self.random_state = random_state
-
-    def __sklearn_tags__(self):
-        # a baseline: one split (or none) cannot reach the checks' training accuracy
-        tags = super().__sklearn_tags__()
-        tags.classifier_tags.poor_score = True
-        return tags
 
     def fit(self, X, y):
         from sklearn.tree import DecisionTreeClassifier
@@ -358,14 +362,8 @@ class SingleColumnRule(ClassifierMixin, BaseEstimator):
         return "never attack"
 
 
-class FlagEverything(ClassifierMixin, BaseEstimator):
+class FlagEverything(_Baseline):
     """Calls every row an attack: ``predict_proba`` is ``[0, 1]`` on every row."""
-
-    def __sklearn_tags__(self):
-        # a baseline: one split (or none) cannot reach the checks' training accuracy
-        tags = super().__sklearn_tags__()
-        tags.classifier_tags.poor_score = True
-        return tags
 
     def fit(self, X, y):
         X, y = validate_data(self, X, y)

@@ -206,3 +206,14 @@ def reveal_panels(page, timeout: float = 180_000, polling: float = 50) -> None:
         "() => { const top = document.querySelector('.avp-sharebar, .avp-panel');"
         " if (top) top.scrollIntoView({ block: 'start' }); }"
     )
+
+
+def open_app_page(browser, url: str, timeout: float):
+    """The app's page in a tall viewport (a whole panel fits: Voila scrolls an inner
+    container), opened and with every lazy panel drawn."""
+    page = browser.new_page(viewport={"width": 1280, "height": 2400})
+    page.set_default_timeout(timeout)
+    page.goto(url, timeout=timeout)
+    page.wait_for_selector(".avp-export", timeout=timeout)
+    reveal_panels(page, timeout=timeout)
+    return page

@@ -13,7 +13,7 @@ import pytest
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
-from browser import ARTIFACTS, launch_or_skip, reveal_panels, serve  # noqa: E402
+from browser import ARTIFACTS, launch_or_skip, open_app_page, reveal_panels, serve  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -26,13 +26,7 @@ def page():
     with playwright_sync.sync_playwright() as pw:
         browser = launch_or_skip(pw)
         with serve() as url:
-            # Tall enough that a whole panel fits: Voila scrolls an inner container.
-            page = browser.new_page(viewport={"width": 1280, "height": 2400})
-            page.set_default_timeout(TIMEOUT)
-            page.goto(url, timeout=TIMEOUT)
-            page.wait_for_selector(".avp-export", timeout=TIMEOUT)
-            reveal_panels(page, timeout=TIMEOUT)
-            yield page
+            yield open_app_page(browser, url, TIMEOUT)
         browser.close()
 
 

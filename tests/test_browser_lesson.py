@@ -15,7 +15,7 @@ import pytest
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
-from browser import ARTIFACTS, launch_or_skip, serve  # noqa: E402
+from browser import ARTIFACTS, launch_or_skip, open_app_page, serve  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -128,14 +128,8 @@ def test_a_lesson_link_opens_the_state_it_names(browser_url, query):
 @pytest.fixture(scope="module")
 def full_page(browser_url):
     """The whole page, opened once; the Tries run on it in order (as a class would)."""
-    from browser import reveal_panels
-
     browser, url = browser_url
-    page = browser.new_page(viewport={"width": 1280, "height": 2400})
-    page.set_default_timeout(TIMEOUT)
-    page.goto(url, timeout=TIMEOUT)
-    page.wait_for_selector(".avp-export", timeout=TIMEOUT)
-    reveal_panels(page, timeout=TIMEOUT)
+    page = open_app_page(browser, url, TIMEOUT)
     yield page
     page.close()
 

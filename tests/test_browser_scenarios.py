@@ -8,7 +8,7 @@ import pytest
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
-from browser import ARTIFACTS, launch_or_skip, reveal_panels, serve  # noqa: E402
+from browser import ARTIFACTS, launch_or_skip, open_app_page, serve  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -22,12 +22,7 @@ def page():
     with playwright_sync.sync_playwright() as pw:
         browser = launch_or_skip(pw)
         with serve(port=port) as url:
-            page = browser.new_page(viewport={"width": 1280, "height": 2400})
-            page.set_default_timeout(TIMEOUT)
-            page.goto(url, timeout=TIMEOUT)
-            page.wait_for_selector(".avp-export", timeout=TIMEOUT)
-            reveal_panels(page, timeout=TIMEOUT)
-            yield page
+            yield open_app_page(browser, url, TIMEOUT)
         browser.close()
 
 

@@ -26,7 +26,7 @@ from avpviz.errors import AVPDataError
 from avpviz.threshold import PAPER_MARGINS, ThresholdView, margin_table
 from avpviz.ui import vega
 from avpviz.ui.labels import model_name
-from avpviz.ui.tables import html_table, metrics_table
+from avpviz.ui.tables import html_table, margin_html, metrics_table
 
 __all__ = ["lesson_html", "lesson_models"]
 
@@ -149,21 +149,7 @@ def lesson_models(results: dict, keys: Sequence[tuple[str, str]] | None = None) 
 
 
 def _margins_html(view: ThresholdView) -> str:
-    rows = margin_table(view.y, view.scores, margins=list(PAPER_MARGINS))
-    table = [
-        [
-            r["margin"],
-            f"{r['normal_misclassified']:,} / {r['n_normal']:,}",
-            f"{r['attack_misclassified']:,} / {r['n_attack']:,}",
-            f"{r['fp_rate']:.4f}",
-            f"{r['fn_rate']:.5f}",
-        ]
-        for r in rows
-    ]
-    header = ["Detection margin", "Normal misclassified", "Attack misclassified"]
-    return html_table(table, [*header, "FP rate", "FN rate"]) + (
-        "<small>All out-of-fold samples pooled (the paper used one fold).</small>"
-    )
+    return margin_html(margin_table(view.y, view.scores, margins=list(PAPER_MARGINS)))
 
 
 def _model_payload(result, key: str, name: str, threshold: float) -> dict[str, Any]:

@@ -151,3 +151,31 @@ def result_scenarios_html(result) -> str:
         + "<small>Each model at its own alarm threshold (0.5 for classifiers and rules), "
         "out-of-fold scores; the last column is the false-alarm share.</small>"
     )
+
+
+def margin_html(rows: list[dict], bold_first: bool = False) -> str:
+    """The paper's Table IV layout (:func:`avpviz.threshold.margin_table` rows) as HTML.
+
+    ``bold_first`` marks the first row (the margin the reader chose).
+    """
+    table = [
+        [
+            r["margin"],
+            f"{r['normal_misclassified']:,} / {r['n_normal']:,}",
+            f"{r['attack_misclassified']:,} / {r['n_attack']:,}",
+            f"{r['fp_rate']:.4f}",
+            f"{r['fn_rate']:.5f}",
+        ]
+        for r in rows
+    ]
+    header = [
+        "Detection margin",
+        "Normal misclassified",
+        "Attack misclassified",
+        "FP rate",
+        "FN rate",
+    ]
+    note = "All out-of-fold samples pooled (the paper used one fold)."
+    return html_table(table, header, bold={(0, j) for j in range(5)} if bold_first else None) + (
+        f"<small>{note}{' Bold: your margin.' if bold_first else ''}</small>"
+    )

@@ -18,7 +18,7 @@ from avpviz.ui.labels import distinct_names
 from avpviz.ui.live import ParamBus, ThresholdSlider, live_chart
 from avpviz.ui.panel import Panel, error_line
 from avpviz.ui.style import STYLE
-from avpviz.ui.tables import confusion_html, fpfn_note, fpfn_text, html_table
+from avpviz.ui.tables import confusion_html, fpfn_note, fpfn_text, margin_html
 
 
 def _fmt_t(t: float) -> str:
@@ -365,32 +365,7 @@ class ThresholdPanel(Panel):
             return
         if self._charts:
             self.bus.set({self._charts[0]: {"margin_lo": lo, "margin_hi": hi}})
-        rows = self.view.margin_rows(lo, hi)
-        table = [
-            [
-                r["margin"],
-                f"{r['normal_misclassified']:,} / {r['n_normal']:,}",
-                f"{r['attack_misclassified']:,} / {r['n_attack']:,}",
-                f"{r['fp_rate']:.4f}",
-                f"{r['fn_rate']:.5f}",
-            ]
-            for r in rows
-        ]
-        self.margin_table.value = (
-            html_table(
-                table,
-                [
-                    "Detection margin",
-                    "Normal misclassified",
-                    "Attack misclassified",
-                    "FP rate",
-                    "FN rate",
-                ],
-                bold={(0, j) for j in range(5)},
-            )
-            + "<small>All out-of-fold samples pooled (the paper used one fold). Bold: your "
-            "margin.</small>"
-        )
+        self.margin_table.value = margin_html(self.view.margin_rows(lo, hi), bold_first=True)
 
     def choose(self, how: str) -> None:
         self.reveal()

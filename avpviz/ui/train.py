@@ -396,9 +396,7 @@ class TrainPanel(Panel):
         self.last = result
         summary = run_summary_html(result, keys, job.label, seconds)
         if missing:
-            summary += (
-                f" Models not trained (stopped): {html.escape(', '.join(model_name(k) for k in missing))}."
-            )
+            summary += f" Models not trained (stopped): {html.escape(', '.join(model_name(k) for k in missing))}."
         self.run_summary.value = summary
         self.state.requested = None
         self.state.add_result(job.label, merge_results(self.state.results.get(job.label), result))
