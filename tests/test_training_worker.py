@@ -283,7 +283,9 @@ def test_the_page_trains_without_keeping_the_training_libraries(tmp_path):
         " 'trained': [k for k in panel.last.models if not panel.last.cached[k]]}))\n"
     )
     got = _run_fresh(script, json.dumps(TRAINING_MODULES))
-    assert got["isolated"] and got["error"] == "" and got["text"].startswith("done in")
+    assert (
+        got["isolated"] and got["error"] == "" and got["text"] == "done"
+    )  # trained now (timing said once, in the result line)
     assert got["trained"] == ["lr", "svc", "xgb"]
     assert got["loaded"] == []
 

@@ -78,8 +78,8 @@ def test_drop_columns_preset_train_importance_and_share_link(state):
     assert state.apply_query(q) == []
     assert state.current == (label, "nb")
     msgs = state.apply_query("model=nb&cv=runs&drop=Throttle")
-    assert state.requested == ("nb", "paper", "runs", ("throttle",))
-    assert "without throttle under runs CV is not trained" in msgs[0]
+    assert state.requested == ("nb", "paper", "runs", ("throttle",), True)  # True: with ArmDisarm
+    assert "under runs CV without throttle is not trained" in msgs[0]
     assert train.drop.value == "throttle"
     bad = state.apply_query("model=nb&cv=runs&drop=Timestamp")
     assert any("drop='Timestamp'" in m and "cannot drop 'Timestamp'" in m for m in bad)

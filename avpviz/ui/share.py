@@ -53,12 +53,17 @@ class UrlSync(anywidget.AnyWidget):
       };
       // ?panels=...: hide each unlisted panel's cell and the cells back to its heading
       // (cells in page order: Voila's templates nest them differently).
-      const hideCells = () => {
+      // A panel's cell may not be in the page yet (Voila renders cells as they run):
+      // those are looked for again every 250 ms, for up to 60 s.
+      let retry = null;
+      const hideCells = (tries = 0) => {
+        clearTimeout(retry);
         const cells = [...document.querySelectorAll(".jp-Cell, .cell")];
+        let missing = 0;
         for (const name of model.get("hide")) {
           const panel = document.querySelector(".avp-page-" + name);
           const at = panel ? cells.findIndex((c) => c.contains(panel)) : -1;
-          if (at < 0) continue;
+          if (at < 0) { missing += 1; continue; }
           const hide = (c) => { c.style.display = "none"; c.classList.add("avp-hidden-cell"); };
           hide(cells[at]);
           for (let i = at - 1; i >= 0; i--) {
@@ -67,8 +72,9 @@ class UrlSync(anywidget.AnyWidget):
             if (cells[i].querySelector("h2")) break;
           }
         }
+        if (missing && tries < 240) retry = setTimeout(() => hideCells(tries + 1), 250);
       };
-      model.on("change:hide", hideCells);
+      model.on("change:hide", () => hideCells());
       hideCells();
       // Once the slider rests: browsers throttle frequent history updates.
       model.on("change:query", () => { clearTimeout(timer); timer = setTimeout(mirror, 250); });
