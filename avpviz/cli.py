@@ -279,9 +279,7 @@ def _add_compare_parser(sub) -> None:
 def _add_lesson_parser(sub) -> None:
     """``avpviz lesson``: the threshold lesson as one HTML file."""
     p = sub.add_parser("lesson", help="write the threshold lesson as one HTML file (no server)")
-    src = p.add_mutually_exclusive_group()
-    src.add_argument("--data", type=Path, help="folder with the three real AVP files")
-    src.add_argument("--simulated", action="store_true", help="the bundled simulated data")
+    _add_data_source(p)
     p.add_argument("--models", default="lr,rf,xgb,knn,svc,mlp,nb", help="comma-separated keys")
     p.add_argument("--cv", default="stratified", help="comma list of stratified, runs, blocked")
     p.add_argument("--features", default="paper", help="paper, physics or all")
@@ -388,10 +386,15 @@ def _add_fit_parser(sub) -> None:
     p.set_defaults(func=_cmd_fit)
 
 
-def _add_reproduce_args(p: argparse.ArgumentParser) -> None:
+def _add_data_source(p: argparse.ArgumentParser) -> None:
+    """``--data DIR | --simulated``: which data a command evaluates."""
     src = p.add_mutually_exclusive_group()
     src.add_argument("--data", type=Path, help="folder with the three real AVP files")
     src.add_argument("--simulated", action="store_true", help="the bundled simulated dataset")
+
+
+def _add_reproduce_args(p: argparse.ArgumentParser) -> None:
+    _add_data_source(p)
     p.add_argument(
         "--models",
         default="lr,rf,xgb,knn,svc,mlp,nb,rule,flagall,iforest,ocsvm,physres",
