@@ -217,3 +217,14 @@ def open_app_page(browser, url: str, timeout: float):
     page.wait_for_selector(".avp-export", timeout=timeout)
     reveal_panels(page, timeout=timeout)
     return page
+
+
+def set_threshold(page, value: float) -> None:
+    """Type T into the slider's number box and wait for the readout to show it."""
+    box = page.locator(".avp-threshold .avp-t-input")  # the slider's number box (0.001 steps)
+    box.click()
+    box.fill(f"{value}")
+    box.press("Enter")
+    page.wait_for_function(
+        f"document.querySelector('.avp-fpfn').innerText.includes('T = {value:.3f}')"
+    )

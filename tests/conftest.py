@@ -69,3 +69,16 @@ def to_real_csv(frame, path, newline: str = "\r\n") -> None:
 
     header = {c.name: c.real_header for c in schema.COLUMNS}
     frame.rename(columns=header).to_csv(path, index=False, lineterminator=newline)
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Chromium through playwright, one per module (skips when none is found)."""
+    playwright_sync = pytest.importorskip("playwright.sync_api")
+    from browser import ARTIFACTS, launch_or_skip
+
+    ARTIFACTS.mkdir(exist_ok=True)
+    with playwright_sync.sync_playwright() as pw:
+        b = launch_or_skip(pw)
+        yield b
+        b.close()

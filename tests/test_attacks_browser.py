@@ -17,7 +17,7 @@ import pytest
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
-from browser import ARTIFACTS, launch_or_skip, stop_group, wait_http  # noqa: E402
+from browser import stop_group, wait_http  # noqa: E402
 from test_attacks import TOKEN, _notebook, _port, _start, _tree  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow, pytest.mark.timing]
@@ -39,15 +39,6 @@ def server(tmp_path_factory):
         yield url, proc
     finally:
         stop_group(proc)
-
-
-@pytest.fixture(scope="module")
-def browser():
-    ARTIFACTS.mkdir(exist_ok=True)
-    with playwright_sync.sync_playwright() as pw:
-        b = launch_or_skip(pw)
-        yield b
-        b.close()
 
 
 def _kernel_pid(server_pid: int, kernel_id: str) -> int:

@@ -13,7 +13,7 @@ import pytest
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
-from browser import ARTIFACTS, launch_or_skip, open_app_page, reveal_panels, serve  # noqa: E402
+from browser import ARTIFACTS, launch_or_skip, open_app_page, reveal_panels, serve, set_threshold  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -96,16 +96,6 @@ def test_3_training_fills_the_metrics_table(page):
     )
 
 
-def _set_threshold(page, value: float):
-    box = page.locator(".avp-threshold .avp-t-input")  # the slider's number box (0.001 steps)
-    box.click()
-    box.fill(f"{value}")
-    box.press("Enter")
-    page.wait_for_function(
-        f"document.querySelector('.avp-fpfn').innerText.includes('T = {value:.3f}')"
-    )
-
-
 def test_4_threshold_readout_matches_the_library(page):
     from avpviz import dataset, evaluate
     from avpviz import threshold as th
@@ -116,7 +106,7 @@ def test_4_threshold_readout_matches_the_library(page):
     assert "Naive Bayes" in option.replace("\xa0", " ")  # ipywidgets writes nbsp
     select.select_option(label=option)
     for T in (0.3, 0.75):
-        _set_threshold(page, T)
+        set_threshold(page, T)
         shown = text(page, ".avp-fpfn")
         result = evaluate.cross_validate(
             dataset.bundled_dataset(), models=["nb"], feature_set="paper", cv="runs", seed=0
@@ -158,10 +148,10 @@ def test_4b_slider_in_the_page_is_the_library_at_20_random_positions(page):
     sw = th.sweep(result.y[mask], result.scores["nb"][mask])
     rng = np.random.default_rng(22)
     for k in rng.integers(0, 1001, 20):
-        _set_threshold(page, int(k) / 1000)
+        set_threshold(page, int(k) / 1000)
         assert text(page, ".avp-fpfn") == fpfn_text(sw.at(int(k) / 1000)), k
     # the keyboard's steps, drawn in the task of the key press, with no kernel message
-    _set_threshold(page, 0.5)
+    set_threshold(page, 0.5)
     for key, T in (
         ("ArrowRight", 0.51),
         ("PageUp", 0.61),
@@ -173,7 +163,7 @@ def test_4b_slider_in_the_page_is_the_library_at_20_random_positions(page):
         moved = page.evaluate(_MOVE_IN_ONE_TASK_JS, key)
         assert moved == {"text": fpfn_text(sw.at(T)), "sent": 0}, key
     # the kernel hears the settled T (the share link follows it)
-    _set_threshold(page, 0.37)
+    set_threshold(page, 0.37)
     page.wait_for_function("window.location.search.includes('T=0.37&')")  # exact, not rounded
 
 
@@ -220,7 +210,7 @@ def _panel(page, css):
 
 
 def test_7_confusion_matrix_equals_the_readout(page):
-    _set_threshold(page, 0.42)
+    set_threshold(page, 0.42)
     shown = text(page, ".avp-fpfn")
     counts = {k: int(v.replace(",", "")) for k, v in re.findall(r"(TP|FN|FP|TN) = ([\d,]+)", shown)}
     cells = page.locator(".avp-confusion td b").all_inner_texts()
@@ -236,12 +226,12 @@ def test_7_confusion_matrix_equals_the_readout(page):
         f"(document.querySelector('.avp-pr-chart svg') || {{textContent: ''}})"
         f".textContent.includes('recall {recall:.3f}')"
     )
-    _set_threshold(page, 1.0)
+    set_threshold(page, 1.0)
     assert "flags nothing" in text(page, ".avp-fpfn-note")
     page.wait_for_function(
         "(document.querySelector('.avp-pr-chart svg') || {textContent: ''}).textContent.includes('recall 0.000')"
     )
-    _set_threshold(page, 0.42)
+    set_threshold(page, 0.42)
     # a second model: both curves, each with its operating point
     compare = page.locator(".avp-compare select")
     wanted = re.compile(r"Random\sForest\s·\spaper\sfeatures,\sruns\sheld\sout")
@@ -316,7 +306,7 @@ def test_9_layout_at_800_px_one_column_legends_inside(page):
 
 
 def test_10_copied_link_opens_the_same_state(page):
-    _set_threshold(page, 0.3)
+    set_threshold(page, 0.3)
     page.locator("button.avp-share").click()
     page.wait_for_function("document.querySelector('.avp-share-url').value.includes('T=0.3&')")
     link = page.locator(".avp-share-url").input_value()
@@ -450,7 +440,7 @@ def test_13_the_page_answers_while_it_trains_and_stop_keeps_what_finished(page):
     select_model = page.locator(".avp-model-select select")
     option = select_model.locator("option", has_text="Naive").first.inner_text()
     select_model.select_option(label=option)
-    _set_threshold(page, 0.6)
+    set_threshold(page, 0.6)
     assert "fold" in text(page, ".avp-progress-text")  # still training
     page.locator(".avp-stop").click()
     page.wait_for_function(

@@ -8,7 +8,7 @@ import pytest
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
-from browser import ARTIFACTS, launch_or_skip, open_app_page, serve  # noqa: E402
+from browser import ARTIFACTS, launch_or_skip, open_app_page, serve, set_threshold  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -26,21 +26,11 @@ def page():
         browser.close()
 
 
-def _set_threshold(page, value: float):
-    box = page.locator(".avp-threshold .avp-t-input")  # the slider's number box (0.001 steps)
-    box.click()
-    box.fill(f"{value}")
-    box.press("Enter")
-    page.wait_for_function(
-        f"document.querySelector('.avp-fpfn').innerText.includes('T = {value:.3f}')"
-    )
-
-
 def test_scenarios_follow_the_slider_and_the_verdict_is_shown(page):
     page.wait_for_selector(".avp-scenarios table", timeout=TIMEOUT)
     seen = []
     for T in (0.1, 0.9):
-        _set_threshold(page, T)
+        set_threshold(page, T)
         shown = page.locator(".avp-scenarios").first.inner_text()
         assert shown.index("laser on a moving car") < shown.index("normal driving")
         seen.append(shown)

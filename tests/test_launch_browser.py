@@ -21,7 +21,7 @@ import pytest
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
-from browser import ARTIFACTS, launch_or_skip, serve, server_pid  # noqa: E402
+from browser import ARTIFACTS, serve, server_pid  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -59,15 +59,6 @@ def notebook(tmp_path_factory) -> Path:
     }
     path.write_text(json.dumps(nb))
     return path
-
-
-@pytest.fixture(scope="module")
-def browser():
-    ARTIFACTS.mkdir(exist_ok=True)
-    with playwright_sync.sync_playwright() as pw:
-        b = launch_or_skip(pw)
-        yield b
-        b.close()
 
 
 def _ppid(pid: int) -> int:
