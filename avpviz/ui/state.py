@@ -297,14 +297,20 @@ class AppState(traitlets.HasTraits):
             return []
         return [f"compare={get['compare']!r} is not a result of the data loaded here."]
 
-    def _apply_numbers(self, get: dict) -> list[str]:
+    def _apply_scalars(self, get: dict, which) -> list[str]:
+        """Set each link number of ``which`` that is in range; a sentence for each that is not."""
         messages = []
-        if "T" in get:
-            t = _number(get["T"])
-            if t is not None and 0.0 <= t <= 1.0:
-                self.threshold = t
-            else:
-                messages.append(f"T={get['T']!r} is not a number from 0 to 1.")
+        for key, trait, lo, hi, words in which:
+            if key in get:
+                x = _number(get[key])
+                if x is not None and lo <= x <= hi:
+                    setattr(self, trait, x)
+                else:
+                    messages.append(f"{key}={get[key]!r} is not {words}.")
+        return messages
+
+    def _apply_numbers(self, get: dict) -> list[str]:
+        messages = self._apply_scalars(get, _SCALARS[:1])
         if "margin" in get:
             lo_hi = [_number(x) for x in get["margin"].split(",")]
             if len(lo_hi) == 2 and None not in lo_hi and 0.0 <= lo_hi[0] <= lo_hi[1] <= 1.0:  # type: ignore[operator]
@@ -313,18 +319,7 @@ class AppState(traitlets.HasTraits):
                 messages.append(
                     f"margin={get['margin']!r} is not two numbers lo,hi with 0 <= lo <= hi <= 1."
                 )
-        if "cost" in get:
-            c = _number(get["cost"])
-            if c is not None and c >= 0:
-                self.cost = c
-            else:
-                messages.append(f"cost={get['cost']!r} is not a number of 0 or more.")
-        if "far" in get:
-            f = _number(get["far"])
-            if f is not None and 0 <= f <= 1:
-                self.target_far = f
-            else:
-                messages.append(f"far={get['far']!r} is not a number from 0 to 1.")
+        messages += self._apply_scalars(get, _SCALARS[1:])
         if "kofn" in get:
             try:
                 k, n = (int(x) for x in get["kofn"].split(","))
@@ -349,6 +344,14 @@ _RANGE = re.compile(r"[^:]+:\d+-\d+")
 def _exact(x: float) -> str:
     """The shortest text that reads back as the same float (``0.3``, ``0.53551``)."""
     return repr(float(x))
+
+
+#: Link numbers set as they are when in range: (key, trait, lo, hi, what a good value is).
+_SCALARS = (
+    ("T", "threshold", 0.0, 1.0, "a number from 0 to 1"),
+    ("cost", "cost", 0.0, math.inf, "a number of 0 or more"),
+    ("far", "target_far", 0.0, 1.0, "a number from 0 to 1"),
+)
 
 
 def _number(text: str) -> float | None:
