@@ -446,7 +446,7 @@ def test_13_the_page_answers_while_it_trains_and_stop_keeps_what_finished(page):
     page.wait_for_function(
         "[...document.querySelectorAll('.avp-error-text')]"
         ".some(e => e.innerText.includes('Stop pressed'))",
-        timeout=10_000,
+        timeout=TIMEOUT,  # the worker is ended mid-fit; 10 s was missed once under -n 2
     )
     shown = [e.inner_text() for e in page.locator(".avp-error-text").all()]
     message = next(s for s in shown if "Stop pressed" in s)
