@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -721,7 +721,7 @@ def main(args) -> int:
 
 def ship(
     directory: str | Path | None = None,
-    models: Iterable[str] = _models.PAPER_MODELS + _models.RULE_MODELS + _models.NORMAL_ONLY_MODELS,
+    models: Sequence[str] = _models.PAPER_MODELS + _models.RULE_MODELS + _models.NORMAL_ONLY_MODELS,
     seed: int = 0,
     data_directory: str | Path | None = None,
     cache: bool = True,
@@ -741,12 +741,19 @@ def ship(
         progress=_stderr_progress(),
         source="bundled simulated dataset",
     )
-    mixes = normal_mix_table(rep["grid"], seed=seed, cache=cache, progress=_stderr_progress())
+    mixes = normal_mix_table(
+        rep["grid"],
+        [m for m in models if m not in _models.NORMAL_ONLY_MODELS],
+        seed=seed,
+        cache=cache,
+        progress=_stderr_progress(),
+    )
     return store.write_shipped(rep["grid"], directory, rep["markdown"] + "\n\n" + mixes)
 
 
 def normal_mix_table(
     grid: dict[tuple[str, str], CVResult],
+    models: Sequence[str] = _models.PAPER_MODELS + _models.RULE_MODELS,
     seed: int = 0,
     cache: bool = True,
     progress: Callable[[str, int, int], Any] | None = None,
@@ -764,6 +771,10 @@ def normal_mix_table(
     grid : dict
         The report's grid on the bundled data; its ``("paper", scheme)`` cells
         are the default mix's rows.
+    models : sequence of str
+        Models cross-validated on the ``with-parked`` mix; default the paper's
+        classifiers and the rules (:func:`ship` passes its own, less the normal-only
+        detectors, so a grid of two models costs two models here too).
     seed, cache, progress
         As for :func:`avpviz.evaluate.cross_validate`.
     """
@@ -779,7 +790,7 @@ def normal_mix_table(
     for s in CV_SCHEMES:
         rows[("with-parked", s)] = evaluate.cross_validate(
             other,
-            _models.PAPER_MODELS + _models.RULE_MODELS,
+            list(models),
             "paper",
             s,
             seed=seed,

@@ -7,6 +7,9 @@ absent (a user's fresh clone will not have it).
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -14,6 +17,23 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 REAL_DIR = REPO.parent / "shared" / "avp-real"
 REAL_ATTACK_1 = REAL_DIR / "AVP-Abnormal-Dataset-1.csv"
+
+
+def pytest_configure(config):
+    """One empty result cache for the run, shared by the xdist workers and the servers
+    they start (they inherit the environment): a run neither reads nor fills the user's
+    cache, so it costs what it costs on a clean machine (CI)."""
+    if os.environ.get("PYTEST_XDIST_WORKER") or os.environ.get("AVPVIZ_CACHE"):
+        return
+    path = tempfile.mkdtemp(prefix="avpviz-test-cache-")
+    os.environ["AVPVIZ_CACHE"] = path
+    config._avpviz_cache = path
+
+
+def pytest_unconfigure(config):
+    path = getattr(config, "_avpviz_cache", None)
+    if path:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 @pytest.fixture
