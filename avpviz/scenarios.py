@@ -23,6 +23,7 @@ A row is flagged when ``score > T`` (as everywhere in :mod:`avpviz.threshold`).
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 from typing import Any
 
@@ -53,18 +54,45 @@ KIND_LABELS: dict[str, str] = {
 _RANK = {"moving": 0, "parked": 1, "attack": 2, "normal": 3}
 
 
+# id(subset array) -> (weak reference to it, names, codes): a page asks for the split of the
+# same result once per model and per table; ``astype(str)`` on 90k object rows costs ~15 ms.
+_SUBSET_CODES: dict[int, tuple[weakref.ref, np.ndarray, np.ndarray]] = {}
+
+
+def _subset_codes(result) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted subset names, each row's index into them) of ``result``, kept per result."""
+    arr = result.subset
+    hit = _SUBSET_CODES.get(id(arr)) if isinstance(arr, np.ndarray) else None
+    if hit is not None and hit[0]() is arr:
+        return hit[1], hit[2]
+    names, codes = np.unique(np.asarray(arr).astype(str), return_inverse=True)
+    codes = codes.ravel()
+    if isinstance(arr, np.ndarray):
+        for k in [k for k, v in _SUBSET_CODES.items() if v[0]() is None]:
+            del _SUBSET_CODES[k]
+        _SUBSET_CODES[id(arr)] = (weakref.ref(arr), names, codes)
+    return names, codes
+
+
 def _kinds(result) -> dict[str, str]:
     """Subset -> kind: the result's own (read from the data), else by label only."""
-    names = sorted(set(np.asarray(result.subset).astype(str)))
+    names, codes = _subset_codes(result)
     have = dict(getattr(result, "scenarios", {}) or {})
     out = {}
-    for n in names:
+    for i, n in enumerate(names.tolist()):
         if n in have:
             out[n] = have[n]
         else:
-            lab = np.asarray(result.y)[np.asarray(result.subset).astype(str) == n]
+            lab = np.asarray(result.y)[codes == i]
             out[n] = "normal" if (lab == 0).all() else "attack"
     return dict(sorted(out.items(), key=lambda kv: (_RANK.get(kv[1], 9), kv[0])))
+
+
+def _rows_of(result, name: str) -> np.ndarray:
+    """Boolean mask of ``result``'s rows in subset ``name``."""
+    names, codes = _subset_codes(result)
+    i = int(np.searchsorted(names, name))
+    return codes == i if i < names.size and names[i] == name else np.zeros(codes.size, bool)
 
 
 @dataclass(frozen=True)
@@ -138,10 +166,9 @@ def scenario_rates(result, key: str) -> ScenarioRates:
             f"model '{key}' is not in this result ({', '.join(result.models)})", "scenarios"
         )
     s = np.asarray(result.scores[key], dtype=float)
-    sub = np.asarray(result.subset).astype(str)
     kinds = _kinds(result)
     tested = np.isfinite(s)
-    sorted_scores = tuple(np.sort(s[tested & (sub == n)]) for n in kinds)
+    sorted_scores = tuple(np.sort(s[tested & _rows_of(result, n)]) for n in kinds)
     return ScenarioRates(
         model=key,
         names=tuple(kinds),
@@ -171,12 +198,12 @@ def scenario_episodes(result, key: str, T: float | None = None) -> dict[str, dic
         return None
     T = float(result.thresholds.get(key, 0.5)) if T is None else threshold_value(T)
     ev = events.event_metrics(result.t, result.y, s, T, laser=result.laser, run=result.run)
-    sub = np.asarray(result.subset).astype(str)
+    names, codes = _subset_codes(result)
     out: dict[str, dict] = {}
     for n, kind in _kinds(result).items():
         if kind == "normal":
             continue
-        eps = [p for p in ev["per_episode"] if sub[p["start_idx"]] == n]
+        eps = [p for p in ev["per_episode"] if names[codes[p["start_idx"]]] == n]
         d = np.array([p["delay_s"] for p in eps if p["detected"]])
         out[n] = {
             "episodes": len(eps),
