@@ -231,7 +231,7 @@ def guard_hosts(allowed: Iterable[str]) -> None:
             )
         return ok
 
-    JupyterHandler.check_host = check_host  # type: ignore[method-assign]  # the guard, on purpose
+    JupyterHandler.check_host = check_host  # the guard, on purpose
 
 
 def guard_page_requests(budget: KernelBudget) -> None:
@@ -326,7 +326,7 @@ def nodelay_kernel_websockets() -> bool:
         return await original(self, *args, **kwargs)
 
     open._avpviz_nodelay = True  # type: ignore[attr-defined]  # marks the patch as applied
-    KernelWebsocketHandler.open = open  # type: ignore[method-assign]  # the patch, on purpose
+    KernelWebsocketHandler.open = open  # the patch, on purpose
     return True
 
 
@@ -411,7 +411,7 @@ def answer_logout() -> bool:
             "address your teacher gave you (with its token) to come back.</p></body></html>"
         )
 
-    LogoutHandler.get = get  # type: ignore[method-assign]  # the fix, on purpose
+    LogoutHandler.get = get  # the fix, on purpose
     return True
 
 

@@ -743,7 +743,7 @@ class ForkedKernel:
 try:
     from jupyter_client.provisioning import LocalProvisioner
 except ImportError:  # pragma: no cover  jupyter_client is a dependency of the app
-    LocalProvisioner = object  # type: ignore[misc,assignment]
+    LocalProvisioner = object
 
 
 class ForkingProvisioner(LocalProvisioner):
@@ -772,7 +772,7 @@ class ForkingProvisioner(LocalProvisioner):
             except ForkRefused as exc:
                 reason = str(exc)
             else:
-                self.process = ForkedKernel(pid, template)  # type: ignore[assignment]  # Popen-like
+                self.process = ForkedKernel(pid, template)  # Popen-like
                 self.pid = self.pgid = pid  # its own session: group id == pid
                 self.cwd = cwd
                 self.forked = True
