@@ -167,6 +167,20 @@ def test_4b_slider_in_the_page_is_the_library_at_20_random_positions(page):
     page.wait_for_function("window.location.search.includes('T=0.37&')")  # exact, not rounded
 
 
+def test_4c_scenarios_follow_the_slider_and_the_verdict_is_shown(page):
+    page.wait_for_selector(".avp-scenarios table", timeout=TIMEOUT)
+    seen = []
+    for T in (0.1, 0.9):
+        set_threshold(page, T)
+        shown = page.locator(".avp-scenarios").first.inner_text()
+        assert shown.index("laser on a moving car") < shown.index("normal driving")
+        seen.append(shown)
+    assert seen[0] != seen[1]
+    verdict = page.locator(".avp-verdict").first.inner_text()
+    assert "Verdict." in verdict
+    page.locator(".avp-panel").nth(3).screenshot(path=str(ARTIFACTS / "21-scenarios.png"))
+
+
 def test_5_malformed_upload_shows_error_and_keeps_data(page, tmp_path):
     before = text(page, ".avp-dataset")
     bad = tmp_path / "broken.csv"
@@ -454,3 +468,43 @@ def test_13_the_page_answers_while_it_trains_and_stop_keeps_what_finished(page):
     assert "Kept: Logistic Regression; not trained: Support Vector" in message, chosen
     assert page.locator(".avp-train").is_enabled() and page.locator(".avp-stop").is_disabled()
     assert "not trained (stopped)" in text(page, ".avp-run-summary")
+
+
+def test_14_sensed_log_upload_fit_and_table(page, tmp_path):
+    """The Behaviour panel's sensed-log section: a simulated sensed log (two files on
+    separate clocks, gyroscope in deg/s, known truth: Cf 40 / Cr 60 N/rad, 0.12 s delay)
+    is fitted, the held-out table, the unit finding and the chart appear; then a broken
+    file shows one line and leaves the table as it was."""
+    import dataclasses
+
+    from avpviz import sensed, vehicle
+
+    truth = dataclasses.replace(vehicle.QCAR_PHYSICAL, Cf=40.0, Cr=60.0)
+    paths = []
+    for name, frame in sensed.simulate_sensed(truth, duration=60, seed=5, yaw_unit="deg/s").items():
+        frame.to_csv(tmp_path / name, index=False)
+        paths.append(str(tmp_path / name))
+    page.wait_for_selector(".avp-sensed .avp-sensed-upload input[type=file]")
+    page.locator(".avp-sensed-upload input[type=file]").set_input_files(paths)
+    page.wait_for_function(
+        "document.querySelector('.avp-sensed-map textarea').value.includes('yaw_rate=gz')"
+    )
+    page.locator(".avp-sensed-fit button, button.avp-sensed-fit").first.click()
+    page.wait_for_selector(".avp-sensed-table")
+    table = page.locator(".avp-sensed-table").inner_text()
+    for model in ("textbook (fitted)", "paper (eq. 15)", "kinematic", "previous"):
+        assert model in table
+    summary = page.locator(".avp-sensed-summary").inner_text()
+    assert "yaw rate looks like deg/s" in summary
+    delay = float(re.search(r"delay ([0-9.]+) \+/-", summary).group(1))
+    assert abs(delay - 0.12) < 0.02
+    page.wait_for_selector(".avp-sensed-chart svg.marks")
+    page.locator(".avp-sensed").screenshot(path=str(ARTIFACTS / "sensed-fit.png"))
+    # a broken file: one line, the table stays
+    bad = tmp_path / "broken.csv"
+    bad.write_text("")
+    page.locator(".avp-sensed-upload input[type=file]").set_input_files(str(bad))
+    page.wait_for_selector(".avp-sensed .avp-error-text")
+    assert page.locator(".avp-sensed .avp-error-text").inner_text() == "broken.csv: file is empty"
+    assert page.locator(".avp-sensed-table").inner_text() == table
+    assert "Traceback" not in page.content()

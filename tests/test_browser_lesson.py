@@ -1,41 +1,42 @@
-"""docs/lesson.md in a real browser: every link opens the page in the state it names.
+"""docs/lesson.md in a real browser: its links open the page in the state they name, and
+every Try of the lesson works on one page, in order.
 
-One Voila server for the module (each page load starts a kernel); each link is opened in
-turn and checked: the panels it lists show and the others are hidden (with their headings),
-the model, T, k of n and range it names are the page's. Screenshots go to ``test-artifacts/``.
+One Voila server for the module (each page load starts a kernel). Every link's state is
+checked kernel side in tests/test_lesson_links.py; here two links that between them use
+every path the page adds are opened and checked: the panels listed show and the others are
+hidden (with their headings), the model, T, k of n, compared model and cost they name are
+the page's. Screenshots go to ``test-artifacts/``.
 """
 
 from __future__ import annotations
 
 import re
 import urllib.parse
-from pathlib import Path
 
 import pytest
 
 playwright_sync = pytest.importorskip("playwright.sync_api")
 
 from browser import ARTIFACTS, launch_or_skip, open_app_page, serve  # noqa: E402
+from test_lesson_links import NAMES, SCHEMES, lesson_links  # noqa: E402
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 TIMEOUT = 180_000  # ms; a cold kernel on a busy 2-core machine
-LESSON = Path(__file__).resolve().parents[1] / "docs" / "lesson.md"
 PANELS = ("data", "model", "train", "threshold", "replay", "export")
-NAMES = {"rf": "Random Forest", "nb": "Naive Bayes", "lr": "Logistic Regression"}
-SCHEMES = {"stratified": "stratified 5-fold", "runs": "runs held out", "blocked": "time blocks"}
+
+# Every lesson link's state is checked kernel side (tests/test_lesson_links.py); these two
+# between them take every path the page adds: panels and their headings hidden, the
+# current-model line, T in the readout, the replay's k of n, the compared model on the ROC
+# chart, the cost box.
+BROWSER_LINKS = [
+    q for q in lesson_links() if ("kofn=" in q and "T=" in q) or ("compare=" in q and "cost=" in q)
+]
 
 
-def lesson_links() -> list[str]:
-    """The query strings the lesson plan links to, in order (each once)."""
-    found = re.findall(r"\]\((\?[^)\s]+)\)", LESSON.read_text())
-    return list(dict.fromkeys(found))
-
-
-def test_the_lesson_plan_has_a_link_per_step():
-    links = lesson_links()
-    steps = re.findall(r"^## Step \d", LESSON.read_text(), re.M)
-    assert len(steps) == 6 and len(links) >= len(steps)
+def test_the_browser_links_cover_every_page_path():
+    keys = {k for q in BROWSER_LINKS for k in urllib.parse.parse_qs(q[1:])}
+    assert len(BROWSER_LINKS) == 2 and {"panels", "model", "T", "kofn", "compare", "cost"} <= keys
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +56,7 @@ def _visible(page, css: str) -> bool:
     )
 
 
-@pytest.mark.parametrize("query", lesson_links())
+@pytest.mark.parametrize("query", BROWSER_LINKS)
 def test_a_lesson_link_opens_the_state_it_names(browser_url, query):
     browser, url = browser_url
     want = {k: v[-1] for k, v in urllib.parse.parse_qs(query[1:]).items()}
@@ -112,10 +113,6 @@ def test_a_lesson_link_opens_the_state_it_names(browser_url, query):
             )
         if "cost" in want and "threshold" in listed:
             assert page.locator(".avp-cost input").input_value() == want["cost"]
-        if want.get("model") == "rf" and want.get("cv", "stratified") == "stratified":
-            if "threshold" in listed:
-                setup = page.locator(".avp-setup").first.inner_text()
-                assert "the paper's setup" in setup
         slug = re.sub(r"[^a-z0-9]+", "-", query.lower()).strip("-")[:60]
         page.screenshot(path=str(ARTIFACTS / f"lesson-{slug}.png"))
     finally:
