@@ -252,17 +252,24 @@ async def _ws_try_execute(ws_url: str, marker: Path) -> list[str]:
     return seen
 
 
-def test_kernel_websocket_refuses_code_from_the_client(browser, notebook, tmp_path):
+@pytest.fixture(scope="module")
+def plain(notebook):
+    """One ``avpviz app --pool 0`` server for the tests that leave it as they found it."""
     with serve(notebook, args=("--pool", "0")) as url:
-        page = _open(browser, url)
-        ws_url = url.replace("http", "ws", 1) + f"api/kernels/{_kernel_id(page)}/channels"
-        marker = tmp_path / "ran.txt"
-        # In a thread: playwright's sync API keeps an event loop running in this one.
-        with concurrent.futures.ThreadPoolExecutor(1) as pool:
-            seen = pool.submit(asyncio.run, _ws_try_execute(ws_url, marker)).result(timeout=30)
-        assert "kernel_info_reply" in seen  # the channel works: the refusal is real
-        assert "execute_reply" not in seen and not marker.exists()
-        page.close()
+        yield url
+
+
+def test_kernel_websocket_refuses_code_from_the_client(browser, plain, tmp_path):
+    url = plain
+    page = _open(browser, url)
+    ws_url = url.replace("http", "ws", 1) + f"api/kernels/{_kernel_id(page)}/channels"
+    marker = tmp_path / "ran.txt"
+    # In a thread: playwright's sync API keeps an event loop running in this one.
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        seen = pool.submit(asyncio.run, _ws_try_execute(ws_url, marker)).result(timeout=30)
+    assert "kernel_info_reply" in seen  # the channel works: the refusal is real
+    assert "execute_reply" not in seen and not marker.exists()
+    page.close()
 
 
 def test_token_gates_the_page(notebook):
@@ -308,14 +315,14 @@ def test_kernel_dying_while_the_page_renders_is_announced(browser, tmp_path):
         page.close()
 
 
-def test_closing_a_tab_ends_its_kernel_at_once(browser, notebook):
+def test_closing_a_tab_ends_its_kernel_at_once(browser, plain):
     """Voila's shutdown beacon is accepted: the kernel bound frees without waiting for culling."""
-    with serve(notebook, args=("--pool", "0")) as url:
-        page = _open(browser, url)
-        server, kernel_id = server_pid(url), _kernel_id(page)
-        assert len(_kernel_pids(server, kernel_id)) == 1
-        page.goto("about:blank")  # leaving the page, as a tab closing does
-        deadline = time.monotonic() + 10
-        while _kernel_pids(server, kernel_id) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert _kernel_pids(server, kernel_id) == []
+    url = plain
+    page = _open(browser, url)
+    server, kernel_id = server_pid(url), _kernel_id(page)
+    assert len(_kernel_pids(server, kernel_id)) == 1
+    page.goto("about:blank")  # leaving the page, as a tab closing does
+    deadline = time.monotonic() + 10
+    while _kernel_pids(server, kernel_id) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert _kernel_pids(server, kernel_id) == []
