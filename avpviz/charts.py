@@ -21,7 +21,10 @@ Colours are Okabe-Ito (colour-blind safe): normal blue, attack vermillion, true 
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import math
+from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -52,6 +55,8 @@ __all__ = [
     "replay_chart",
     "roc_chart",
     "score_histogram",
+    "memoized",
+    "spec_of",
     "threshold_intervals",
     "to_png",
     "to_svg",
@@ -126,6 +131,114 @@ _OTHER_COLOURS: tuple[str, ...] = (
 # JSON has no infinity: interval ends at +-inf are stored as +-_BIG (any real T compares
 # correctly against them in Vega).
 _BIG = 1e300
+
+
+# --------------------------------------------------------------------------- built once
+
+#: How many built charts (and their Vega-Lite specs) :func:`memoized` keeps [count].
+MEMO_SIZE = 64
+
+# fingerprint of a builder call -> the chart it returned (LRU order, newest last).
+_MEMO: OrderedDict[str, Any] = OrderedDict()
+
+
+class _Unkeyed(Exception):
+    """An argument :func:`_feed` cannot fingerprint: the call is not memoized."""
+
+
+def _feed(h: Any, x: Any) -> None:
+    """Update hash ``h`` with everything of ``x`` a chart built from it can depend on."""
+    if x is None or isinstance(x, (bool, int, float, complex, str, bytes, np.generic)):
+        h.update(f"{type(x).__name__}:{x!r};".encode())
+    elif isinstance(x, np.ndarray):
+        h.update(f"nd:{x.dtype.str}:{x.shape};".encode())
+        if x.dtype.kind == "O":
+            _feed(h, x.tolist())
+        else:
+            h.update(np.ascontiguousarray(x).view(np.uint8).reshape(-1).data)
+    elif isinstance(x, pd.DataFrame):
+        h.update(f"df:{len(x.columns)};".encode())
+        _feed(h, x.index)
+        for name in x.columns:
+            _feed(h, name)
+            _feed(h, x[name])
+    elif isinstance(x, (pd.Series, pd.Index)):
+        h.update(f"{type(x).__name__}:{x.dtype}:{x.name!r};".encode())
+        if isinstance(x.dtype, pd.CategoricalDtype):
+            _feed(h, list(x.dtype.categories))
+            _feed(h, bool(x.dtype.ordered))
+            _feed(h, np.asarray(x.cat.codes if isinstance(x, pd.Series) else x.codes))
+        elif isinstance(x, pd.RangeIndex):
+            _feed(h, (x.start, x.stop, x.step))
+        else:
+            _feed(h, x.to_numpy())
+    elif isinstance(x, Mapping):
+        h.update(f"map:{len(x)};".encode())
+        for k, v in x.items():  # in order: a chart's legend or layer order may follow it
+            _feed(h, k)
+            _feed(h, v)
+    elif isinstance(x, (list, tuple)):
+        h.update(f"{type(x).__name__}:{len(x)};".encode())
+        for v in x:
+            _feed(h, v)
+    else:
+        raise _Unkeyed(type(x).__name__)
+
+
+def _call_key(fn: Any, args: tuple, kwargs: dict) -> str | None:
+    """A fingerprint of ``fn(*args, **kwargs)`` and Altair's global settings, or None."""
+    h = hashlib.blake2b(digest_size=20)
+    theme = getattr(getattr(alt, "theme", None), "active", None) or alt.themes.active
+    try:
+        _feed(h, (fn.__qualname__, alt.__version__, str(theme), alt.data_transformers.active))
+        _feed(h, args)
+        _feed(h, sorted(kwargs.items()))
+    except _Unkeyed:
+        return None
+    return h.hexdigest()
+
+
+def memoized(fn: Any) -> Any:
+    """Build a chart once per distinct input: ``fn``'s result for equal arguments is the
+    same chart object, whose spec :func:`spec_of` also builds once.
+
+    Arguments are fingerprinted by value (arrays by their bytes, frames column by
+    column, mappings in order), with Altair's version, theme and data transformer:
+    any change of input builds anew. A call with an argument of another kind is not
+    memoized. Kernels forked from the server's fork parent find the charts its warm-up
+    built (:func:`avpviz.ui.warm_page`). ``fn.__wrapped__`` builds without the memo.
+    """
+
+    @functools.wraps(fn)
+    def built(*args, **kwargs):
+        key = _call_key(fn, args, kwargs) if MEMO_SIZE > 0 else None
+        if key is None:
+            return fn(*args, **kwargs)
+        chart = _MEMO.get(key)
+        if chart is None:
+            chart = fn(*args, **kwargs)
+            object.__setattr__(chart, "_avp_memo", key)
+            _MEMO[key] = chart
+            while len(_MEMO) > MEMO_SIZE:
+                _MEMO.popitem(last=False)
+        else:
+            _MEMO.move_to_end(key)
+        return chart
+
+    return built
+
+
+def spec_of(chart: Any) -> dict:
+    """``chart.to_dict(validate=False)``: built once for a chart of :func:`memoized`.
+
+    Callers must not change the returned dict (it is shared by every widget of the chart).
+    """
+    spec = chart.__dict__.get("_avp_spec")
+    if spec is None:
+        spec = type(chart).to_dict(chart, validate=False)
+        if "_avp_memo" in chart.__dict__:
+            object.__setattr__(chart, "_avp_spec", spec)
+    return spec
 
 
 # --------------------------------------------------------------------------- helpers
@@ -367,6 +480,7 @@ def count_decades(top: float) -> list[int]:
     return ticks
 
 
+@memoized
 def score_histogram(
     hist: Mapping[str, Any],
     threshold: float = 0.5,
@@ -692,6 +806,7 @@ _CURVE_KINDS = {
 }
 
 
+@memoized
 def operating_curves(
     kind: str,
     curves: Mapping[str, Mapping[str, Any]],
@@ -834,6 +949,7 @@ def bands_from_fold_bands(
     return grid, rates, bands
 
 
+@memoized
 def rates_vs_threshold(
     grid: Any,
     rates: Mapping[str, Any],
@@ -936,6 +1052,7 @@ def rates_vs_threshold(
 # --------------------------------------------------------------------------- dynamics
 
 
+@memoized
 def dynamics_chart(
     frame: pd.DataFrame,
     signal: str = "v_y",
@@ -1042,6 +1159,7 @@ def dynamics_chart(
 # --------------------------------------------------------------------------- replay
 
 
+@memoized
 def replay_chart(  # long: one layered spec (score, threshold, alarms, laser bands, cursor) read top to bottom
     t: Any,
     score: Any,
@@ -1168,6 +1286,7 @@ def replay_chart(  # long: one layered spec (score, threshold, alarms, laser ban
 # --------------------------------------------------------------------------- train panel
 
 
+@memoized
 def metric_bars(
     summary: Mapping[str, Mapping[str, Mapping[str, float]]],
     metric: str = "f1",
@@ -1290,6 +1409,7 @@ def to_svg(chart: Any, path: str | Path | None = None) -> str:
 # --------------------------------------------------------------------------- free run
 
 
+@memoized
 def free_run_chart(
     frame: pd.DataFrame,
     signal: str = "v_y",
@@ -1359,6 +1479,7 @@ def free_run_chart(
     return _titled(chart, title)
 
 
+@memoized
 def sensed_free_run_chart(
     runs: pd.DataFrame,
     models: Sequence[str] | None = None,
@@ -1513,6 +1634,7 @@ def importance_data(importance: Mapping[str, Mapping[str, float] | None]) -> pd.
     return data.sort_values(["rank", "model"]).reset_index(drop=True)
 
 
+@memoized
 def importance_bars(
     importance: Mapping[str, Mapping[str, float] | None], width: int = WIDTH
 ) -> alt.Chart:

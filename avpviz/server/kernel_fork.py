@@ -78,7 +78,11 @@ PRELOAD_MODULES = (
     # shows them, so the template imports them once and the kernels share the pages
     "altair",
     "avpviz.charts",
+    # what a preheated kernel uses to wait for its page's request (avpviz.ui.state)
+    "websockets",
 )
+#: "0": the template does not build the default page ahead (:func:`avpviz.ui.warm.warm_page`).
+WARM_ENV = "AVPVIZ_FORK_WARM"
 #: Further modules for the template to import, comma-separated (for another notebook).
 PRELOAD_ENV = "AVPVIZ_FORK_PRELOAD"
 #: Environment variables read when Python starts or when the preloaded modules are
@@ -144,17 +148,32 @@ def _shutdown_blas_threads() -> None:
         shutdown()
 
 
+def _trim_heap() -> None:
+    """Give the heap's free memory back to the system (glibc's ``malloc_trim``).
+
+    The warm-up page's garbage, freed, stayed resident in the template, and so in every
+    kernel forked from it (a child maps all of its parent's pages): about 15 MB each.
+    """
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+
+
 # --------------------------------------------------------------------------- preloaded data
 
 
 def _preload_data() -> bool:
-    """Read the bundled data and its shipped results as the first cell would.
+    """Read the bundled data and its shipped results as the first cell would; build the page.
 
     Both readers keep what they read while the files are unchanged
     (:func:`avpviz.dataset.bundled_dataset`, :func:`avpviz.store.shipped_results`), so
     a forked kernel finds them read already, in memory pages it shares with the fork
     parent until it writes to them. False when reading failed: each kernel then reads
     the files itself (and reports what is wrong), as without a fork parent.
+
+    Then the app's page is built once, every panel drawn, and its widgets dropped
+    (:func:`avpviz.ui.warm.warm_page`, unless :data:`WARM_ENV` is "0"): the charts of the
+    default state and their specs stay memoized, and a kernel's page finds them built
+    (a page's kernel CPU 1.74 s -> 0.81 s, benchmarks/README.md).
     """
     try:
         from avpviz import store
@@ -166,6 +185,13 @@ def _preload_data() -> bool:
     except Exception as exc:
         print(f"avpviz kernel fork: bundled data not preloaded ({exc})", file=sys.stderr)
         return False
+    if os.environ.get(WARM_ENV, "1") != "0":
+        try:
+            from avpviz.ui.warm import warm_page
+
+            warm_page()
+        except Exception as exc:  # each kernel builds its page itself, as without it
+            print(f"avpviz kernel fork: page not built ahead ({exc!r})", file=sys.stderr)
     return True
 
 
@@ -414,6 +440,7 @@ def _serve(sock_path: str, parent: int) -> _KernelRequest | None:
     _PRELOADED_MODULES.update(sys.modules)
     _shutdown_blas_threads()
     gc.collect()
+    _trim_heap()
     gc.freeze()
     signal.signal(signal.SIGCHLD, template.reap)
     with socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET) as listener:

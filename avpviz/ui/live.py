@@ -139,6 +139,12 @@ def live_chart_class():
     return _live_cls
 
 
+def forget_chart_class() -> None:
+    """The next :func:`live_chart_class` makes the class anew (see vega.page_without_bundle)."""
+    global _live_cls
+    _live_cls = None
+
+
 def live_chart(chart, css: str | None = None):
     """As :func:`avpviz.ui.vega.chart_widget`, for a chart moved by a :class:`ParamBus`."""
     return vega.chart_widget(chart, css, cls=live_chart_class(), bus_key=uuid.uuid4().hex)

@@ -366,15 +366,48 @@ def _number(text: str) -> float | None:
 def page_query(wait: bool = True) -> str:
     """The page's query string as Voila passes it to the kernel (``QUERY_STRING``).
 
-    With a preheated kernel the notebook runs before any request: Voila's
-    ``get_query_string`` waits for the request (and returns at once otherwise).
-    Outside Voila this is ``""``.
+    With a preheated kernel the notebook runs before any request: it waits for the
+    request (:func:`_wait_for_request`; at once otherwise). Outside Voila this is ``""``.
     """
     if wait and os.environ.get("VOILA_PREHEAT", "False") != "False":
         try:
-            from voila.utils import get_query_string
-
-            return get_query_string() or ""
+            _wait_for_request()
         except Exception:  # not under Voila after all: no query
-            return os.environ.get("QUERY_STRING", "")
+            pass
     return os.environ.get("QUERY_STRING", "")
+
+
+def _wait_for_request() -> None:
+    """Voila's ``voila.utils.wait_for_request`` (0.5): wait for the page that takes this
+    preheated kernel, then set its request's variables (``QUERY_STRING``, ...).
+
+    The same websocket exchange without importing ``voila``: its package imports Jupyter
+    Server, about 0.5 s of CPU and 17 MB in every preheated kernel.
+    """
+    import asyncio
+    import json
+    import threading
+    import warnings
+
+    import websockets
+
+    protocol = os.environ.get("VOILA_WS_PROTOCOL", "ws")
+    ip = os.environ.get("VOILA_APP_IP", "127.0.0.1")
+    port = os.environ.get("VOILA_APP_PORT", "8866")
+    base = os.environ.get("VOILA_WS_BASE_URL", os.environ.get("VOILA_SERVER_URL", "/"))
+    url = f"{protocol}://{ip}:{port}{base}voila/query/{os.environ.get('VOILA_KERNEL_ID')}"
+    got: list = []
+
+    async def receive():
+        try:
+            async with websockets.connect(url, open_timeout=5) as ws:
+                got.append(await ws.recv())
+        except (TimeoutError, ConnectionRefusedError):
+            warnings.warn(f"Failed to connect to {url}", stacklevel=1)
+
+    # In a thread, as Voila's: the kernel's own event loop is running in this one.
+    thread = threading.Thread(target=lambda: asyncio.new_event_loop().run_until_complete(receive()))
+    thread.start()
+    thread.join()
+    for key, value in json.loads(got[0]).items() if got else ():
+        os.environ[key] = value

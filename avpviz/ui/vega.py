@@ -6,6 +6,7 @@ once per page, in one loader widget, and is cached on disk between kernels.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 from pathlib import Path
@@ -110,8 +111,8 @@ def enable_offline() -> None:
 def shared_bundle_chart_class():
     """A ``JupyterChart`` subclass whose instances share one copy of the Vega bundle.
 
-    Returns the class; on first use also creates the loader widget that carries
-    the bundle of :func:`enable_offline` to the browser. If the bundle is not a
+    Returns the class; on first use in a kernel also creates the loader widget that
+    carries the bundle of :func:`enable_offline` to the browser. If the bundle is not a
     string (Altair's internals changed), plain offline ``JupyterChart`` is used.
     """
     import altair as alt
@@ -119,26 +120,51 @@ def shared_bundle_chart_class():
     import traitlets
 
     global _loader, _chart_cls
-    if _chart_cls is not None:
-        return _chart_cls
-    enable_offline()
-    bundle = alt.JupyterChart._esm
-    if not isinstance(bundle, str) or "default" not in bundle:
-        _chart_cls = alt.JupyterChart
-        return _chart_cls
+    if _chart_cls is None:
+        enable_offline()
+        bundle = alt.JupyterChart._esm
+        if not isinstance(bundle, str) or "default" not in bundle:
+            _chart_cls = alt.JupyterChart
+            return _chart_cls
 
-    class VegaBundle(anywidget.AnyWidget):
-        _esm = _LOADER_JS
-        source = traitlets.Unicode().tag(sync=True)
+        class VegaBundle(anywidget.AnyWidget):
+            _esm = _LOADER_JS
+            source = traitlets.Unicode().tag(sync=True)
 
-    class Chart(alt.JupyterChart):
-        _esm = _SHIM_JS
+        class Chart(alt.JupyterChart):
+            _esm = _SHIM_JS
 
-    # Created once per kernel: the browser builds every widget model the kernel
-    # holds, so the loader runs without being displayed.
-    _loader = VegaBundle(source=bundle)
-    _chart_cls = Chart
+        Chart._avp_loader_cls = VegaBundle
+        _chart_cls = Chart
+    loader_cls = getattr(_chart_cls, "_avp_loader_cls", None)
+    if loader_cls is not None and (_loader is None or _loader.comm is None):
+        # Created once per kernel (again after forget_page_widgets): the browser builds
+        # every widget model the kernel holds, so the loader runs without being displayed.
+        _loader = loader_cls(source=alt.JupyterChart._esm)
     return _chart_cls
+
+
+@contextlib.contextmanager
+def page_without_bundle():
+    """Charts made inside get no Vega bundle, and the chart classes made inside are dropped.
+
+    For the server's fork parent's warm-up page (:func:`avpviz.ui.warm.warm_page`): with
+    no bundle on disk yet, :func:`enable_offline` would run vl-convert, whose threads
+    would stay in the fork parent, and a process with threads is not forked. Its page's
+    widgets are discarded; a kernel makes its classes and its Vega loader itself.
+    """
+    global _loader, _chart_cls
+    saved = enable_offline
+    globals()["enable_offline"] = lambda: None
+    _chart_cls = None
+    try:
+        yield
+    finally:
+        globals()["enable_offline"] = saved
+        _loader = _chart_cls = None
+        from avpviz.ui import live
+
+        live.forget_chart_class()
 
 
 def chart_widget(chart, css: str | None = None, cls=None, **traits):
@@ -153,13 +179,23 @@ def chart_widget(chart, css: str | None = None, cls=None, **traits):
     # The embed menu's export actions make every chart savable as SVG or PNG.
     actions = {"export": True, "source": False, "compiled": False, "editor": False}
     # JupyterChart serialises with schema validation: about a third of a panel's start-up.
-    # The builders in avpviz.charts are validated by the tests, so the app skips it.
-    object.__setattr__(chart, "to_dict", functools.partial(chart.to_dict, validate=False))
+    # The builders in avpviz.charts are validated by the tests, so the app skips it; a
+    # chart they built before (the same input) gives the spec built then (charts.spec_of).
+    object.__setattr__(chart, "to_dict", functools.partial(_spec, chart))
     widget = cls(chart, embed_options={"renderer": "svg", "actions": actions}, **traits)
     widget.add_class("avp-chart")
     if css:
         widget.add_class(css)
     return widget
+
+
+def _spec(chart, *args, validate=False, **kwargs):
+    """``chart.to_dict``: :func:`avpviz.charts.spec_of` when called as JupyterChart does."""
+    if not args and not kwargs and not validate:
+        from avpviz import charts
+
+        return charts.spec_of(chart)
+    return type(chart).to_dict(chart, *args, validate=validate, **kwargs)
 
 
 @functools.cache
