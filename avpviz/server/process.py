@@ -9,6 +9,7 @@ neutral answer (None, False) instead of failing.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import gc
 import logging
@@ -198,6 +199,35 @@ def raise_oom_score(value: int = 1000) -> None:
             f.write(str(int(value)))
     except OSError:
         pass
+
+
+def lower_priority(nice: int) -> int:
+    """Make this process yield the CPU to interactive ones: batch work (training).
+
+    Adds ``nice`` to the niceness of each of its threads (threads started afterwards
+    inherit it).
+    Linux with autogroup scheduling (``/proc/sys/kernel/sched_autogroup_enabled``) shares
+    the CPU between *sessions* first, whatever the niceness inside them: a process that
+    must yield to other sessions (other pages' kernels, a browser) starts its own session
+    (``os.setsid``) and sets that session's autogroup niceness too. Raising niceness
+    needs no privilege. Returns the niceness now (unchanged where not possible).
+    """
+    if nice <= 0:
+        return os.getpriority(os.PRIO_PROCESS, 0)
+    with contextlib.suppress(OSError):
+        os.setsid()  # a group leader already (not a spawned worker) keeps its session
+    with contextlib.suppress(OSError, AttributeError):
+        now = os.nice(nice)
+        # Linux applies it to the calling thread only: the threads already running (BLAS's
+        # pool, started when numpy was imported) are given the same niceness.
+        with contextlib.suppress(OSError):
+            for task in os.listdir("/proc/self/task"):
+                with contextlib.suppress(OSError, ValueError):
+                    os.setpriority(os.PRIO_PROCESS, int(task), now)
+    with contextlib.suppress(OSError):
+        with open("/proc/self/autogroup", "w") as f:
+            f.write(str(min(19, os.getpriority(os.PRIO_PROCESS, 0))))
+    return os.getpriority(os.PRIO_PROCESS, 0)
 
 
 # --------------------------------------------------------------------------- memory

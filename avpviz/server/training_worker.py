@@ -32,6 +32,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from avpviz import cvresult
@@ -51,7 +52,23 @@ __all__ = [
     "TrainingStopped",
     "cross_validate_isolated",
     "enabled",
+    "TRAINING_NICE",
+    "training_nice",
 ]
+
+#: Niceness a worker adds to its own (and its session's autogroup) before training: batch
+#: work yields the CPU to the kernels answering pages and to the browsers (docs/serving.md).
+#: ``$AVPVIZ_TRAINING_NICE`` overrides it; 0 leaves the worker at its kernel's priority.
+TRAINING_NICE = 10
+
+
+def training_nice() -> int:
+    """The niceness a worker adds: ``$AVPVIZ_TRAINING_NICE``, else :data:`TRAINING_NICE`."""
+    try:
+        return max(0, min(19, int(os.environ.get("AVPVIZ_TRAINING_NICE", TRAINING_NICE))))
+    except ValueError:
+        return TRAINING_NICE
+
 
 #: Start method of the worker. ``"spawn"`` measured cheaper here than
 #: ``"forkserver"`` (benchmarks/README.md, "Training in a worker process"): the
@@ -63,8 +80,12 @@ START_METHOD = "spawn"
 #: (about 1 s on a quiet machine; a loaded classroom server is many times slower).
 START_TIMEOUT = 180.0
 
-#: Seconds the worker may go without a word (one fold of one model) [s]: then it is
-#: reported and stopped (stalled, or stopped by a signal). The slowest fold on the
+#: A silent worker that is still computing (slowed down on a busy server: it yields the
+#: CPU) gets further windows of IDLE_TIMEOUT, up to this many in all [count].
+WORKING_SILENCE_FACTOR = 10
+
+#: Seconds the worker may go without a word (one fold of one model) and without
+#: computing [s]: then it is reported and stopped (stalled, or stopped by a signal). The slowest fold on the
 #: bundled data (SVC) takes a few seconds on a quiet machine.
 IDLE_TIMEOUT = 30.0
 
@@ -224,7 +245,8 @@ class TrainingRun:
         self.finished = False
         self._error: BaseException | None = None
         self._started = False
-        self._last = time.monotonic()
+        self._last = self._last_message = time.monotonic()
+        self._cpu_mark = 0  # the worker's CPU time [ticks] when its last window began
         ctx: Any = mp.get_context(START_METHOD)
         self._tracker_was_running = _tracker_running()
         self._oom_before = process.oom_kills()
@@ -279,9 +301,30 @@ class TrainingRun:
             self._fail(_stopped(self.worker.exitcode, process.oom_kills(), self._oom_before))
         return self.check()
 
+    def _still_working(self) -> bool:
+        """The silent worker used CPU since the last window, and not for too long.
+
+        A worker yields the CPU (:data:`TRAINING_NICE`): on a server busy with other
+        work its folds take longer, while it keeps computing. A stopped or blocked one
+        computes nothing. Silence past :data:`WORKING_SILENCE_FACTOR` windows ends it anyway.
+        """
+        if not self._started or self.worker is None:
+            return False
+        try:
+            fields = Path(f"/proc/{self.worker.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            cpu = int(fields[11]) + int(fields[12])  # utime + stime, all threads [ticks]
+        except (OSError, ValueError, IndexError):
+            return False
+        silent = time.monotonic() - self._last_message
+        if cpu <= self._cpu_mark or silent >= WORKING_SILENCE_FACTOR * self.idle_timeout:
+            return False
+        self._cpu_mark = cpu
+        self._last = time.monotonic()  # another window
+        return True
+
     def check(self) -> bool:
         """Stop a worker silent past its timeout (stalled, stopped); True once finished."""
-        if not self.finished and self.time_left() <= 0:
+        if not self.finished and self.time_left() <= 0 and not self._still_working():
             limit = self.idle_timeout if self._started else self.start_timeout
             what = "the next fold" if self._started else "it to start"
             text = (
@@ -301,7 +344,7 @@ class TrainingRun:
     def _handle(self, message: tuple) -> None:
         kind = message[0]
         self._started = True
-        self._last = time.monotonic()
+        self._last = self._last_message = time.monotonic()
         if kind == "progress":
             if self.progress is not None:
                 self.progress(*message[1:])
@@ -455,6 +498,7 @@ def _send_data(conn, data) -> None:
 
 def _worker(conn, data_conn, kwargs: dict, test: dict, caller: int | None, oom_adj: int) -> None:
     """The child process: train model by model, send progress and each result, exit."""
+    process.lower_priority(training_nice())  # first: the threads started below inherit it
     _watch_parent(caller)
     process.raise_oom_score(oom_adj)
     data = data_conn.recv()
