@@ -366,16 +366,17 @@ const AVP_SLIDER = (() => {
       if (s !== state.scen) { scen.innerHTML = s; state.scen = s; }
       opts.onMove?.(chartParams(t, kk, T, exact), T);
     }
+    // The kernel hears T on release at once, and while dragging at most every 250 ms,
+    // always from a task of its own: a move's task only draws (nothing waits on a send).
     function settle(now) {
       clearTimeout(settleTimer);
-      const wait = opts.settleMs ?? 250;
-      const since = performance.now() - lastSettle;
-      if (now || since >= wait) {
+      if (now) {
         lastSettle = performance.now();
         opts.onSettle?.(state.T);
-      } else {
-        settleTimer = setTimeout(() => settle(true), wait - since);
+        return;
       }
+      const since = performance.now() - lastSettle;
+      settleTimer = setTimeout(() => settle(true), Math.max(0, (opts.settleMs ?? 250) - since));
     }
     function set(T, { fromUser = false, release = false } = {}) {
       T = Math.min(1, Math.max(0, T));

@@ -23,7 +23,13 @@ def pytest_configure(config):
     """One empty result cache for the run, shared by the xdist workers and the servers
     they start (they inherit the environment): a run neither reads nor fills the user's
     cache, so it costs what it costs on a clean machine (CI)."""
-    if os.environ.get("PYTEST_XDIST_WORKER") or os.environ.get("AVPVIZ_CACHE"):
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        return
+    # Training workers yield the CPU to pages (avpviz.server.training_worker); here the
+    # other tests are not pages, and a niced worker waits behind them (a walk through the
+    # lesson took 109 s instead of 30). tests/test_training_nice.py sets its own value.
+    os.environ.setdefault("AVPVIZ_TRAINING_NICE", "0")
+    if os.environ.get("AVPVIZ_CACHE"):
         return
     path = tempfile.mkdtemp(prefix="avpviz-test-cache-")
     os.environ["AVPVIZ_CACHE"] = path

@@ -160,6 +160,7 @@ def test_4b_slider_in_the_page_is_the_library_at_20_random_positions(page):
         ("End", 1.0),
         ("Home", 0.0),
     ):
+        page.wait_for_timeout(300)  # past the 250 ms throttle: the kernel is due to hear T
         moved = page.evaluate(_MOVE_IN_ONE_TASK_JS, key)
         assert moved == {"text": fpfn_text(sw.at(T)), "sent": 0}, key
     # the kernel hears the settled T (the share link follows it)

@@ -24,7 +24,8 @@ def _stat(pid: int) -> list[str]:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc")
-def test_a_training_worker_is_nicer_than_its_kernel_and_in_its_own_session(tmp_path):
+def test_a_training_worker_is_nicer_than_its_kernel_and_in_its_own_session(tmp_path, monkeypatch):
+    monkeypatch.setenv("AVPVIZ_TRAINING_NICE", str(training_worker.TRAINING_NICE))  # the default
     to_real_csv(synthetic_log(600, seed=1, label=0), tmp_path / "normal.csv")
     to_real_csv(synthetic_log(600, seed=2, label=1), tmp_path / "attack.csv")
     data = dataset.Dataset().load(tmp_path / "normal.csv").load(tmp_path / "attack.csv")
