@@ -35,7 +35,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
-from browser import FIRST_SCREEN_JS, launch, reveal_panels, serve, server_pid
+from browser import (
+    CHROMIUM_FLAGS,
+    FIRST_SCREEN_JS,
+    chromium_path,
+    launch,
+    reveal_panels,
+    serve,
+    server_pid,
+)
 
 WATCH_JS = """
 (names) => {
@@ -257,8 +265,27 @@ def _train_all_seven(page) -> None:
     page.locator(".avp-train").click()
 
 
-def slider_mode(browser, args, env) -> None:
+def _niced_browser(pw, nice: int):
+    """A second headless Chromium whose processes run ``nice`` steps below this one's.
+
+    It holds the other students' pages of ``--slider``: in a class each of them is drawn by
+    the student's own machine, not by the one whose key presses are timed; here they share
+    its two cores, and without this they would be timed as part of the measured page.
+    """
+    import stat
+
+    exe = chromium_path()
+    if not exe or nice <= 0:
+        return launch(pw)
+    wrapper = Path(tempfile.mkdtemp(prefix="avpviz-bench-")) / "chromium"
+    wrapper.write_text(f'#!/bin/sh\nexec nice -n {int(nice)} {exe} "$@"\n')
+    wrapper.chmod(wrapper.stat().st_mode | stat.S_IXUSR)
+    return pw.chromium.launch(executable_path=str(wrapper), args=CHROMIUM_FLAGS)
+
+
+def slider_mode(browser, args, env, pw=None) -> None:
     """Key press to readout, matrix and four charts: quiet, then while 9 other pages train."""
+    others_browser = _niced_browser(pw, args.others_nice) if pw is not None else browser
     with serve(env=env, port=args.port) as url:
         if args.server_nice:
             # as a class: the students' browsers do not share the server's CPU; here they
@@ -278,7 +305,7 @@ def slider_mode(browser, args, env) -> None:
         quiet = slider_latency(page, args.moves)
         others = []
         for _ in range(args.others):
-            other = browser.new_page(viewport={"width": 1280, "height": 900})
+            other = others_browser.new_page(viewport={"width": 1280, "height": 900})
             other.goto(url, timeout=300_000)
             reveal_panels(other, timeout=300_000, polling=200)
             others.append(other)
@@ -296,6 +323,8 @@ def slider_mode(browser, args, env) -> None:
         )
         for o in [page, *others]:
             o.close(run_before_unload=True)
+    if others_browser is not browser:
+        others_browser.close()
     med = statistics.median
     figures = {
         "slider_quiet_ms_median": med(quiet),
@@ -308,6 +337,7 @@ def slider_mode(browser, args, env) -> None:
         "other_pages_still_training_after": still,
         "slider_moves": len(quiet),
         "server_nice_added": args.server_nice,
+        "other_pages_browser_nice": args.others_nice if pw is not None else 0,
     }
     for k, v in figures.items():
         print(f"{k:36} {v:10.2f}")
@@ -334,6 +364,13 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--others", type=int, default=9, help="pages training (--slider)")
     parser.add_argument("--port", type=int, default=None, help="the server's port (--slider)")
     parser.add_argument(
+        "--others-nice",
+        type=int,
+        default=10,
+        help="niceness of the second Chromium that draws the other pages (--slider; 0: "
+        "the same priority as the measured one)",
+    )
+    parser.add_argument(
         "--server-nice",
         type=int,
         default=0,
@@ -359,7 +396,7 @@ def main():
     with sync_playwright() as pw:
         browser = launch(pw)
         if args.slider:
-            slider_mode(browser, args, env)
+            slider_mode(browser, args, env, pw)
             browser.close()
             return
         if args.quick:
