@@ -745,6 +745,34 @@ IMPORTANCE_ROWS = 1000
 IMPORTANCE_REPEATS = 2
 
 
+def _roc_auc(y: np.ndarray, s: np.ndarray) -> float:
+    """``sklearn.metrics.roc_auc_score(y, s)`` of 0/1 labels holding both classes, the same
+    number (its arithmetic: the ROC curve without collinear points, the trapezoid rule).
+
+    Without sklearn's input checks, which cost about 5 ms a call; the permutation
+    importance scores every column twice per fold. Scores that are not all finite go
+    to sklearn, for its error.
+    """
+    from scipy.integrate import trapezoid
+    from sklearn.metrics import roc_auc_score
+
+    s = np.asarray(s)
+    if s.dtype.kind != "f" or not np.isfinite(s).all():
+        return float(roc_auc_score(y, s))
+    order = np.argsort(-s, kind="stable")  # highest score first
+    s, pos = s[order], (np.asarray(y)[order] == 1).astype(np.float64)
+    # the counts at each distinct score's last row (they do not depend on the order of ties)
+    idx = np.r_[np.flatnonzero(np.diff(s)), s.size - 1]
+    tps = np.cumsum(pos)[idx]
+    fps = 1 + idx - tps
+    if fps.size > 2:
+        keep = np.r_[True, np.logical_or(np.diff(fps, 2), np.diff(tps, 2)), True]
+        fps, tps = fps[keep], tps[keep]
+    tpr = np.r_[0.0, tps] / tps[-1]
+    fpr = np.r_[0.0, fps] / fps[-1]
+    return float(trapezoid(tpr, fpr))
+
+
 def fold_importance(
     model: Any,
     X_test: np.ndarray,
@@ -767,7 +795,6 @@ def fold_importance(
         Mean drop in ROC AUC per column; None when the fold holds one class.
     """
     from sklearn.inspection import permutation_importance
-    from sklearn.metrics import roc_auc_score
 
     y_test = np.asarray(y_test).astype(int)
     if not 0 < y_test.sum() < y_test.size:
@@ -784,7 +811,7 @@ def fold_importance(
         return None
 
     def auc(est: Any, X: np.ndarray, y: np.ndarray) -> float:
-        return float(roc_auc_score(y, _models.attack_scores(est, X)))
+        return _roc_auc(y, _models.attack_scores(est, X))
 
     res = permutation_importance(
         model, Xs, ys, scoring=auc, n_repeats=repeats, random_state=int(rng.integers(2**31))

@@ -224,6 +224,27 @@ def test_fold_metrics_match_sklearn():
     assert m["tp"] + m["fp"] + m["fn"] + m["tn"] == 500
 
 
+def test_the_importance_auc_is_sklearns_to_the_bit():
+    """The permutation importance's ROC AUC (evaluate._roc_auc, without sklearn's checks)
+    gives roc_auc_score's float: ties, few distinct scores, float32, one or many rows."""
+    from sklearn.metrics import roc_auc_score
+
+    rng = np.random.default_rng(0)
+    for i in range(120):
+        n = int(rng.integers(2, 800))
+        y = (rng.random(n) < rng.uniform(0.05, 0.95)).astype(int)
+        y[:2] = (0, 1)
+        s = [
+            rng.random(n),
+            np.round(rng.random(n) * 7) / 7,  # many ties
+            np.where(rng.random(n) < 0.5, 0.0, 1.0),  # two values
+            np.clip(0.3 * y + 0.2 * rng.standard_normal(n), 0, 1).astype(np.float32),
+        ][i % 4]
+        assert evaluate._roc_auc(y, s) == roc_auc_score(y, s), i
+    with pytest.raises(ValueError, match="NaN"):  # sklearn's own error
+        evaluate._roc_auc(np.array([0, 1, 1]), np.array([0.1, np.nan, 0.3]))
+
+
 def test_fold_metrics_one_class_gives_nan_auc():
     m = fold_metrics(np.zeros(10, int), np.linspace(0, 1, 10))
     assert np.isnan(m["roc_auc"]) and np.isnan(m["recall"])
