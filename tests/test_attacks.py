@@ -133,6 +133,12 @@ def _page(server) -> tuple[str, str]:
     return kernel_id, model_id
 
 
+@pytest.fixture(scope="module")
+def page(server) -> tuple[str, str]:
+    """One page of the app for the module's tests (each new page waits for a kernel)."""
+    return _page(server)
+
+
 def _tree(pid: int) -> list[int]:
     """``pid`` and every process descended from it."""
     children: dict[int, list[int]] = {}
@@ -173,7 +179,7 @@ class Client:
         )
         return cls(await websocket_connect(req))
 
-    async def send(self, msg_type: str, content, channel: str = "shell", metadata=None):
+    async def send(self, msg_type: str, content, channel: str = "shell", metadata=None) -> str:
         header = {
             "msg_id": uuid.uuid4().hex,
             "msg_type": msg_type,
@@ -184,9 +190,10 @@ class Client:
         }
         msg = {"header": header, "parent_header": {}, "metadata": metadata or {}}
         await self.ws.write_message(json.dumps({**msg, "content": content, "channel": channel}))
+        return header["msg_id"]
 
-    async def comm(self, comm_id: str, data) -> None:
-        await self.send("comm_msg", {"comm_id": comm_id, "data": data})
+    async def comm(self, comm_id: str, data) -> str:
+        return await self.send("comm_msg", {"comm_id": comm_id, "data": data})
 
     async def read(self, seconds: float, until=None) -> list[dict]:
         """Messages received for ``seconds`` [s] (or until ``until(msg)``)."""
@@ -223,6 +230,20 @@ class Client:
             with contextlib.suppress(LookupError):
                 return await self.find(child.removeprefix("IPY_MODEL_"), model_name)
         raise LookupError(model_name)
+
+
+def _idle_after(msg_id: str):
+    """True of the kernel's "idle" status after it handled message ``msg_id``: whatever
+    that message made it send was sent before."""
+
+    def done(msg) -> bool:
+        return (
+            msg["header"]["msg_type"] == "status"
+            and (msg.get("parent_header") or {}).get("msg_id") == msg_id
+            and (msg.get("content") or {}).get("execution_state") == "idle"
+        )
+
+    return done
 
 
 def _comm_id(msg) -> str | None:
@@ -312,8 +333,8 @@ def test_the_printed_address_is_the_one_served(server):
 # --------------------------------------------------------------------------- 2. the token
 
 
-def test_the_token_is_in_no_process_arguments_or_environment(server):
-    _page(server)  # a kernel in use, the pool refilled: every kind of process exists
+def test_the_token_is_in_no_process_arguments_or_environment(server, page):
+    # page: a kernel in use, the pool refilled: every kind of process exists
     tree = _tree(server["proc"].pid)
     assert len(tree) >= 3  # avpviz app, Voila, kernels (and the fork template)
     for pid in tree:
@@ -322,8 +343,8 @@ def test_the_token_is_in_no_process_arguments_or_environment(server):
             assert TOKEN.encode() not in Path(f"/proc/{pid}/environ").read_bytes(), pid
 
 
-def test_the_websockets_refuse_browsers_foreign_hosts_and_no_token(server):
-    kernel_id, _ = _page(server)
+def test_the_websockets_refuse_browsers_foreign_hosts_and_no_token(server, page):
+    kernel_id, _ = page
     base = server["url"].replace("http", "ws", 1)
 
     async def attempt(headers, url=f"{base}voila/query/{kernel_id}"):
@@ -353,16 +374,17 @@ def test_the_websockets_refuse_browsers_foreign_hosts_and_no_token(server):
 
 
 def test_hostile_values_and_errors_reach_the_page_as_sentences_and_the_log_as_tracebacks(
-    server,
+    server, page
 ):
-    kernel_id, model_id = _page(server)
+    kernel_id, model_id = page
 
     async def attack():
         client = await Client.open(server, kernel_id)
         slider_id, state = await client.find(model_id, "FloatSliderModel")
         for value in (float("nan"), float("inf"), "0.5", True, "9" * 2_000_000, [1, 2]):
-            await client.comm(slider_id, {"method": "update", "state": {"value": value}})
-            await client.read(10.0, until=lambda m: "the value was not changed" in json.dumps(m))
+            sent = await client.comm(slider_id, {"method": "update", "state": {"value": value}})
+            # until handled (inf repeats NaN's line, which is not sent again)
+            await client.read(10.0, until=_idle_after(sent))
         refused = [m for m in client.seen if "the value was not changed" in json.dumps(m)]
         # the internal error: logged with an id, a sentence on the page
         await client.comm(slider_id, {"method": "update", "state": {"value": 0.95}})
@@ -373,8 +395,8 @@ def test_hostile_values_and_errors_reach_the_page_as_sentences_and_the_log_as_tr
         await client.comm("no-such-comm", {"method": "update", "state": {}})
         # a widget opened by the client, without the protocol version metadata
         opened = {"comm_id": uuid.uuid4().hex, "target_name": "jupyter.widget"}
-        await client.send("comm_open", {**opened, "data": {"state": {"_model_name": "X"}}})
-        await client.read(2.0)
+        sent = await client.send("comm_open", {**opened, "data": {"state": {"_model_name": "X"}}})
+        await client.read(10.0, until=_idle_after(sent))  # it and the messages before, handled
         await client.send("comm_info_request", {})
         await client.read(20.0, until=lambda m: m["header"]["msg_type"] == "comm_info_reply")
         client.ws.close()
@@ -413,8 +435,8 @@ def test_hostile_values_and_errors_reach_the_page_as_sentences_and_the_log_as_tr
     assert closed
 
 
-def test_the_widget_managers_own_comm_info_request_still_lists_its_widgets(server):
-    kernel_id, model_id = _page(server)
+def test_the_widget_managers_own_comm_info_request_still_lists_its_widgets(server, page):
+    kernel_id, model_id = page
 
     async def ask():
         client = await Client.open(server, kernel_id)
