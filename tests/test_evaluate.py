@@ -256,8 +256,8 @@ def test_fold_metrics_one_class_gives_nan_auc():
 @pytest.mark.parametrize("cv", evaluate.CV_SCHEMES)
 def test_same_seed_same_numbers(small, small_recordings, cv):
     data = small_recordings if cv == "recordings" else small
-    a = cross_validate(data, FAST, "physics", cv, seed=2, cache=False)
-    b = cross_validate(data, FAST, "physics", cv, seed=2, cache=False)
+    a = cross_validate(data, FAST, "physics", cv, seed=2, cache=False, importance=False)
+    b = cross_validate(data, FAST, "physics", cv, seed=2, cache=False, importance=False)
     for k in FAST:
         np.testing.assert_array_equal(a.scores[k], b.scores[k])
         assert a.summary[k] == b.summary[k]
@@ -265,7 +265,9 @@ def test_same_seed_same_numbers(small, small_recordings, cv):
 
 
 def test_result_contents(small):
-    r = cross_validate(small, ["lr", "physres"], "all", "blocked", seed=0, cache=False)
+    r = cross_validate(
+        small, ["lr", "physres"], "all", "blocked", seed=0, cache=False, importance=False
+    )
     assert r.n == small.rows
     assert r.gap == 300
     assert set(np.unique(r.fold)) == set(range(5))
@@ -284,43 +286,74 @@ def test_result_contents(small):
 def test_progress_calls(small, tmp_path):
     calls = []
     cross_validate(small, FAST, "paper", "stratified", cache=True, cache_dir=tmp_path,
-                   progress=lambda m, f, n: calls.append((m, f, n)), use_shipped=False)  # fmt: skip
+                   progress=lambda m, f, n: calls.append((m, f, n)), use_shipped=False,
+                   importance=False)  # fmt: skip
     assert calls == [(m, f, 5) for m in FAST for f in range(6)]
     calls.clear()
     cross_validate(small, FAST, "paper", "stratified", cache=True, cache_dir=tmp_path,
-                   progress=lambda m, f, n: calls.append((m, f, n)), use_shipped=False)  # fmt: skip
+                   progress=lambda m, f, n: calls.append((m, f, n)), use_shipped=False,
+                   importance=False)  # fmt: skip
     assert calls == [(m, 5, 5) for m in FAST]
 
 
 def test_cache_repeat_and_reuse(small, tmp_path):
     first = cross_validate(
-        small, ["lr"], "physics", "blocked", cache_dir=tmp_path, use_shipped=False
+        small, ["lr"], "physics", "blocked", cache_dir=tmp_path, use_shipped=False, importance=False
     )
     assert first.cached == {"lr": False}
     again = cross_validate(
-        small, ["lr", "nb"], "physics", "blocked", cache_dir=tmp_path, use_shipped=False
+        small,
+        ["lr", "nb"],
+        "physics",
+        "blocked",
+        cache_dir=tmp_path,
+        use_shipped=False,
+        importance=False,
     )
     assert again.cached == {"lr": True, "nb": False}
     np.testing.assert_array_equal(first.scores["lr"], again.scores["lr"])
     assert first.summary["lr"] == again.summary["lr"]
     # a different seed, scheme or feature set is a different entry
     other = cross_validate(
-        small, ["lr"], "physics", "blocked", seed=1, cache_dir=tmp_path, use_shipped=False
+        small,
+        ["lr"],
+        "physics",
+        "blocked",
+        seed=1,
+        cache_dir=tmp_path,
+        use_shipped=False,
+        importance=False,
     )
     assert other.cached == {"lr": False}
-    other = cross_validate(small, ["lr"], "paper", "blocked", cache_dir=tmp_path, use_shipped=False)
+    other = cross_validate(
+        small, ["lr"], "paper", "blocked", cache_dir=tmp_path, use_shipped=False, importance=False
+    )
     assert other.cached == {"lr": False}
     # no cache: nothing read
-    fresh = cross_validate(small, ["lr"], "physics", "blocked", cache=False)
+    fresh = cross_validate(small, ["lr"], "physics", "blocked", cache=False, importance=False)
     assert fresh.cached == {"lr": False}
     np.testing.assert_array_equal(fresh.scores["lr"], first.scores["lr"])
 
 
 def test_damaged_cache_entry_is_recomputed(small, tmp_path):
-    r = cross_validate(small, ["nb"], "paper", "stratified", cache_dir=tmp_path, use_shipped=False)
+    r = cross_validate(
+        small,
+        ["nb"],
+        "paper",
+        "stratified",
+        cache_dir=tmp_path,
+        use_shipped=False,
+        importance=False,
+    )
     (tmp_path / r.entries["nb"]).write_bytes(b"not a zip")
     again = cross_validate(
-        small, ["nb"], "paper", "stratified", cache_dir=tmp_path, use_shipped=False
+        small,
+        ["nb"],
+        "paper",
+        "stratified",
+        cache_dir=tmp_path,
+        use_shipped=False,
+        importance=False,
     )
     assert again.cached == {"nb": False}
     np.testing.assert_array_equal(r.scores["nb"], again.scores["nb"])
@@ -328,7 +361,7 @@ def test_damaged_cache_entry_is_recomputed(small, tmp_path):
 
 def test_frame_input_and_json_round_trip(small):
     frame = small.frame()
-    r = cross_validate(frame, ["nb"], "paper", "stratified", cache=False)
+    r = cross_validate(frame, ["nb"], "paper", "stratified", cache=False, importance=False)
     back = CVResult.from_json(json.loads(json.dumps(r.to_json(scores=True))))
     np.testing.assert_array_equal(back.scores["nb"], r.scores["nb"])
     np.testing.assert_array_equal(back.fold, r.fold)
@@ -365,7 +398,9 @@ def test_cross_validate_needs_both_classes(small):
 
 
 def test_table_iii_layout(small):
-    r = cross_validate(small, ["lr", "rf", "nb", "iforest"], "paper", "stratified", cache=False)
+    r = cross_validate(
+        small, ["lr", "rf", "nb", "iforest"], "paper", "stratified", cache=False, importance=False
+    )
     text = table_iii(r)
     lines = text.splitlines()
     assert "stratified 5-fold" in lines[0]
@@ -380,6 +415,7 @@ def test_table_iii_layout(small):
         table_iii(r, metrics=["auc"])
 
 
+@pytest.mark.slow  # ship(): the report's grid and the other normal mix (~8 s)
 def test_shipped_results_round_trip(small_recordings_dir, tmp_path, monkeypatch):
     import shutil
 
@@ -388,9 +424,16 @@ def test_shipped_results_round_trip(small_recordings_dir, tmp_path, monkeypatch)
     data = tmp_path / "data"
     shutil.copytree(small_recordings_dir, data)
     monkeypatch.setenv("AVPVIZ_DATA", str(data))
+    # the report's other-normal-mix table simulates data of the default size; a smaller
+    # one (recordings enough for 5 folds) writes the same files and sections
+    monkeypatch.setattr(
+        simulate, "DEFAULT_ROWS", {"normal": 12000, "attack1": 6000, "attack2": 2000}
+    )
     out = ship(models=FAST)
     assert out == data / "results"
-    assert (out / "REPORT.md").read_text().startswith("# What the paper's protocol hides")
+    report = (out / "REPORT.md").read_text()
+    assert report.startswith("# What the paper's protocol hides")
+    assert "## Table III under both normal mixes" in report
     shipped = store.shipped_results()
     assert set(shipped) == {f"{fs}/{s}" for fs in ("paper", "physics") for s in evaluate.CV_SCHEMES}
     # checked against the data in use: another fingerprint gets nothing
@@ -417,10 +460,14 @@ def test_shipped_results_empty_without_manifest(tmp_path):
 
 
 def test_cache_key_includes_the_gap(small, tmp_path, monkeypatch):
-    first = cross_validate(small, ["nb"], "paper", "blocked", cache_dir=tmp_path, use_shipped=False)
+    first = cross_validate(
+        small, ["nb"], "paper", "blocked", cache_dir=tmp_path, use_shipped=False, importance=False
+    )
     assert first.gap == evaluate.MIN_GAP  # paper features have no window of their own
     monkeypatch.setattr(evaluate, "MIN_GAP", 10)
-    again = cross_validate(small, ["nb"], "paper", "blocked", cache_dir=tmp_path, use_shipped=False)
+    again = cross_validate(
+        small, ["nb"], "paper", "blocked", cache_dir=tmp_path, use_shipped=False, importance=False
+    )
     assert again.gap == 10
     assert again.cached == {"nb": False}
 
