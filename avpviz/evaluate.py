@@ -794,6 +794,7 @@ def fold_importance(
     list of float or None
         Mean drop in ROC AUC per column; None when the fold holds one class.
     """
+    from joblib import parallel_config
     from sklearn.inspection import permutation_importance
 
     y_test = np.asarray(y_test).astype(int)
@@ -813,9 +814,13 @@ def fold_importance(
     def auc(est: Any, X: np.ndarray, y: np.ndarray) -> float:
         return _roc_auc(y, _models.attack_scores(est, X))
 
-    res = permutation_importance(
-        model, Xs, ys, scoring=auc, n_repeats=repeats, random_state=int(rng.integers(2**31))
-    )
+    # Predictions one at a time: a forest's own threads per call (twice per column) cost
+    # more than they save on a fold's 1,000 rows (measured 3-7x slower, more under load),
+    # and their order of summing the trees' votes is not fixed.
+    with parallel_config(backend="sequential"):
+        res = permutation_importance(
+            model, Xs, ys, scoring=auc, n_repeats=repeats, random_state=int(rng.integers(2**31))
+        )
     return [float(v) for v in res.importances_mean]
 
 
