@@ -1,4 +1,8 @@
-"""Training in a worker process (avpviz.server.training_worker): same results, same errors, a safe death."""
+"""Training in a worker process (avpviz.server.training_worker): same results, same errors, a safe death.
+
+Tests that start a worker or a fresh interpreter (~2 s each: it imports scikit-learn and
+xgboost) are marked slow: the fast tier starts none.
+"""
 
 from __future__ import annotations
 
@@ -56,6 +60,7 @@ def _same(a: CVResult, b: CVResult) -> None:
 @pytest.mark.parametrize(
     "models, cv, features", [(["nb", "lr"], "stratified", "paper"), (["rf", "xgb"], "runs", "all")]
 )
+@pytest.mark.slow
 def test_worker_gives_the_in_process_result_and_progress(small, models, cv, features):
     got = {}
     for how, run in (("worker", cross_validate_isolated), ("here", evaluate.cross_validate)):
@@ -79,6 +84,7 @@ def test_worker_gives_the_in_process_result_and_progress(small, models, cv, feat
     assert all(0 <= fold <= n for _k, fold, n in pa)
 
 
+@pytest.mark.slow
 def test_worker_reads_and_writes_the_same_cache(small, tmp_path):
     first = cross_validate_isolated(small, models=["nb"], cache_dir=tmp_path, use_shipped=False)
     assert not first.cached["nb"] and any(tmp_path.iterdir())
@@ -87,6 +93,7 @@ def test_worker_reads_and_writes_the_same_cache(small, tmp_path):
     _same(first, again)
 
 
+@pytest.mark.slow
 def test_errors_come_back_with_their_type_and_message(small):
     with pytest.raises(AVPDataError, match=r"^models: unknown model 'nope'; choose from lr,") as e:
         cross_validate_isolated(small, models=["nope"], cache=False)
@@ -99,6 +106,7 @@ def test_errors_come_back_with_their_type_and_message(small):
         cross_validate_isolated(small, models=["nb"], cache=False, bogus=1)
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_training_is_one_line_and_keeps_the_finished_models(small):
     calls: list[tuple] = []
     with pytest.raises(TrainingStopped, match=r"killed by signal 9\); train fewer models") as e:
@@ -118,6 +126,7 @@ def test_a_worker_killed_mid_training_is_one_line_and_keeps_the_finished_models(
     _same(e.value.partial, evaluate.cross_validate(small, models=["nb"], cache=False))
 
 
+@pytest.mark.slow
 def test_a_stalled_worker_is_reported_and_stopped_with_what_it_finished(small):
     import multiprocessing as mp
 
@@ -142,6 +151,7 @@ def test_a_stalled_worker_is_reported_and_stopped_with_what_it_finished(small):
     assert mp.active_children() == []  # the stopped worker was killed, not left behind
 
 
+@pytest.mark.slow
 def test_a_run_stopped_on_request_keeps_the_finished_models(small):
     seen: list[tuple] = []
     run = training_worker.TrainingRun(
@@ -166,6 +176,7 @@ def test_the_oom_priority_puts_a_worker_one_kernel_budget_ahead():
     assert training_worker.worker_oom_score_adj(0) == 1000  # unknown memory: first to go
 
 
+@pytest.mark.slow
 def test_a_worker_out_of_memory_says_so(small):
     # the address space capped just above what the worker maps once the code is imported
     with pytest.raises(TrainingStopped, match=r"^Training stopped: the worker ran out of memory;"):
@@ -186,6 +197,7 @@ def test_crash_and_exit_messages():
     assert "probably ran out of memory" in str(training_worker._stopped(-9, None, None))
 
 
+@pytest.mark.slow
 def test_no_process_is_left_behind_and_the_worker_goes_first(small):
     import multiprocessing as mp
 
@@ -230,7 +242,7 @@ def _loaded_check() -> str:
 def _small_files(tmp_path) -> str:
     """Python that loads two small subsets as ``small`` (the tests' small data)."""
     for name, seed, label in (("normal", 1, 0), ("attack", 2, 1)):
-        to_real_csv(synthetic_log(1500, seed=seed, label=label), tmp_path / f"{name}.csv")
+        to_real_csv(synthetic_log(600, seed=seed, label=label), tmp_path / f"{name}.csv")
     return (
         "from avpviz import dataset\n"
         f"small = dataset.Dataset().load({str(tmp_path / 'normal.csv')!r})"
@@ -238,6 +250,7 @@ def _small_files(tmp_path) -> str:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("isolated", [True, False])
 def test_training_in_a_worker_leaves_no_training_library_here(tmp_path, isolated):
     """In a fresh interpreter, training in a worker imports none of the training
@@ -262,6 +275,7 @@ def test_training_in_a_worker_leaves_no_training_library_here(tmp_path, isolated
         assert set(got["loaded"]) == set(TRAINING_MODULES)
 
 
+@pytest.mark.slow
 def test_the_page_trains_without_keeping_the_training_libraries(tmp_path):
     """app.ipynb's cells, as Voila runs them, then the Train panel trains three models on
     small files (the Threshold panel stays unshown, as for a reader who has not scrolled
@@ -299,6 +313,7 @@ def _state(pid: int) -> str | None:
         return None
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_the_worker_dies_with_its_caller(small, tmp_path):
     """The caller (a kernel) SIGKILLed mid-training: its worker does not train on."""
@@ -407,6 +422,7 @@ def _who_is_killed(path: str, worker_adj: int) -> str:
             p.wait()
 
 
+@pytest.mark.slow
 def test_one_page_cannot_get_another_pages_training_killed():
     if not sys.platform.startswith("linux"):
         pytest.skip("oom_score_adj is Linux's")
