@@ -160,6 +160,7 @@ def sim_spread(sim_attack) -> dict:
     return realism.run_spread(sim_attack)
 
 
+@pytest.mark.slow  # the spread of the simulated file's runs (its fixture) takes ~5 s
 @pytest.mark.parametrize("name", BROKEN)
 def test_a_broken_simulated_log_fails_the_verdict_with_the_spread(name, sim_attack, sim_spread):
     # The verdict with the spread lets a metric through within the real runs' spread;
@@ -176,6 +177,7 @@ def real_moving_spread() -> tuple[pd.DataFrame, dict]:
     return real, realism.run_spread(real)
 
 
+@pytest.mark.slow  # the spread of the real file's runs (its fixture) takes ~5 s
 @pytest.mark.parametrize("name", BROKEN)
 def test_a_broken_real_log_fails_the_verdict_with_the_spread(name, real_moving_spread):
     real, spread = real_moving_spread
@@ -193,11 +195,14 @@ def test_a_broken_real_log_is_rejected(name):
     assert expected <= _failed(rows), _failed(rows)
 
 
+@pytest.mark.slow  # two forests' two-sample tests, ~4 s
 def test_the_two_sample_test_sees_a_broken_log(sim_attack):
+    # 2,000 of each log's rows (default 6,000: the CLI test and the bundled-data verdicts
+    # run that): AUC 0.96 here, 0.97 with 6,000; a third of the forests' cost
     broken = _noise_speed(sim_attack)
-    assert realism.two_sample_auc(broken, sim_attack)["auc"] > 0.9
+    assert realism.two_sample_auc(broken, sim_attack, max_rows=2000)["auc"] > 0.9
     # the same log against itself: the forest cannot do better than chance
-    assert realism.two_sample_auc(sim_attack, sim_attack)["auc"] < 0.6
+    assert realism.two_sample_auc(sim_attack, sim_attack, max_rows=2000)["auc"] < 0.6
 
 
 # --------------------------------------------------------------------------- real halves
@@ -322,6 +327,7 @@ def files(tmp_path_factory):
     return good, broken
 
 
+@pytest.mark.slow  # the CLI's two-sample test and halves on 4,000 rows, ~6 s
 def test_compare_cli_exit_status_and_json(files, capsys):
     good, broken = files
     assert cli.main(["compare", str(good), str(good), "--json"]) == 0

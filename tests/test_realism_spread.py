@@ -79,8 +79,9 @@ def test_spread_is_the_deviation_the_resamples_reach(one_run):
     # speed unless both slots draw the slow run (1 in 4), and then half of it.
     log = _log([one_run, _slow(one_run)], [12.0])
     top = float(one_run["v_x"].max())
-    high = realism.run_spread(log, n_resamples=200, quantile=0.95)["speed max"]
-    low = realism.run_spread(log, n_resamples=200, quantile=0.5)["speed max"]
+    boot = realism.run_bootstrap(log, 200, 0)  # the resamples run_spread draws; drawn once
+    high = realism.run_spread(log, quantile=0.95, resamples=boot)["speed max"]
+    low = realism.run_spread(log, quantile=0.5, resamples=boot)["speed max"]
     assert high == pytest.approx(0.5 * top)
     assert low == 0.0
 
@@ -149,11 +150,14 @@ def test_compare_marks_a_difference_beyond_tolerance_and_spread(one_run):
     real = _log([one_run, _slow(one_run), one_run.iloc[:1500]], [10.0, 15.0])
     rows = realism.compare(real, real, two_sample=False, spread=True)
     assert all(r["ok"] and r["within_spread"] for r in rows)
+    # the real log's spread, as that call computed it (the same for the next; a given
+    # spread is used as is: test_a_precomputed_spread_is_used_as_is)
+    spread = {r["metric"]: r["spread"] for r in rows}
     # Steering held at exactly 0: no run of the real log has an exact 0, so
     # no resample does either; the miss is beyond both.
     broken = real.copy()
     broken["delta"] = 0.0
-    rows = {r["metric"]: r for r in realism.compare(broken, real, two_sample=False, spread=True)}
+    rows = {r["metric"]: r for r in realism.compare(broken, real, two_sample=False, spread=spread)}
     assert rows["delta exactly 0"]["spread"] == 0.0
     assert not rows["delta exactly 0"]["ok"] and not rows["delta exactly 0"]["within_spread"]
     # the spread never changes a row's own ok, and this log fails either way
@@ -162,6 +166,7 @@ def test_compare_marks_a_difference_beyond_tolerance_and_spread(one_run):
     assert not realism.passed(plain) and not realism.passed(list(rows.values()))
 
 
+@pytest.mark.slow  # 2 x 200 resamples, ~5 s
 def test_a_precomputed_spread_is_used_as_is(one_run):
     real = _log([one_run, _slow(one_run)], [12.0])
     spread = realism.run_spread(real, n_resamples=200, seed=0)
@@ -170,6 +175,7 @@ def test_a_precomputed_spread_is_used_as_is(one_run):
     assert [r["spread"] for r in a] == pytest.approx([r["spread"] for r in b], nan_ok=True)
 
 
+@pytest.mark.slow  # the CLI's spread twice (2 x 200 resamples), ~6 s
 def test_cli_spread(one_run, tmp_path, capsys):
     real = tmp_path / "real.csv"
     to_real_csv(_log([one_run, _slow(one_run), one_run.iloc[:1500]], [10.0, 15.0]), real)
