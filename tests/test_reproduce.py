@@ -36,6 +36,7 @@ def env(sim_dir, tmp_path, monkeypatch):
     return tmp_path
 
 
+@pytest.mark.slow  # every scheme, both feature sets, three models (~5 s)
 def test_reproduce_simulated_writes_tables_json_scores(env, capsys):
     js, sc = env / "out.json", env / "scores.csv"
     code = cli.main(
@@ -111,6 +112,7 @@ def test_repeat_is_cached_and_identical(env, capsys):
     capsys.readouterr()
 
 
+@pytest.mark.slow  # the report's grid of 8 CVs (~4 s)
 def test_findings_are_sentences(sim_dir):
     ds = bundled_dataset(sim_dir)
     rep = reproduce.protocol_report(ds, ["lr", "nb"], cache=False)
@@ -174,6 +176,7 @@ def test_unwritable_json_exit_2(env, capsys):
     assert "cannot write JSON" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # two reproduce runs, one with the report's grid
 def test_cv_runs_only_the_asked_schemes_and_names_sources(env, capsys):
     """The issue's 'done when': --cv stratified,runs prints both tables and sourced findings."""
     js = env / "o.json"

@@ -416,6 +416,7 @@ def test_non_numeric_extra_column_is_noted_not_refused(small_state, tmp_path):
     assert "w.csv: is UTF-32 text: save it as UTF-8" in panel.error.value
 
 
+@pytest.mark.slow  # renders every chart to SVG and PNG (~5 s)
 def test_export_names_files_for_what_they_hold(trained):
     import gzip
     import io
@@ -765,6 +766,7 @@ def test_audit_says_when_a_file_cannot_tell_computed_from_sensed():
 # --------------------------------------------------------------------------- training in a worker
 
 
+@pytest.mark.slow  # starts a training worker
 def test_train_panel_in_a_worker_gives_the_in_process_numbers(small_state, tmp_path, monkeypatch):
     monkeypatch.delenv("AVPVIZ_TRAIN_IN_PROCESS")
     panels = {}
@@ -789,6 +791,7 @@ def test_train_panel_in_a_worker_gives_the_in_process_numbers(small_state, tmp_p
     assert "F1 score" in panels[True].metrics.value and a.fit_seconds["lr"] > 0
 
 
+@pytest.mark.slow  # starts training workers
 def test_a_worker_killed_mid_training_leaves_the_panel_usable(small_state, tmp_path, monkeypatch):
     import functools
 
@@ -829,6 +832,7 @@ def test_a_worker_killed_mid_training_leaves_the_panel_usable(small_state, tmp_p
     assert small_state.results[label].models == ["nb", "lr"]
 
 
+@pytest.mark.slow  # starts a training worker
 def test_an_error_in_the_worker_is_the_same_one_line_message(small_state, tmp_path):
     # three attack rows for five folds: cross_validate's own check, in the worker
     tiny = tmp_path / "tiny.csv"
@@ -959,6 +963,7 @@ def test_sensed_section_internal_error_is_one_line(small_state, monkeypatch):
     assert sec.result is None
 
 
+@pytest.mark.slow  # starts training workers
 def test_training_on_a_kernel_loop_leaves_the_page_live_and_stop_keeps_what_finished(
     small_state, tmp_path, monkeypatch
 ):
