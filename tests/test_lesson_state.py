@@ -188,7 +188,11 @@ def test_train_says_what_was_trained_now_and_what_was_looked_up_each_once(page):
     looked = train.run_summary.value
     assert "trained now" not in looked and "looked up in" in looked
     lookup_s, then_s = _seconds(looked)
-    assert then_s == pytest.approx(round(fit, 1))  # the fit time recorded when it was computed
+    # the fit time recorded when the entry was computed (by the fixture's training:
+    # Recompute neither reads nor writes the cache), not this press's or the last training's
+    assert train.last.cached["nb"]
+    recorded = train.last.fit_seconds["nb"] + train.last.predict_seconds["nb"]
+    assert then_s == pytest.approx(round(recorded, 1))
     assert train.progress_text.value == "looked up"
     train.recompute.click()  # trains again: its own time, not the look-up's
     again = train.run_summary.value

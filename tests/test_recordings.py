@@ -145,7 +145,9 @@ def test_seed0_no_recording_in_two_test_folds(seed0_real_names):
     from avpviz.reproduce import load_data
 
     data = load_data(seed0_real_names)
-    r = evaluate.cross_validate(data, ["nb"], cv="recordings", cache=False, use_shipped=False)
+    r = evaluate.cross_validate(
+        data, ["nb"], cv="recordings", cache=False, use_shipped=False, importance=False
+    )
     rec = recording_ids(r.t, r.y, r.subset)
     # the same recordings a reader finds from the time steps alone, per subset
     for s in np.unique(r.subset):
