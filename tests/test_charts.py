@@ -151,6 +151,7 @@ def _strict_json(chart) -> dict:
 
 
 @pytest.mark.parametrize("T", [0.25, 0.5, 0.8])
+@pytest.mark.slow
 def test_threshold_is_a_param_with_the_given_value_and_drives_a_rule(scored, sw, T):
     for name, chart in _threshold_charts(scored, sw, T).items():
         spec = chart.to_dict()
@@ -240,6 +241,7 @@ def _live_datasets(vega: dict) -> set[str]:
 
 
 @pytest.mark.parametrize("name", ["histogram", "rates", "roc", "pr"])
+@pytest.mark.slow
 def test_no_scale_of_the_panel_charts_follows_the_threshold(scored, sw, name):
     """A move of T redraws the rule, its label and the markers, never a scale or a curve.
 
@@ -258,6 +260,7 @@ def test_no_scale_of_the_panel_charts_follows_the_threshold(scored, sw, name):
 
 
 @pytest.mark.parametrize("name", ["histogram", "rates", "roc", "pr"])
+@pytest.mark.slow
 def test_moving_the_threshold_changes_only_the_threshold_marks(scored, sw, name):
     """Rendered at two T (vl-convert, no browser): only T's own marks differ."""
     import xml.etree.ElementTree as ET
@@ -304,6 +307,7 @@ def test_too_fine_histogram_is_refused(scored):
         C.score_histogram(TH.histograms(y, s, bins=3000))
 
 
+@pytest.mark.slow
 def test_every_embedded_dataset_is_under_the_limit_and_strict_json(all_charts):
     big = C.replay_chart(*_run(n=200_000), max_points=2000)
     for name, chart in {**all_charts, "long replay": big}.items():
@@ -529,6 +533,7 @@ def test_histogram_values_are_counts_or_unit_area_densities(scored, density):
             assert part["value"].tolist() == part["count"].tolist()
 
 
+@pytest.mark.slow
 def test_replay_alarm_ticks_follow_the_param_or_the_given_alarms():
     t, score = _run(n=40_000)  # 80 s, laser on from 40 to 60 s
     spec = C.replay_chart(t, score).to_dict()
@@ -620,6 +625,7 @@ def test_bad_input_raises_one_clear_error(build, match):
 @pytest.mark.parametrize(
     "name", ["histogram", "roc", "pr", "rates", "replay", "dynamics", "metric_bars"]
 )
+@pytest.mark.slow
 def test_to_png_renders_each_chart_type(all_charts, tmp_path, name):
     chart = all_charts[name]
     path = tmp_path / f"{name}.png"
@@ -650,6 +656,7 @@ def test_import_has_no_side_effects():
 
 
 @pytest.mark.parametrize("T", [0.2, 0.5, 0.9])
+@pytest.mark.slow
 def test_vega_moves_the_operating_point_when_the_param_changes(sw, T):
     """Render with the param set as JupyterChart would set it: the readout follows T."""
     import vl_convert as vlc

@@ -40,6 +40,7 @@ def test_app_rejects_bad_port(capsys):
     assert "port must be 1-65535, not 70000" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_console_script_no_traceback(tmp_path):
     bad = tmp_path / "x.csv"
     bad.write_bytes(b"\x00\x01binary")

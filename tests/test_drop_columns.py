@@ -89,6 +89,7 @@ def _real_names(tmp_path, seed=5):
     return out
 
 
+@pytest.mark.slow
 def test_cli_drop_columns_changes_the_output(tmp_path, capsys, monkeypatch):
     import json
 
@@ -147,6 +148,7 @@ def test_fold_importance_known_answer_and_seeded():
     assert evaluate.fold_importance(rule, X[2000:], np.zeros(1000, int), seed=1) is None
 
 
+@pytest.mark.slow
 def test_importance_is_cached_with_the_results(tiny, tmp_path):
     a = evaluate.cross_validate(tiny, ["rule", "nb"], cv="runs", cache_dir=tmp_path)
     b = evaluate.cross_validate(tiny, ["rule", "nb"], cv="runs", cache_dir=tmp_path)

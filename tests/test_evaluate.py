@@ -224,6 +224,7 @@ def test_fold_metrics_match_sklearn():
     assert m["tp"] + m["fp"] + m["fn"] + m["tn"] == 500
 
 
+@pytest.mark.slow
 def test_the_importance_auc_is_sklearns_to_the_bit():
     """The permutation importance's ROC AUC (evaluate._roc_auc, without sklearn's checks)
     gives roc_auc_score's float: ties, few distinct scores, float32, one or many rows."""
@@ -254,6 +255,7 @@ def test_fold_metrics_one_class_gives_nan_auc():
 
 
 @pytest.mark.parametrize("cv", evaluate.CV_SCHEMES)
+@pytest.mark.slow
 def test_same_seed_same_numbers(small, small_recordings, cv):
     data = small_recordings if cv == "recordings" else small
     a = cross_validate(data, FAST, "physics", cv, seed=2, cache=False, importance=False)
@@ -296,6 +298,7 @@ def test_progress_calls(small, tmp_path):
     assert calls == [(m, 5, 5) for m in FAST]
 
 
+@pytest.mark.slow
 def test_cache_repeat_and_reuse(small, tmp_path):
     first = cross_validate(
         small, ["lr"], "physics", "blocked", cache_dir=tmp_path, use_shipped=False, importance=False
@@ -397,6 +400,7 @@ def test_cross_validate_needs_both_classes(small):
 # --------------------------------------------------------------------------- tables, shipped
 
 
+@pytest.mark.slow
 def test_table_iii_layout(small):
     r = cross_validate(
         small, ["lr", "rf", "nb", "iforest"], "paper", "stratified", cache=False, importance=False
@@ -522,6 +526,7 @@ def test_every_load_order_gives_the_same_f1(parked_files):
         assert max(values) - min(values) <= 0.005, (k, values)
 
 
+@pytest.mark.slow
 def test_load_order_check_catches_order_dependent_knn(parked_files, monkeypatch):
     """Without the canonical order and with the library's k-NN, the F1 moves with the order."""
     from sklearn.neighbors import KNeighborsClassifier

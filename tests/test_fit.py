@@ -68,6 +68,7 @@ def clean_fit() -> fit.FitResult:
 
 
 @pytest.mark.parametrize("which, truth", [("broken", TRUTH_A), ("clean", TRUTH_B)])
+@pytest.mark.slow
 def test_fit_recovers_delay_and_stiffness(which, truth, broken_fit, clean_fit):
     res = broken_fit if which == "broken" else clean_fit
     assert abs(res.delay - 0.12) < 0.02
@@ -119,6 +120,7 @@ def test_unit_and_sign_problems_are_caught(broken_fit, clean_fit):
     "unit, sign, match",
     [("deg/s", 1, "yaw rate looks like deg/s"), ("rad/s", -1, "yaw rate sign looks flipped")],
 )
+@pytest.mark.slow
 def test_strict_refuses_unit_and_sign(unit, sign, match):
     files = sensed.simulate_sensed(TRUTH_A, duration=40, seed=3, yaw_unit=unit, yaw_sign=sign)
     with pytest.raises(AVPDataError, match=match):
@@ -153,6 +155,7 @@ def test_held_out_table_and_sentence(clean_fit):
     assert clean_fit.test_span[0] == pytest.approx(0.7 * 180, abs=1.0)
 
 
+@pytest.mark.slow
 def test_delay_matters():
     """The same fit with the delay held at 0 (max_delay 0) predicts worse: the delay is real."""
     files = sensed.simulate_sensed(TRUTH_B, duration=60, seed=4)
@@ -333,6 +336,7 @@ def test_cli_fit_json(broken_files, capsys):
     assert set(out["table"]) == set(fit.MODELS)
 
 
+@pytest.mark.slow
 def test_cli_fit_text_and_errors(broken_files, capsys):
     assert cli.main(["fit", *map(str, broken_files)]) == 0  # mapping guessed
     text = capsys.readouterr().out
@@ -452,6 +456,7 @@ def test_physics_features_use_fitted_params(clean_fit):
         build_features(frame, "physics", params={"Cf": 1})
 
 
+@pytest.mark.slow
 def test_steering_gain_and_offset_known_answer():
     """A servo that turns the wheels 0.8 x the command + 0.02 rad: fitted with the gain on,
     and reported (a stiffness at its bound) with it off."""

@@ -417,6 +417,7 @@ def test_server_extension_points_at_this_module():
 
 
 @pytest.mark.parametrize(("configured", "expected"), [(0, launch.CULL_IDLE_S), (900, 900)])
+@pytest.mark.slow
 def test_server_extension_culls_orphan_kernels_unless_configured(monkeypatch, configured, expected):
     from voila.shutdown_kernel_handler import VoilaShutdownKernelHandler
 
@@ -435,6 +436,7 @@ def test_server_extension_culls_orphan_kernels_unless_configured(monkeypatch, co
 # --------------------------------------------------------------------------- start-up
 
 
+@pytest.mark.slow
 def test_page_kernel_start_does_not_import_xgboost():
     """The app's imports leave xgboost for the first training (about 0.5 s, 20 MB a page)."""
     import subprocess
@@ -470,6 +472,7 @@ def patched(monkeypatch):
 
 
 @pytest.mark.parametrize(("failures", "started"), [(0, True), (1, True), (2, False)])
+@pytest.mark.slow
 def test_kernel_start_is_retried_once(patched, monkeypatch, failures, started):
     calls = []
 

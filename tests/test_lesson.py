@@ -155,6 +155,7 @@ def monkeypatch_module():
     mp.undo()
 
 
+@pytest.mark.slow
 def test_lesson_page_is_one_file_under_the_size_limit(lesson):
     path, _result, _ = lesson
     text = path.read_text()

@@ -105,6 +105,7 @@ def _attack_only_bytes(tmp_path) -> bytes:
     return path.read_bytes()
 
 
+@pytest.mark.slow
 def test_the_fixture_shows_the_earlier_data_everywhere(page):
     """The checks below can fail: before the change, every panel shows the run."""
     _state, p = page
@@ -131,6 +132,7 @@ def _assert_nothing_of_the_earlier_data(p, old_names=("normal-one.csv", "attack-
     assert not exp.links.children and exp.summary.value == ""
 
 
+@pytest.mark.slow
 def test_clear_then_attack_only_upload_leaves_no_earlier_result(page, tmp_path):
     state, p = page
     p["data"].clear_button.click()
@@ -146,6 +148,7 @@ def test_clear_then_attack_only_upload_leaves_no_earlier_result(page, tmp_path):
     _assert_nothing_of_the_earlier_data(p)
 
 
+@pytest.mark.slow
 def test_an_upload_to_loaded_data_makes_the_earlier_run_not_current(page, tmp_path):
     state, p = page
     p["data"].upload_label.value = "attack"
@@ -155,6 +158,7 @@ def test_an_upload_to_loaded_data_makes_the_earlier_run_not_current(page, tmp_pa
     _assert_nothing_of_the_earlier_data(p, old_names=())
 
 
+@pytest.mark.slow
 def test_bundled_data_brings_the_shipped_results_and_the_paper_setup(page):
     state, p = page
     p["data"].clear_button.click()
@@ -174,6 +178,7 @@ def _seconds(text: str) -> list[float]:
     return [float(x) for x in re.findall(r"(\d+\.\d) s\b", text)]
 
 
+@pytest.mark.slow
 def test_train_says_what_was_trained_now_and_what_was_looked_up_each_once(page):
     state, p = page
     train = p["train"]
@@ -298,6 +303,7 @@ def test_each_setting_changes_the_link_and_a_readout(linked):
     assert start_query and start
 
 
+@pytest.mark.slow
 def test_armdisarm_off_and_a_dear_cost_reopen_after_one_look_up(linked):
     """A new kernel without the result: the link presets Train; one press looks it up."""
     state = AppState(dataset=linked.dataset, dataset_label="files")  # nothing trained yet
@@ -355,6 +361,7 @@ def test_a_bad_link_value_is_named_and_changes_nothing(linked, query, message):
     assert readout(p) == before
 
 
+@pytest.mark.slow
 def test_the_offline_download_message_names_no_server_folder(page, monkeypatch):
     from avpviz import fetch
     from avpviz.errors import AVPDataError

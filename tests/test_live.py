@@ -43,6 +43,7 @@ def _decoded(slider):
     return arr[: m * g].reshape(m, g), arr[m * g : 2 * m * g].reshape(m, g)
 
 
+@pytest.mark.slow
 def test_the_table_holds_the_library_counts_at_every_slider_position(panel):
     tp, fp = _decoded(panel.slider)
     got = panel.view.sweep.at_many(grid())
@@ -103,6 +104,7 @@ def test_margin_goes_through_the_bus_and_keeps_the_threshold(panel, sent):
     assert hist.params.threshold == 0.3
 
 
+@pytest.mark.slow
 def test_rebuilt_charts_replace_the_old_ones_on_the_bus(panel):
     old = {c.bus_key for c in panel._charts}
     panel.compare.dropdown.value = ("paper/stratified", "nb")

@@ -50,6 +50,7 @@ def test_registry():
 
 
 @pytest.mark.parametrize("key", SUPERVISED)
+@pytest.mark.slow
 def test_supervised_scores_in_unit_interval_and_deterministic(toy, key):
     X, y = toy
     a = attack_scores(make_model(key, seed=1).fit(X[:900], y[:900]), X[900:])
@@ -105,6 +106,7 @@ def _library_default(key: str, seed: int):
 
 
 @pytest.mark.parametrize("key", [k for k in SUPERVISED + RULE_MODELS if MODELS[k].exact])
+@pytest.mark.slow
 def test_models_labelled_exact_give_the_library_default_scores(toy, key):
     """A key labelled exact must score like the library's default estimator (independently built)."""
     X, y = toy
@@ -133,6 +135,7 @@ def test_detectors_map_to_unit_interval_and_alarm(toy, key):
 
 @pytest.mark.parametrize("key", NORMAL_ONLY_MODELS)
 @pytest.mark.parametrize("rate", [0.05, 0.2])
+@pytest.mark.slow
 def test_threshold_gives_target_false_alarm_rate(key, rate):
     """T = 1 - a fires on a share a of held-out normal data, within sampling error."""
     rng = np.random.default_rng(5)

@@ -105,6 +105,7 @@ def test_the_memo_is_bounded(fresh_memo, monkeypatch):
     assert charts.score_histogram(_hist(), threshold=0.0) is not built[0]  # oldest dropped
 
 
+@pytest.mark.slow
 def test_a_panel_drawn_from_the_memo_equals_one_built_anew(fresh_memo, monkeypatch):
     from avpviz.ui import AppState, ThresholdPanel
 
@@ -129,6 +130,7 @@ def test_a_panel_drawn_from_the_memo_equals_one_built_anew(fresh_memo, monkeypat
     assert len(fresh_memo) == 8
 
 
+@pytest.mark.slow
 def test_warm_page_leaves_no_widget_and_memoizes_the_default_page(
     fresh_memo, monkeypatch, tmp_path
 ):

@@ -85,6 +85,7 @@ def test_bad_bootstrap_exits_2_with_one_line(capsys, tmp_path):
 @pytest.mark.skipif(
     not (REAL_DIR / "AVP-Abnormal-Dataset-1.csv").is_file(), reason="real AVP files absent"
 )
+@pytest.mark.slow
 def test_bootstrap_reports_the_real_runs_and_the_seeds_beyond_their_spread(capsys):
     # A moving car whose depth camera never sees past 1.3 m: the valid-distance
     # quantiles above the median leave both the tolerance and the real runs'

@@ -64,6 +64,7 @@ def test_resample_keeps_the_runs_and_the_gaps(one_run):
         )
 
 
+@pytest.mark.slow
 def test_identical_runs_have_no_spread(one_run):
     log = _log([one_run] * 4, [12.0] * 3)
     spread = realism.run_spread(log, n_resamples=30)
@@ -74,6 +75,7 @@ def test_identical_runs_have_no_spread(one_run):
             )
 
 
+@pytest.mark.slow
 def test_spread_is_the_deviation_the_resamples_reach(one_run):
     # Two runs, the second at half the speed: a resample reads the log's top
     # speed unless both slots draw the slow run (1 in 4), and then half of it.
@@ -86,6 +88,7 @@ def test_spread_is_the_deviation_the_resamples_reach(one_run):
     assert low == 0.0
 
 
+@pytest.mark.slow
 def test_same_seed_same_spread(one_run):
     log = _log([one_run, _slow(one_run), one_run.iloc[:1200]], [10.0, 15.0])
     a = realism.run_spread(log, n_resamples=20, seed=4)
@@ -126,6 +129,7 @@ def test_a_continuous_log_has_no_run_spread(one_run):
     assert "delta exactly 0" in {r["metric"] for r in rows if not r["within_spread"]}
 
 
+@pytest.mark.slow
 def test_the_verdict_takes_a_miss_within_the_spread(one_run):
     # The real log: a run and the same run at half speed. A log of the slow run
     # twice is a file of the real car's own runs (a quarter of the resamples):
@@ -146,6 +150,7 @@ def test_the_verdict_takes_a_miss_within_the_spread(one_run):
     assert verdict["metrics_ok"] == len(realism.METRICS) > verdict["within_tolerance"]
 
 
+@pytest.mark.slow
 def test_compare_marks_a_difference_beyond_tolerance_and_spread(one_run):
     real = _log([one_run, _slow(one_run), one_run.iloc[:1500]], [10.0, 15.0])
     rows = realism.compare(real, real, two_sample=False, spread=True)

@@ -141,6 +141,7 @@ def seed0_real_names(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_seed0_no_recording_in_two_test_folds(seed0_real_names):
     from avpviz.reproduce import load_data
 

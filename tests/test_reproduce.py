@@ -90,6 +90,7 @@ def test_reproduce_simulated_writes_tables_json_scores(env, capsys):
     assert scores.loc[scores["features"] == "physics", "score_physres"].between(0, 1).all()
 
 
+@pytest.mark.slow
 def test_repeat_is_cached_and_identical(env, capsys):
     args = [
         "reproduce",
@@ -126,6 +127,7 @@ def test_findings_are_sentences(sim_dir):
     assert "| features / CV |" in rep["markdown"]
 
 
+@pytest.mark.slow
 def test_neighbour_leak_measure(sim_dir):
     ds = bundled_dataset(sim_dir)
     out = reproduce.reproduce(
@@ -168,6 +170,7 @@ def test_missing_real_files_exit_2(env, capsys, tmp_path):
     assert "is not a folder" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_unwritable_json_exit_2(env, capsys):
     code = cli.main(
         ["reproduce", "--simulated", "--models", "nb", "--json", str(env / "no" / "dir" / "x.json")]
@@ -208,6 +211,7 @@ def test_cv_runs_only_the_asked_schemes_and_names_sources(env, capsys):
     assert "physics/blocked:nb" in out.err and "What the protocol hides" in out.out
 
 
+@pytest.mark.slow
 def test_report_adds_only_the_missing_models_to_a_cell(sim_dir):
     from avpviz import evaluate
     from avpviz.errors import AVPDataError

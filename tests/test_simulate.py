@@ -71,6 +71,7 @@ def test_normal_mix_is_a_switchable_assumption(small):
     assert (parked["d_obs"] > 0).mean() > 0.95
 
 
+@pytest.mark.slow
 def test_cli_normal_mix(tmp_path):
     from avpviz import cli
 
@@ -352,6 +353,7 @@ def test_seed_none_is_the_default_seed(tmp_path):
 # --------------------------------------------------------------------------- files
 
 
+@pytest.mark.slow
 def test_written_files_read_back_like_real_ones(tmp_path):
     rows = {"normal": 6000, "attack1": 5000, "attack2": 5000}
     paths = simulate.write_dataset(tmp_path, seed=7, rows=rows)
@@ -389,6 +391,7 @@ def test_plain_csv_when_not_compressed(tmp_path):
         assert path.read_bytes().startswith(b"Timestamp (s),ArmDisarm,")
 
 
+@pytest.mark.slow
 def test_bundled_data_regenerates_byte_for_byte(tmp_path):
     paths = simulate.write_dataset(tmp_path, seed=simulate.DEFAULT_SEED)
     for kind, path in paths.items():

@@ -24,6 +24,7 @@ def _stat(pid: int) -> list[str]:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="/proc")
+@pytest.mark.slow
 def test_a_training_worker_is_nicer_than_its_kernel_and_in_its_own_session(tmp_path, monkeypatch):
     monkeypatch.setenv("AVPVIZ_TRAINING_NICE", str(training_worker.TRAINING_NICE))  # the default
     to_real_csv(synthetic_log(600, seed=1, label=0), tmp_path / "normal.csv")

@@ -84,6 +84,7 @@ def test_good_upload_adds_subset(small_state, tmp_path):
     assert panel.error.value == ""
 
 
+@pytest.mark.slow
 def test_invalid_vehicle_parameter_keeps_previous_params(small_state):
     panel = ModelPanel(small_state)
     before = small_state.params
@@ -115,6 +116,7 @@ def test_convention_toggle_redraws_matrices_and_estimates(small_state):
     assert panel.residual.value == before
 
 
+@pytest.mark.slow
 def test_train_then_threshold_readout_matches_library(small_state):
     train = TrainPanel(small_state)
     panel = ThresholdPanel(small_state)
@@ -147,6 +149,7 @@ def test_train_without_both_classes_says_so(small_state):
     assert "training needs normal and attack data" in train.error.value
 
 
+@pytest.mark.slow
 def test_training_more_models_keeps_the_earlier_ones(small_state, tmp_path, monkeypatch):
     monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path))
     train = TrainPanel(small_state)
@@ -171,6 +174,7 @@ def test_training_more_models_keeps_the_earlier_ones(small_state, tmp_path, monk
     assert not train.last.cached["lr"] and "trained now" in train.run_summary.value
 
 
+@pytest.mark.slow
 def test_replay_follows_threshold_and_reports_episodes(small_state):
     from avpviz.ui import ReplayPanel
 
@@ -201,6 +205,7 @@ def test_charts_share_one_copy_of_the_vega_bundle():
     assert isinstance(b, vega.shared_bundle_chart_class())
 
 
+@pytest.mark.slow
 def test_model_panel_draws_the_free_run_and_the_baseline(small_state):
     panel = ModelPanel(small_state)
     panel.range.value = (100, 400)
@@ -233,6 +238,7 @@ def test_threshold_panel_shows_the_paper_beside_avpviz(small_state):
     assert len(shown) == 1 and "Table IV" in shown[0].value
 
 
+@pytest.mark.slow
 def test_train_panel_offers_every_scheme_and_physics_for_detectors(
     small_state, tmp_path, monkeypatch
 ):
@@ -264,6 +270,7 @@ def trained(small_state, tmp_path, monkeypatch):
     return small_state, train
 
 
+@pytest.mark.slow
 def test_one_current_model_followed_by_every_panel(trained):
     from avpviz.ui import ExportPanel, ReplayPanel
 
@@ -281,6 +288,7 @@ def test_one_current_model_followed_by_every_panel(trained):
     assert panels[0].view.key == "lr"
 
 
+@pytest.mark.slow
 def test_confusion_matrix_equals_readout_and_t1_flags_nothing(trained):
     import re
 
@@ -302,6 +310,7 @@ def test_confusion_matrix_equals_readout_and_t1_flags_nothing(trained):
     assert panel._charts[3].params.op0_y == -1.0  # precision undefined: marker hidden
 
 
+@pytest.mark.slow
 def test_compare_model_draws_both_curves_with_operating_points(trained):
     state, _ = trained
     panel = ThresholdPanel(state)
@@ -317,6 +326,7 @@ def test_compare_model_draws_both_curves_with_operating_points(trained):
     assert roc.params.op1_x == pytest.approx(r2.fpr) and roc.params.op1_y == pytest.approx(r2.tpr)
 
 
+@pytest.mark.slow
 def test_k_above_n_is_a_plain_sentence_next_to_k_cleared_when_fixed(trained):
     from avpviz.ui import ReplayPanel
 
@@ -346,6 +356,7 @@ def test_internal_error_is_short_and_logged(small_state, caplog):
     assert "secret detail" in caplog.text  # the details are in the log
 
 
+@pytest.mark.slow
 def test_url_state_round_trip_and_bad_values(trained):
     from avpviz.ui import ShareBar
 
@@ -372,6 +383,7 @@ def test_url_state_round_trip_and_bad_values(trained):
     assert state.threshold == 0.3  # bad values change nothing
 
 
+@pytest.mark.slow
 def test_url_asks_for_an_untrained_model_presets_train(trained):
     from avpviz.ui import ShareBar
 
@@ -382,6 +394,7 @@ def test_url_asks_for_an_untrained_model_presets_train(trained):
     assert train.models.value == ("rf",) and train.cv.value == "blocked"
 
 
+@pytest.mark.slow
 def test_new_data_keeps_results_by_fingerprint(trained, tmp_path):
     state, _ = trained
     panel = DataPanel(state)
@@ -472,6 +485,7 @@ def test_panels_do_not_import_each_other():
         assert not imported & (panels - {name}), (name, imported)
 
 
+@pytest.mark.slow
 def test_simulated_laser_truth_survives_adding_a_file_without_it(
     small_state, tmp_path, monkeypatch
 ):
@@ -497,6 +511,7 @@ def test_simulated_laser_truth_survives_adding_a_file_without_it(
     assert "No per-row laser ground truth" in replay.events.value
 
 
+@pytest.mark.slow
 def test_recompute_of_the_shown_model_redraws_threshold_and_replay(trained):
     from avpviz.ui import ReplayPanel
 
@@ -514,6 +529,7 @@ def test_recompute_of_the_shown_model_redraws_threshold_and_replay(trained):
     assert panel.view is view
 
 
+@pytest.mark.slow
 def test_app_charts_skip_validation_but_their_specs_are_valid(trained):
     import altair as alt
     import jsonschema
@@ -548,6 +564,7 @@ def _pooled_sweep(state):
 
 
 @pytest.mark.parametrize("how", ["cost", "false_alarm_rate", "f1"])
+@pytest.mark.slow
 def test_threshold_buttons_move_the_slider_to_the_library_choice(trained, how):
     state, _train = trained
     panel = ThresholdPanel(state)
@@ -572,6 +589,7 @@ def test_threshold_buttons_move_the_slider_to_the_library_choice(trained, how):
     assert f"FP = {r.fp:,}" in panel.fpfn.value and f"FN = {r.fn:,}" in panel.fpfn.value
 
 
+@pytest.mark.slow
 def test_margin_table_shows_the_library_counts(trained):
     state, _train = trained
     panel = ThresholdPanel(state)
@@ -590,6 +608,7 @@ def test_margin_table_shows_the_library_counts(trained):
 # --------------------------------------------------------------------------- start-up
 
 
+@pytest.mark.slow
 def test_the_page_start_imports_no_sklearn_scipy_xgboost_or_altair():
     """The start-up contract: app.ipynb's code cells, run as Voila runs them, in a fresh
     interpreter, import none of the heavy libraries; those wait for training, the first
@@ -638,6 +657,7 @@ def _notebook_panels(state):
     }
 
 
+@pytest.mark.slow
 def test_lazy_panels_draw_when_shown_from_the_state_as_it_is_then(trained):
     state, _ = trained
     panels = _notebook_panels(state)
@@ -673,6 +693,7 @@ def test_lazy_panels_draw_when_shown_from_the_state_as_it_is_then(trained):
     assert th_panel._charts == charts_before
 
 
+@pytest.mark.slow
 def test_lazy_panel_ignores_other_messages_and_shows_build_errors_in_words(trained):
     state, _ = trained
     panel = ThresholdPanel(state, lazy=True)
@@ -696,6 +717,7 @@ def test_lazy_panel_ignores_other_messages_and_shows_build_errors_in_words(train
     assert panel.gate.layout.display == "none"
 
 
+@pytest.mark.slow
 def test_lazy_threshold_choice_buttons_draw_the_panel_first(trained):
     state, _ = trained
     panel = ThresholdPanel(state, lazy=True)
@@ -707,6 +729,7 @@ def test_lazy_threshold_choice_buttons_draw_the_panel_first(trained):
     )
 
 
+@pytest.mark.slow
 def test_memory_is_handed_back_after_training_even_when_it_fails(small_state, monkeypatch):
     import sys
 
@@ -732,6 +755,7 @@ def test_memory_is_handed_back_after_training_even_when_it_fails(small_state, mo
     assert calls == [1] and panel.button.disabled is False
 
 
+@pytest.mark.slow
 def test_a_lazy_train_panel_shows_its_run_even_when_trained_before_drawn(
     small_state, tmp_path, monkeypatch
 ):
@@ -848,6 +872,7 @@ def test_an_error_in_the_worker_is_the_same_one_line_message(small_state, tmp_pa
     assert panel.progress_text.value == "(stopped)"  # stopped before any model started
 
 
+@pytest.mark.slow
 def test_docs_behaviour_panel_figures_are_the_panels_on_the_bundled_data():
     # docs/behaviour.md quotes what the Behaviour model panel shows on its default range of
     # the bundled data; they went stale once when the data changed.
@@ -884,6 +909,7 @@ def _sensed_files(yaw_unit="deg/s", seed=7):
     return {k: v.to_csv(index=False).encode() for k, v in files.items()}
 
 
+@pytest.mark.slow
 def test_sensed_section_upload_map_fit(small_state):
     from avpviz import fit
 
@@ -914,6 +940,7 @@ def test_sensed_section_upload_map_fit(small_state):
     assert len(sec.chart_box.children) == 1
 
 
+@pytest.mark.slow
 def test_sensed_section_bad_input_changes_nothing(small_state):
     panel = ModelPanel(small_state)
     sec = panel.sensed

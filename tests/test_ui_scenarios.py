@@ -21,6 +21,7 @@ def state(tmp_path, monkeypatch):
     return AppState(dataset=ds, dataset_label="test files")
 
 
+@pytest.mark.slow
 def test_scenario_table_moves_with_the_slider_and_verdict_is_shown(state):
     train = TrainPanel(state)
     panel = ThresholdPanel(state)
@@ -51,6 +52,7 @@ def test_scenario_table_moves_with_the_slider_and_verdict_is_shown(state):
     assert f"<td>{at[0]['share']:.1%}</td>" in train.metrics.value
 
 
+@pytest.mark.slow
 def test_drop_columns_preset_train_importance_and_share_link(state):
     from avpviz.features import STANDING_CAR_COLUMNS
 

@@ -415,6 +415,7 @@ def _simulate_true(params, n, seed, v_x=1.0):
 
 
 @pytest.mark.parametrize("params", [QCAR_PAPER, QCAR_PHYSICAL])
+@pytest.mark.slow
 def test_zoh_predicts_noise_free_trajectory(params):
     t, v_x, v_y, r, delta = _simulate_true(params, 40, seed=3)
     vy_hat, r_hat = one_step_ahead(t, v_x, v_y, r, delta, params, method="zoh")
