@@ -339,25 +339,13 @@ def test_cache_repeat_and_reuse(small, tmp_path):
 
 
 def test_damaged_cache_entry_is_recomputed(small, tmp_path):
-    r = cross_validate(
-        small,
-        ["nb"],
-        "paper",
-        "stratified",
-        cache_dir=tmp_path,
-        use_shipped=False,
-        importance=False,
-    )
+    def run():
+        kw = {"cache_dir": tmp_path, "use_shipped": False, "importance": False}
+        return cross_validate(small, ["nb"], "paper", "stratified", **kw)
+
+    r = run()
     (tmp_path / r.entries["nb"]).write_bytes(b"not a zip")
-    again = cross_validate(
-        small,
-        ["nb"],
-        "paper",
-        "stratified",
-        cache_dir=tmp_path,
-        use_shipped=False,
-        importance=False,
-    )
+    again = run()
     assert again.cached == {"nb": False}
     np.testing.assert_array_equal(r.scores["nb"], again.scores["nb"])
 
