@@ -308,12 +308,10 @@ class TrainingRun:
         work its folds take longer, while it keeps computing. A stopped or blocked one
         computes nothing. Silence past :data:`WORKING_SILENCE_FACTOR` windows ends it anyway.
         """
-        if not self._started or self.worker is None:
+        if not self._started:
             return False
-        try:
-            fields = Path(f"/proc/{self.worker.pid}/stat").read_text().rsplit(")", 1)[1].split()
-            cpu = int(fields[11]) + int(fields[12])  # utime + stime, all threads [ticks]
-        except (OSError, ValueError, IndexError):
+        cpu = self._worker_cpu()
+        if cpu is None:
             return False
         silent = time.monotonic() - self._last_message
         if cpu <= self._cpu_mark or silent >= WORKING_SILENCE_FACTOR * self.idle_timeout:
@@ -321,6 +319,16 @@ class TrainingRun:
         self._cpu_mark = cpu
         self._last = time.monotonic()  # another window
         return True
+
+    def _worker_cpu(self) -> int | None:
+        """The worker's CPU time so far, all threads [clock ticks]; None when unreadable."""
+        if self.worker is None:
+            return None
+        try:
+            fields = Path(f"/proc/{self.worker.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            return int(fields[11]) + int(fields[12])  # utime + stime
+        except (OSError, ValueError, IndexError):
+            return None
 
     def check(self) -> bool:
         """Stop a worker silent past its timeout (stalled, stopped); True once finished."""
@@ -345,6 +353,8 @@ class TrainingRun:
         kind = message[0]
         self._started = True
         self._last = self._last_message = time.monotonic()
+        # the window starts now: a worker silent after this must have computed since
+        self._cpu_mark = self._worker_cpu() or 0
         if kind == "progress":
             if self.progress is not None:
                 self.progress(*message[1:])
