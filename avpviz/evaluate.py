@@ -1118,6 +1118,19 @@ def cross_validate(  # long: a 55-line numpydoc docstring (every argument); the 
     )
     X = feats.X[order]
     gap = scheme_gap(cv, feats.window)
+    for k, (tr, _te) in enumerate(splits):
+        if tr.size == 0:  # e.g. every training row within the gap beside a test row
+            why = (
+                f" once the {gap} samples beside its test rows (same run) are left out"
+                if gap
+                else ""
+            )
+            raise AVPDataError(
+                f"fold {k + 1} of the '{cv}' scheme has no training rows{why}: the data is "
+                f"too short for it with the '{feature_set}' features (load more data, or use "
+                "the paper features)",
+                "cv",
+            )
 
     common = cv_key(fingerprint, feature_set, include_armed, windows, cv, gap, seed, n_splits, drop)
     where = Path(cache_dir) if cache_dir is not None else store.default_cache_dir()

@@ -6,9 +6,10 @@ import json
 
 import numpy as np
 import pytest
+from conftest import synthetic_log, to_real_csv
 from sklearn.metrics import f1_score, precision_score, recall_score
 
-from avpviz import evaluate, simulate, store
+from avpviz import dataset, evaluate, simulate, store
 from avpviz.cvresult import CVResult
 from avpviz.dataset import bundled_dataset
 from avpviz.errors import AVPDataError
@@ -553,3 +554,13 @@ def test_runs_scheme_cuts_the_real_parked_file_into_chunks():
     names = sorted({"moving", "parked"})
     assert [(names[s], n) for _, s, n in chunked] == [("parked", 1)]
     assert np.unique(groups[subset == "parked"]).size == 10
+
+
+def test_a_fold_left_without_training_rows_is_a_sentence(tmp_path):
+    """Two short files with the window features: the gap beside the test rows takes every
+    training row of a fold; the user gets a sentence, not scikit-learn's empty-array error."""
+    to_real_csv(synthetic_log(600, seed=1, label=0, gaps=(300,)), tmp_path / "normal.csv")
+    to_real_csv(synthetic_log(600, seed=2, label=1, gaps=(300,)), tmp_path / "attack.csv")
+    data = dataset.Dataset().load(tmp_path / "normal.csv").load(tmp_path / "attack.csv")
+    with pytest.raises(AVPDataError, match=r"has no training rows once the \d+ samples beside"):
+        cross_validate(data, ["nb"], "all", "runs", cache=False, importance=False)
