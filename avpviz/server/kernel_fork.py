@@ -148,16 +148,6 @@ def _shutdown_blas_threads() -> None:
         shutdown()
 
 
-def _trim_heap() -> None:
-    """Give the heap's free memory back to the system (glibc's ``malloc_trim``).
-
-    The warm-up page's garbage, freed, stayed resident in the template, and so in every
-    kernel forked from it (a child maps all of its parent's pages): about 15 MB each.
-    """
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL("libc.so.6").malloc_trim(0)
-
-
 # --------------------------------------------------------------------------- preloaded data
 
 
@@ -439,8 +429,9 @@ def _serve(sock_path: str, parent: int) -> _KernelRequest | None:
     template.preloaded = _preload_data()
     _PRELOADED_MODULES.update(sys.modules)
     _shutdown_blas_threads()
-    gc.collect()
-    _trim_heap()
+    # the warm-up page's garbage, freed, would stay resident here and so in every kernel
+    # forked from here (about 15 MB each): collected and handed back first
+    process.release_memory()
     gc.freeze()
     signal.signal(signal.SIGCHLD, template.reap)
     with socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET) as listener:
