@@ -19,17 +19,8 @@ import pytest
 
 pytest.importorskip("ipywidgets")
 
-from avpviz.ui import (
-    AppState,
-    DataPanel,
-    ExportPanel,
-    ModelPanel,
-    ReplayPanel,
-    SetupLine,
-    ShareBar,
-    ThresholdPanel,
-    TrainPanel,
-)
+from avpviz.ui import AppState
+from avpviz.ui.warm import app_page
 
 pytestmark = pytest.mark.slow  # the notebook's panels on the bundled data, per link
 
@@ -60,19 +51,11 @@ def bundled():
 
 
 def _page(bundled):
-    """The notebook's cells, in order: state, share bar, the panels, the setup line."""
+    """The notebook's cells, in order (avpviz.ui.warm.app_page), over the bundled data."""
     data, results = bundled
     state = AppState(dataset=data, dataset_label="bundled simulated QCar data", results=results)
-    share = ShareBar(state)
-    panels = {
-        "data": DataPanel(state),
-        "model": ModelPanel(state, lazy=True),
-        "train": TrainPanel(state, lazy=True),
-        "threshold": ThresholdPanel(state, lazy=True),
-        "replay": ReplayPanel(state, lazy=True),
-        "export": ExportPanel(state),
-    }
-    return state, share, panels, SetupLine(state)
+    share, panels, setup = app_page(state)
+    return state, share, panels, setup
 
 
 @pytest.mark.parametrize("query", lesson_links())

@@ -34,6 +34,36 @@ def _no_kernel_comms():
         comm.create_comm, comm.get_comm_manager = saved
 
 
+def app_page(state) -> tuple:
+    """The widgets ``app.ipynb``'s cells make, in their order, over ``state``.
+
+    Returns ``(share, panels, setup)``: the :class:`ShareBar`, the panels by their link
+    names (``data``, ``model``, ``train``, ``threshold``, ``replay``, ``export``; the lazy
+    ones not drawn yet) and the :class:`SetupLine`. The notebook shows each in its own cell;
+    this builds the same page where there is no notebook (the fork parent, tests).
+    """
+    from avpviz.ui import (
+        DataPanel,
+        ExportPanel,
+        ModelPanel,
+        ReplayPanel,
+        SetupLine,
+        ShareBar,
+        ThresholdPanel,
+        TrainPanel,
+    )
+
+    share = ShareBar(state)
+    panels = {"data": DataPanel(state)}
+    panels["model"] = ModelPanel(state, lazy=True)
+    panels["train"] = TrainPanel(state, lazy=True)
+    setup = SetupLine(state)
+    panels["threshold"] = ThresholdPanel(state, lazy=True)
+    panels["replay"] = ReplayPanel(state, lazy=True)
+    panels["export"] = ExportPanel(state)
+    return share, panels, setup
+
+
 def warm_page() -> float:
     """Build the app's page with every panel drawn, then close its widgets.
 
@@ -43,34 +73,17 @@ def warm_page() -> float:
     """
     from ipywidgets.widgets.widget import _instances
 
-    from avpviz.ui import (
-        AppState,
-        DataPanel,
-        ExportPanel,
-        ModelPanel,
-        ReplayPanel,
-        SetupLine,
-        ShareBar,
-        ThresholdPanel,
-        TrainPanel,
-        vega,
-    )
+    from avpviz.ui import AppState, vega
 
     t0 = time.process_time()
     before = set(_instances)  # widgets of the modules (imported with the kernel's comms)
     with _no_kernel_comms(), vega.page_without_bundle():
         try:
-            # as app.ipynb's cells, in their order
-            state = AppState.default()
-            share = ShareBar(state)
-            DataPanel(state)
-            lazy = [ModelPanel(state, lazy=True), TrainPanel(state, lazy=True)]
-            SetupLine(state)
-            lazy += [ThresholdPanel(state, lazy=True), ReplayPanel(state, lazy=True)]
-            ExportPanel(state)
-            share.read_url("")
-            for panel in lazy:
-                panel.reveal()
+            share, panels, _setup = app_page(AppState.default())
+            share.read_url("")  # the notebook's last cell
+            for panel in panels.values():
+                if panel.gate is not None:  # a lazy panel
+                    panel.reveal()
         finally:
             for key in [k for k in _instances if k not in before]:
                 _instances[key].close()
