@@ -163,7 +163,7 @@ def _preload_data() -> bool:
     Then the app's page is built once, every panel drawn, and its widgets dropped
     (:func:`avpviz.ui.warm.warm_page`, unless :data:`WARM_ENV` is "0"): the charts of the
     default state and their specs stay memoized, and a kernel's page finds them built
-    (a page's kernel CPU 1.74 s -> 0.81 s, benchmarks/README.md).
+    (docs/serving.md, "What a page costs the server": 1.74 s -> 1.29-1.38 s of a page's kernel CPU).
     """
     try:
         from avpviz import store
