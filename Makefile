@@ -16,7 +16,8 @@ install-test:
 	@sh scripts/install-browser.sh
 
 # The whole suite on both cores (pytest-xdist; each test file stays on one worker, so the
-# servers and fitted results a module shares are made once), then the tests that assert a
+# servers and fitted results a module shares are made once; the costliest files start
+# first, tests/conftest.py, so that none runs alone at the end), then the tests that assert a
 # wall-clock bound, alone (a second worker's load would make them measure it, not the app).
 # The 15 slowest tests are listed.
 TEST_WORKERS ?= 2
@@ -25,7 +26,7 @@ test: install-test
 	$(PYTHON) -m ruff format --check avpviz tests benchmarks
 	$(PYTHON) -m mypy  # avpviz/, lenient settings in pyproject.toml
 	$(PYTHON) -c "import sys; from importlinter.cli import lint_imports_command; sys.exit(lint_imports_command())"
-	$(PYTHON) -m pytest -n $(TEST_WORKERS) --dist loadfile --durations=15 -m "not timing"
+	$(PYTHON) -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=15 -m "not timing"
 	$(PYTHON) -m pytest -m timing -q
 
 # The edit loop (under a minute): lint, format, types, layers, and the fast tier (no
@@ -35,7 +36,7 @@ check:
 	$(PYTHON) -m ruff format --check avpviz tests benchmarks
 	$(PYTHON) -m mypy
 	$(PYTHON) -c "import sys; from importlinter.cli import lint_imports_command; sys.exit(lint_imports_command())"
-	$(PYTHON) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow and not browser"
+	$(PYTHON) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder -m "not slow and not browser"
 
 binder-test:  # builds the Binder environment in a clean venv (minutes, needs the package index)
 	AVPVIZ_BINDER_TEST=1 $(PYTHON) -m pytest tests/test_binder.py

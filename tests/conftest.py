@@ -42,6 +42,22 @@ def pytest_unconfigure(config):
         shutil.rmtree(path, ignore_errors=True)
 
 
+def pytest_collection_modifyitems(config, items):
+    """The costliest files first, each file's tests in their own order.
+
+    ``make test`` hands whole files to two xdist workers (``--dist loadfile
+    --no-loadscope-reorder``) in this order: a browser module started last would run
+    alone at the end while the other worker idles. A file's cost is guessed from its
+    marks (a browser test costs a page, a slow one about a second or more).
+    """
+    cost: dict[str, float] = {}
+    for item in items:
+        weight = 4.0 if item.get_closest_marker("browser") else 0.0
+        weight += 1.0 if item.get_closest_marker("slow") else 0.0
+        cost[item.nodeid.split("::")[0]] = cost.get(item.nodeid.split("::")[0], 0.0) + weight
+    items.sort(key=lambda item: -cost[item.nodeid.split("::")[0]])  # stable: order kept
+
+
 @pytest.fixture
 def real_attack_file() -> Path:
     """Path of the real subset-2 file, or skip."""

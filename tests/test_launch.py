@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import types
 from pathlib import Path
@@ -568,3 +569,17 @@ def test_app_parser_no_fork_reaches_the_options():
     args = parser.parse_args(["app"])
     assert launch.options_from_args(args, 8 * GiB)[0].fork is True
     assert "--no-fork" in parser._subparsers._group_actions[0].choices["app"].format_help()
+
+
+def test_the_fork_parent_builds_the_page_ahead_only_for_the_app(tmp_path):
+    from avpviz.server import kernel_fork
+
+    assert launch.FORK_WARM_ENV == kernel_fork.WARM_ENV
+    assert launch.builds_app_page(launch.find_notebook())  # app.ipynb makes an AppState
+    other = tmp_path / "other.ipynb"
+    cell = {"cell_type": "code", "metadata": {}, "source": ["x = 1"], "outputs": []}
+    other.write_text(json.dumps({"cells": [cell], "metadata": {}, "nbformat": 4}))
+    assert not launch.builds_app_page(other)
+    broken = tmp_path / "broken.ipynb"
+    broken.write_text("{not json")
+    assert launch.builds_app_page(broken)  # Voila says what is wrong; the default stays

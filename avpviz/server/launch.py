@@ -43,6 +43,29 @@ from avpviz.server import process
 FORK_PROVISIONER = "avpviz-fork"
 
 
+#: avpviz.server.kernel_fork.WARM_ENV: "0" and the fork parent does not build the app's page
+#: ahead (that module imports jupyter_client: not imported here).
+FORK_WARM_ENV = "AVPVIZ_FORK_WARM"
+
+
+def builds_app_page(notebook: Path) -> bool:
+    """Whether ``notebook`` builds avpviz's page: one of its code cells makes an ``AppState``.
+
+    The fork parent builds the default page once so that each page's kernel finds its
+    charts built (:func:`avpviz.ui.warm.warm_page`, about 3 s of CPU at every start); for
+    another notebook that is work no page uses. An unreadable notebook counts as the app
+    (Voila reports what is wrong with it).
+    """
+    import json
+
+    try:
+        cells = json.loads(Path(notebook).read_text(encoding="utf-8"))["cells"]
+        code = "\n".join("".join(c["source"]) for c in cells if c.get("cell_type") == "code")
+    except (OSError, ValueError, KeyError, TypeError):
+        return True
+    return "AppState" in code
+
+
 def find_notebook() -> Path:
     """``app.ipynb``: ``$AVPVIZ_APP``, beside the package (a checkout), or in the current folder."""
     env = os.environ.get("AVPVIZ_APP")
@@ -408,6 +431,8 @@ def main(args) -> int:
             file=sys.stderr,
         )
     env = child_environment(options)
+    if not builds_app_page(notebook):
+        env.setdefault(FORK_WARM_ENV, "0")
     fds: tuple[int, ...] = ()
     if options.token:
         fds = (token_pipe(options.token),)
