@@ -320,7 +320,7 @@ def test_9_layout_at_800_px_one_column_legends_inside(page):
     page.set_viewport_size({"width": 1280, "height": 2400})
 
 
-def test_10_copied_link_opens_the_same_state(page):
+def test_10_copied_link_opens_the_same_state_panels_drawn_when_scrolled_near(page):
     set_threshold(page, 0.3)
     page.locator("button.avp-share").click()
     page.wait_for_function("document.querySelector('.avp-share-url').value.includes('T=0.3&')")
@@ -328,10 +328,14 @@ def test_10_copied_link_opens_the_same_state(page):
     assert "model=nb" in link and "cv=runs" in link and "features=paper" in link
     # the address bar follows the state once the slider rests: a reload restores it
     page.wait_for_function("window.location.search.includes('T=0.3&')")
-    other = page.context.browser.new_page(viewport={"width": 1280, "height": 2400})
+    # A window of 800 px: the panels below it are drawn when scrolled near (test_12 checks
+    # the replay panel's gate on this page, the button fallback on one of its own).
+    other = page.context.browser.new_page(viewport={"width": 1280, "height": 800})
     other.set_default_timeout(TIMEOUT)
     other.goto(link, timeout=TIMEOUT)
     other.wait_for_selector(".avp-export", timeout=TIMEOUT)
+    _replay_is_drawn_when_scrolled_near(other)
+    other.set_viewport_size({"width": 1280, "height": 2400})
     reveal_panels(other, timeout=TIMEOUT)
     other.wait_for_function(
         "document.querySelector('.avp-fpfn').innerText.includes('T = 0.300')", timeout=TIMEOUT
@@ -387,12 +391,8 @@ def test_11_downloads_are_links_fetched_on_click(page, tmp_path):
     shot(page, "11-export", panel=5)
 
 
-def test_12_panels_are_drawn_when_scrolled_near_with_a_button_fallback(page):
-    browser, url = page.context.browser, page.url.split("?")[0]
-    small = browser.new_page(viewport={"width": 1280, "height": 800})
-    small.set_default_timeout(TIMEOUT)
-    small.goto(url, timeout=TIMEOUT)
-    small.wait_for_selector(".avp-export", timeout=TIMEOUT)
+def _replay_is_drawn_when_scrolled_near(small) -> None:
+    """On a page 800 px high, just opened: the replay panel waits until scrolled near."""
     replay = _panel(small, ".avp-run")
     gate = replay.locator(".avp-lazy")
     gate.wait_for(state="attached")
@@ -407,9 +407,12 @@ def test_12_panels_are_drawn_when_scrolled_near_with_a_button_fallback(page):
     assert gate.get_attribute("data-asked") == "near"  # the observer asked, not a click
     assert gate.get_attribute("data-root") == "rendered_cells"  # Voila's scrolling container
     assert replay.locator(".avp-events").inner_text().strip()
-    small.close()
 
-    # A browser whose observer never fires: the placeholder offers a button.
+
+def test_12_without_an_intersection_observer_a_panel_offers_a_button(page):
+    # Drawn when scrolled near: checked on test_10's page (opened 800 px high), which
+    # also draws the rest; here a browser whose observer never fires gets a button.
+    browser, url = page.context.browser, page.url.split("?")[0]
     stuck = browser.new_page(viewport={"width": 1280, "height": 800})
     stuck.set_default_timeout(TIMEOUT)
     stuck.add_init_script(

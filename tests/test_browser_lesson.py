@@ -168,12 +168,29 @@ def _train(page, models: list[str], cv: str, features: str = "paper") -> str:
     page.locator(".avp-models select").select_option(label=models)
     page.locator(".avp-features select").select_option(label=features)
     page.locator(".avp-cv select").select_option(label=cv)
+    first = page.locator(".avp-models select").evaluate("(s) => s.selectedOptions[0].text")
+    armed = page.locator(".avp-page-train input[type=checkbox]").first.is_checked()
     before = _text(page, ".avp-run-summary")
     table = _text(page, ".avp-metrics")
     page.locator(".avp-train").click()
     summary = _wait_change(page, ".avp-run-summary", before)
     _wait_change(page, ".avp-metrics", table)  # the table of this run, not the last one
-    page.wait_for_timeout(1500)  # and its last redraw (the result menu follows the run)
+    # and the run is the page's model: its first model, set-up and ArmDisarm choice are
+    # in every panel's line (the result menus have followed the run before that)
+    want = [first.replace("\xa0", " ").rsplit(" (", 1)[0], features, cv, armed]
+    try:
+        page.wait_for_function(
+            "([name, features, cv, armed]) => {"
+            " const e = document.querySelector('.avp-page-threshold .avp-current-model');"
+            " const t = e ? e.innerText : '';"
+            " return t.includes(name) && t.includes(features + ' features') && t.includes(cv)"
+            " && t.includes('without ArmDisarm') !== armed; }",
+            arg=want,
+            timeout=TIMEOUT,
+        )
+    except Exception as exc:
+        line = _text(page, ".avp-page-threshold .avp-current-model")
+        raise AssertionError(f"the page's model line is {line!r}, not the run {want}") from exc
     return summary
 
 

@@ -177,84 +177,79 @@ def test_lesson_refuses_bad_input():
 
 
 @pytest.mark.browser
-def test_lesson_page_offline_slider_matches_the_library(lesson):
-    playwright_sync = pytest.importorskip("playwright.sync_api")
-    from browser import launch_or_skip
-
+def test_lesson_page_offline_slider_matches_the_library(lesson, browser):
     path, result, by_subset = lesson
     ok = np.isfinite(result.scores["lr"])
     sw = th.sweep(result.y[ok], result.scores["lr"][ok])
     refused = []
-    with playwright_sync.sync_playwright() as pw:
-        browser = launch_or_skip(pw)
-        page = browser.new_page()
-        page.set_default_timeout(60_000)
+    page = browser.new_page()
+    page.set_default_timeout(60_000)
 
-        def refuse(route):
-            refused.append(route.request.url)
-            route.abort()
+    def refuse(route):
+        refused.append(route.request.url)
+        route.abort()
 
-        page.route(lambda url: not url.startswith("file://"), refuse)
-        page_errors: list[str] = []
-        page.on("pageerror", lambda e: page_errors.append(str(e)))
-        page.goto(path.as_uri())
-        page.wait_for_selector("body.avp-ready")
-        page.wait_for_function("document.querySelectorAll('.avp-chart svg.marks').length === 4")
-        readout = page.locator(".avp-fpfn")
-        assert readout.inner_text() == fpfn_text(sw.at(0.4))
-        box = page.locator(".avp-t-input")
-        rng = np.random.default_rng(22)
-        for k in rng.integers(0, 1001, 20):
-            T = int(k) / 1000
-            box.fill(f"{T:.3f}")
-            box.press("Enter")
-            assert readout.inner_text() == fpfn_text(sw.at(T)), T
-        # per-scenario rows flagged, from the payload's counts
-        scen = by_subset(result, "lr")
-        k = int(rng.integers(0, 1001))
-        box.fill(f"{k / 1000:.3f}")
+    page.route(lambda url: not url.startswith("file://"), refuse)
+    page_errors: list[str] = []
+    page.on("pageerror", lambda e: page_errors.append(str(e)))
+    page.goto(path.as_uri())
+    page.wait_for_selector("body.avp-ready")
+    page.wait_for_function("document.querySelectorAll('.avp-chart svg.marks').length === 4")
+    readout = page.locator(".avp-fpfn")
+    assert readout.inner_text() == fpfn_text(sw.at(0.4))
+    box = page.locator(".avp-t-input")
+    rng = np.random.default_rng(22)
+    for k in rng.integers(0, 1001, 20):
+        T = int(k) / 1000
+        box.fill(f"{T:.3f}")
         box.press("Enter")
-        flagged = scen.on_grid(np.array([k / 1000]))[:, 0]
-        table = page.locator(".avp-scenarios").inner_text()
-        for name, f, n in zip(scen.names, flagged, scen.rows, strict=True):
-            assert f"{name})\t{f:,} / {n:,}" in table, (name, table)
-        # keyboard: arrows 0.01, PageUp/PageDown 0.1, Home/End
-        page.locator(".avp-t-range").focus()
-        for key, T in (
-            ("Home", 0.0),
-            ("ArrowRight", 0.01),
-            ("PageUp", 0.11),
-            ("End", 1.0),
-            ("PageDown", 0.9),
-            ("ArrowLeft", 0.89),
-        ):
-            page.keyboard.press(key)
-            assert readout.inner_text() == fpfn_text(sw.at(T)), key
-        # the charts follow: the ROC and PR markers' labels carry the readout's numbers
-        r = sw.at(0.89)
-        page.wait_for_function(
-            "(document.querySelector('.avp-roc-chart svg') || {textContent: ''})"
-            f".textContent.includes('FPR {r.fpr:.3f}')"
-        )
-        page.wait_for_function(
-            "(document.querySelector('.avp-pr-chart svg') || {textContent: ''})"
-            f".textContent.includes('recall {r.recall:.3f}')"
-        )
-        assert page_errors == []  # no chart refused a param
-        # another model: its own counts
-        page.locator(".avp-model-select select").select_option(index=1)
-        page.wait_for_function(
-            "document.querySelector('.avp-current-model').innerText.includes('Naive Bayes')"
-        )
-        nb = result.scores["nb"]
-        sw_nb = th.sweep(result.y[np.isfinite(nb)], nb[np.isfinite(nb)])
-        page.wait_for_function(
-            f"document.querySelector('.avp-fpfn').innerText === {json.dumps(fpfn_text(sw_nb.at(0.89)))}"
-        )
-        page.locator(".avp-max-f1").click()
-        best = max(range(1001), key=lambda k: (sw_nb.at(k / 1000).f1, -k))
-        assert readout.inner_text() == fpfn_text(sw_nb.at(best / 1000))
-        browser.close()
+        assert readout.inner_text() == fpfn_text(sw.at(T)), T
+    # per-scenario rows flagged, from the payload's counts
+    scen = by_subset(result, "lr")
+    k = int(rng.integers(0, 1001))
+    box.fill(f"{k / 1000:.3f}")
+    box.press("Enter")
+    flagged = scen.on_grid(np.array([k / 1000]))[:, 0]
+    table = page.locator(".avp-scenarios").inner_text()
+    for name, f, n in zip(scen.names, flagged, scen.rows, strict=True):
+        assert f"{name})\t{f:,} / {n:,}" in table, (name, table)
+    # keyboard: arrows 0.01, PageUp/PageDown 0.1, Home/End
+    page.locator(".avp-t-range").focus()
+    for key, T in (
+        ("Home", 0.0),
+        ("ArrowRight", 0.01),
+        ("PageUp", 0.11),
+        ("End", 1.0),
+        ("PageDown", 0.9),
+        ("ArrowLeft", 0.89),
+    ):
+        page.keyboard.press(key)
+        assert readout.inner_text() == fpfn_text(sw.at(T)), key
+    # the charts follow: the ROC and PR markers' labels carry the readout's numbers
+    r = sw.at(0.89)
+    page.wait_for_function(
+        "(document.querySelector('.avp-roc-chart svg') || {textContent: ''})"
+        f".textContent.includes('FPR {r.fpr:.3f}')"
+    )
+    page.wait_for_function(
+        "(document.querySelector('.avp-pr-chart svg') || {textContent: ''})"
+        f".textContent.includes('recall {r.recall:.3f}')"
+    )
+    assert page_errors == []  # no chart refused a param
+    # another model: its own counts
+    page.locator(".avp-model-select select").select_option(index=1)
+    page.wait_for_function(
+        "document.querySelector('.avp-current-model').innerText.includes('Naive Bayes')"
+    )
+    nb = result.scores["nb"]
+    sw_nb = th.sweep(result.y[np.isfinite(nb)], nb[np.isfinite(nb)])
+    page.wait_for_function(
+        f"document.querySelector('.avp-fpfn').innerText === {json.dumps(fpfn_text(sw_nb.at(0.89)))}"
+    )
+    page.locator(".avp-max-f1").click()
+    best = max(range(1001), key=lambda k: (sw_nb.at(k / 1000).f1, -k))
+    assert readout.inner_text() == fpfn_text(sw_nb.at(best / 1000))
+    page.close()
     assert refused == []
 
 
@@ -275,11 +270,8 @@ def test_cli_lesson_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
 
 @pytest.mark.browser
 @pytest.mark.slow
-def test_cli_lesson_page_works_offline(tmp_path):
+def test_cli_lesson_page_works_offline(tmp_path, browser):
     """``avpviz lesson --simulated``: the file it writes, opened with every request refused."""
-    playwright_sync = pytest.importorskip("playwright.sync_api")
-    from browser import launch_or_skip
-
     from avpviz import dataset, evaluate
     from avpviz.cli import main
 
@@ -296,20 +288,18 @@ def test_cli_lesson_page_works_offline(tmp_path):
     ok = np.isfinite(result.scores["lr"])
     sw = th.sweep(result.y[ok], result.scores["lr"][ok])
     refused = []
-    with playwright_sync.sync_playwright() as pw:
-        browser = launch_or_skip(pw)
-        page = browser.new_page()
-        page.set_default_timeout(60_000)
-        page.route(
-            lambda url: not url.startswith("file://"),
-            lambda route: (refused.append(route.request.url), route.abort()),
-        )
-        page.goto(out.as_uri())
-        page.wait_for_selector("body.avp-ready")
-        assert page.locator(".avp-fpfn").inner_text() == fpfn_text(sw.at(0.3))
-        box = page.locator(".avp-t-input")
-        box.fill("0.731")
-        box.press("Enter")
-        assert page.locator(".avp-fpfn").inner_text() == fpfn_text(sw.at(0.731))
-        browser.close()
+    page = browser.new_page()
+    page.set_default_timeout(60_000)
+    page.route(
+        lambda url: not url.startswith("file://"),
+        lambda route: (refused.append(route.request.url), route.abort()),
+    )
+    page.goto(out.as_uri())
+    page.wait_for_selector("body.avp-ready")
+    assert page.locator(".avp-fpfn").inner_text() == fpfn_text(sw.at(0.3))
+    box = page.locator(".avp-t-input")
+    box.fill("0.731")
+    box.press("Enter")
+    assert page.locator(".avp-fpfn").inner_text() == fpfn_text(sw.at(0.731))
+    page.close()
     assert refused == []
