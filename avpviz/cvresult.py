@@ -249,3 +249,15 @@ def merge_results(old: CVResult, new: CVResult) -> CVResult:
     keys = list(dict.fromkeys([*old.models, *new.models]))
     merged: dict[str, Any] = {n: {**getattr(old, n), **getattr(new, n)} for n in _PER_MODEL_FIELDS}
     return dataclasses.replace(old, models=keys, **merged)
+
+
+def select_models(result: CVResult, keys: list[str]) -> CVResult:
+    """``result`` with only the models ``keys`` (each one of ``result.models``), in that order."""
+    missing = [k for k in keys if k not in result.models]
+    if missing:
+        raise KeyError(f"not in this result: {', '.join(missing)}")
+    picked: dict[str, Any] = {
+        n: {k: getattr(result, n)[k] for k in keys if k in getattr(result, n)}
+        for n in _PER_MODEL_FIELDS
+    }
+    return dataclasses.replace(result, models=list(keys), **picked)

@@ -258,6 +258,14 @@ class TrainPanel(Panel):
             use_shipped=not recompute,
         )
         job = _Job(keys, label, self.state.dataset, time.perf_counter())
+        known = None if recompute else self._computed_before(label, keys)
+        if known is not None:
+            # What a worker would read from the shipped results or the cache: read here,
+            # without starting an interpreter that imports the training libraries (~2 s of
+            # the server's CPU for each press of Train on the lesson's set-ups).
+            self.clear_error()
+            self._apply(known, job)
+            return False
         loop = _running_loop()
         if self.isolated and loop is not None:
             self._start_background(loop, job, kwargs)
@@ -283,6 +291,24 @@ class TrainPanel(Panel):
             self.button.disabled = self.recompute.disabled = False
         self._apply(result, job)
         return False
+
+    def _computed_before(self, label: str, keys: list[str]) -> CVResult | None:
+        """The result of ``keys`` with the set-up ``label`` when the app holds every one
+        as computed before (shipped or cached, with this panel's seed and folds), else None.
+
+        The state's results belong to the data in use (:meth:`AppState.set_dataset`); a
+        model trained in this session (not read from a store) is trained again, as before.
+        """
+        result = self.state.results.get(label)
+        if (
+            result is None
+            or result.seed != 0
+            or result.n_splits != evaluate.N_SPLITS
+            or result.exact
+            or not all(k in result.models and result.cached.get(k) for k in keys)
+        ):
+            return None
+        return cvresult.select_models(result, keys)
 
     # -- training in the background (a kernel)
 
@@ -400,6 +426,10 @@ class TrainPanel(Panel):
         self.run_summary.value = summary
         self.state.requested = None
         self.state.add_result(job.label, merge_results(self.state.results.get(job.label), result))
+        if RUN not in [v for _, v in self.result_select.options]:
+            # the results compared equal (a set-up the app held already): no change was
+            # announced, and the menu has no "this run" yet
+            self._on_results()
         self.state.current = (job.label, keys[0])
         self.result_select.value = RUN
         self.show()
