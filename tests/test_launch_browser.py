@@ -1,8 +1,16 @@
 """``avpviz app`` under stress in a real browser: pages that say when they are cut off,
 the kernel bound, the security checks that held.
 
-A one-cell notebook (a slider and a label) stands in for the app so each server
-starts in seconds; the watcher and the guards do not depend on what the page shows.
+A small notebook (a slider and a label; a cell that ends its kernel when the page's
+query asks for it) stands in for the app so each server starts in seconds; the
+watcher and the guards do not depend on what the page shows. Three servers: the
+module's ``plain`` one (pool 0) for every test that leaves it usable, the kernel-limit
+one, and the token one, which the last check stops with a page open.
+
+The notices are bounded by ``$AVPVIZ_NOTICE_BOUND_S`` (default 10 s: the suite runs
+on two busy cores; the check is against the 60 s silence a cut-off page used to
+keep); ``benchmarks/bench_notice.py`` runs the same tests alone with 2 s, the bound
+the user is promised.
 """
 
 from __future__ import annotations
@@ -26,7 +34,11 @@ from browser import ARTIFACTS, serve, server_pid  # noqa: E402
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 TIMEOUT = 60_000  # ms: a kernel start on a busy 2-core machine
-NOTICE_MS = 2_000  # the message must appear within 2 s of the cut
+#: [s] from the cut to the notice on screen: 2 s alone (benchmarks/bench_notice.py);
+#: in the suite, beside another worker on two cores, a loose bound far from 60 s.
+NOTICE_S = float(os.environ.get("AVPVIZ_NOTICE_BOUND_S") or 10.0)
+#: The servers' fork parent skips building the app's default page: these pages are not it.
+SERVER_ENV = {"AVPVIZ_FORK_WARM": "0"}
 
 CELL = """\
 import ipywidgets as w
@@ -36,6 +48,16 @@ out.add_class("avp-echo")
 s.observe(lambda ch: setattr(out, "value", str(ch["new"])), "value")
 w.VBox([s, out])
 """
+#: With ``?avp_die=1`` the kernel dies in the middle of the notebook, as an
+#: out-of-memory kill would; the last cell's output then never reaches the page.
+DIE = "avp_die=1"
+DIE_CELL = f"""\
+import os, time
+if {DIE!r} in os.environ.get("QUERY_STRING", ""):
+    time.sleep(1)
+    os._exit(1)
+"""
+LAST_CELL = "print('rendered to the end')"
 
 
 @pytest.fixture(scope="module")
@@ -46,10 +68,11 @@ def notebook(tmp_path_factory) -> Path:
             {
                 "cell_type": "code",
                 "metadata": {},
-                "source": CELL,
+                "source": c,
                 "outputs": [],
                 "execution_count": None,
             }
+            for c in (CELL, DIE_CELL, LAST_CELL)
         ],
         "metadata": {
             "kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}
@@ -110,53 +133,6 @@ def _slider_echoes(page, value: int) -> None:
     )
 
 
-@pytest.mark.timing
-def test_killed_kernel_is_announced_within_2_s(browser, notebook):
-    with serve(notebook, args=("--pool", "0")) as url:
-        page = _open(browser, url)
-        _slider_echoes(page, 2)
-        time.sleep(1.0)  # a healthy page stays quiet
-        assert page.locator(".avp-disconnected").count() == 0
-        (kernel,) = _kernel_pids(server_pid(url), _kernel_id(page))
-        os.kill(kernel, signal.SIGKILL)  # as the kernel OOM killer would
-        t0 = time.monotonic()
-        page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_MS + 500)
-        elapsed = time.monotonic() - t0
-        page.screenshot(path=str(ARTIFACTS / "serve-kernel-killed.png"))
-        box = page.locator(".avp-disconnected")
-        assert "session was interrupted" in box.inner_text()
-        assert "kernel stopped" in box.inner_text()
-        print(f"kernel killed -> notice after {elapsed:.2f} s")
-        assert elapsed <= NOTICE_MS / 1000, elapsed
-        # The reload control reloads this address, query included, into a working page.
-        page.goto(url + "?lesson=threshold", timeout=TIMEOUT)
-        page.wait_for_selector(".avp-echo", timeout=TIMEOUT)
-        assert page.locator(".avp-disconnected").count() == 0
-        page.evaluate("window.avpShowDisconnected('test')")
-        with page.expect_navigation(timeout=TIMEOUT):
-            page.locator(".avp-disconnected .avp-reload").click()
-        assert page.url.endswith("?lesson=threshold")
-        page.wait_for_selector(".avp-echo", timeout=TIMEOUT)
-        assert page.locator(".avp-disconnected").count() == 0
-        _slider_echoes(page, 2)
-        page.close()
-
-
-@pytest.mark.timing
-def test_stopped_server_is_announced_within_2_s(browser, notebook):
-    with serve(notebook, args=("--pool", "0")) as url:
-        page = _open(browser, url)
-        os.killpg(server_pid(url), signal.SIGTERM)
-        t0 = time.monotonic()
-        page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_MS + 500)
-        elapsed = time.monotonic() - t0
-        assert "connection to the server was lost" in page.locator(".avp-disconnected").inner_text()
-        print(f"server stopped -> notice after {elapsed:.2f} s")
-        assert elapsed <= NOTICE_MS / 1000, elapsed
-        page.screenshot(path=str(ARTIFACTS / "serve-server-stopped.png"))
-        page.close()
-
-
 def _get(url, headers=None):
     req = urllib.request.Request(url, headers=headers or {})
     try:
@@ -168,7 +144,7 @@ def _get(url, headers=None):
 
 def test_kernel_limit_answers_server_full_and_security_checks_hold(browser, notebook):
     # Two kernels: the test helper's readiness probe holds one, the page the other.
-    with serve(notebook, args=("--pool", "0", "--max-kernels", "2")) as url:
+    with serve(notebook, args=("--pool", "0", "--max-kernels", "2"), env=SERVER_ENV) as url:
         page = _open(browser, url)
         status, headers, body = _get(url)
         assert status == 503 and headers["Retry-After"] == "15"
@@ -254,8 +230,9 @@ async def _ws_try_execute(ws_url: str, marker: Path) -> list[str]:
 
 @pytest.fixture(scope="module")
 def plain(notebook):
-    """One ``avpviz app --pool 0`` server for the tests that leave it as they found it."""
-    with serve(notebook, args=("--pool", "0")) as url:
+    """One ``avpviz app --pool 0`` server for the tests that leave it usable (a kernel
+    killed or dying is that page's; the next page gets a kernel of its own)."""
+    with serve(notebook, args=("--pool", "0"), env=SERVER_ENV) as url:
         yield url
 
 
@@ -272,49 +249,6 @@ def test_kernel_websocket_refuses_code_from_the_client(browser, plain, tmp_path)
     page.close()
 
 
-def test_token_gates_the_page(notebook):
-    token = "class-token-123"
-    with serve(notebook, args=("--pool", "0"), env={"AVPVIZ_TOKEN": token}) as url:
-        status, _, body = _get(url)
-        assert status in (401, 403) or "login" in body.lower()
-        assert "avp-echo" not in body  # no page, so no kernel, without the token
-        status, _, body = _get(f"{url}?token={token}")
-        assert status == 200 and "avpPageComplete = true" in body
-
-
-def test_kernel_dying_while_the_page_renders_is_announced(browser, tmp_path):
-    """As an out-of-memory kill in the middle of the notebook: the page says so."""
-    path = tmp_path / "dies.ipynb"
-    cells = [CELL, "import os, time\ntime.sleep(1)\nos._exit(1)", "print('never shown')"]
-    nb = {
-        "cells": [
-            {
-                "cell_type": "code",
-                "metadata": {},
-                "source": c,
-                "outputs": [],
-                "execution_count": None,
-            }
-            for c in cells
-        ],
-        "metadata": {
-            "kernelspec": {"name": "python3", "display_name": "Python 3", "language": "python"}
-        },
-        "nbformat": 4,
-        "nbformat_minor": 5,
-    }
-    path.write_text(json.dumps(nb))
-    with serve(path, args=("--pool", "0")) as url:
-        page = browser.new_page()
-        page.set_default_timeout(TIMEOUT)
-        page.goto(url, timeout=TIMEOUT)
-        page.wait_for_selector(".avp-disconnected", state="visible", timeout=TIMEOUT)
-        page.screenshot(path=str(ARTIFACTS / "serve-kernel-died-rendering.png"))
-        assert "session was interrupted" in page.locator(".avp-disconnected").inner_text()
-        assert "never shown" not in page.content()
-        page.close()
-
-
 def test_closing_a_tab_ends_its_kernel_at_once(browser, plain):
     """Voila's shutdown beacon is accepted: the kernel bound frees without waiting for culling."""
     url = plain
@@ -326,3 +260,69 @@ def test_closing_a_tab_ends_its_kernel_at_once(browser, plain):
     while _kernel_pids(server, kernel_id) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert _kernel_pids(server, kernel_id) == []
+
+
+def test_killed_kernel_is_announced_within_the_notice_bound(browser, plain):
+    url = plain
+    page = _open(browser, url)
+    assert "rendered to the end" in page.content()  # what a page cut off never shows
+    _slider_echoes(page, 2)
+    time.sleep(1.0)  # a healthy page stays quiet
+    assert page.locator(".avp-disconnected").count() == 0
+    (kernel,) = _kernel_pids(server_pid(url), _kernel_id(page))
+    os.kill(kernel, signal.SIGKILL)  # as the kernel OOM killer would
+    t0 = time.monotonic()
+    page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_S * 1000 + 500)
+    elapsed = time.monotonic() - t0
+    page.screenshot(path=str(ARTIFACTS / "serve-kernel-killed.png"))
+    box = page.locator(".avp-disconnected")
+    assert "session was interrupted" in box.inner_text()
+    assert "kernel stopped" in box.inner_text()
+    print(f"kernel killed -> notice after {elapsed:.2f} s (bound {NOTICE_S:g} s)")
+    assert elapsed <= NOTICE_S, elapsed
+    # The reload control reloads this address, query included, into a working page.
+    page.goto(url + "?lesson=threshold", timeout=TIMEOUT)
+    page.wait_for_selector(".avp-echo", timeout=TIMEOUT)
+    assert page.locator(".avp-disconnected").count() == 0
+    page.evaluate("window.avpShowDisconnected('test')")
+    with page.expect_navigation(timeout=TIMEOUT):
+        page.locator(".avp-disconnected .avp-reload").click()
+    assert page.url.endswith("?lesson=threshold")
+    page.wait_for_selector(".avp-echo", timeout=TIMEOUT)
+    assert page.locator(".avp-disconnected").count() == 0
+    _slider_echoes(page, 2)
+    page.close()
+
+
+def test_kernel_dying_while_the_page_renders_is_announced(browser, plain):
+    """As an out-of-memory kill in the middle of the notebook: the page says so."""
+    page = browser.new_page()
+    page.set_default_timeout(TIMEOUT)
+    page.goto(f"{plain}?{DIE}", timeout=TIMEOUT)
+    page.wait_for_selector(".avp-disconnected", state="visible", timeout=TIMEOUT)
+    page.screenshot(path=str(ARTIFACTS / "serve-kernel-died-rendering.png"))
+    assert "session was interrupted" in page.locator(".avp-disconnected").inner_text()
+    assert "rendered to the end" not in page.content()
+    page.close()
+
+
+def test_token_gates_the_page_and_its_server_stopping_is_announced(browser, notebook):
+    token = "class-token-123"
+    env = {**SERVER_ENV, "AVPVIZ_TOKEN": token}
+    with serve(notebook, args=("--pool", "0"), env=env) as url:
+        status, _, body = _get(url)
+        assert status in (401, 403) or "login" in body.lower()
+        assert "avp-echo" not in body  # no page, so no kernel, without the token
+        status, _, body = _get(f"{url}?token={token}")
+        assert status == 200 and "avpPageComplete = true" in body
+        # The server stopped with a page open (its terminal closed): the page says so.
+        page = _open(browser, f"{url}?token={token}")
+        os.killpg(server_pid(url), signal.SIGTERM)
+        t0 = time.monotonic()
+        page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_S * 1000 + 500)
+        elapsed = time.monotonic() - t0
+        assert "connection to the server was lost" in page.locator(".avp-disconnected").inner_text()
+        print(f"server stopped -> notice after {elapsed:.2f} s (bound {NOTICE_S:g} s)")
+        assert elapsed <= NOTICE_S, elapsed
+        page.screenshot(path=str(ARTIFACTS / "serve-server-stopped.png"))
+        page.close()
