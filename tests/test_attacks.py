@@ -5,12 +5,16 @@ the app's are), started with ``--token-file`` and a preheated kernel; the
 attacks talk HTTP and the kernel websocket to it as a hostile local user or a
 rough classroom would. The port, SIGKILL and fork-socket attacks start their
 own short-lived processes. ``$AVPVIZ_TEST_PORT`` chooses the first of the
-ports used (default: free ones).
+ports used (default: free ones). The last test drives the module's server from
+Chromium: pages whose kernel is killed as they connect must say so, within
+``$AVPVIZ_NOTICE_BOUND_S`` (default 10 s in the suite; ``benchmarks/bench_notice.py``
+runs it alone with 2 s).
 """
 
 from __future__ import annotations
 
 import asyncio
+import concurrent.futures
 import contextlib
 import json
 import os
@@ -31,6 +35,8 @@ from browser import REPO, free_port, stop_group, wait_http
 pytestmark = [pytest.mark.slow]
 
 TOKEN = "class-token-attack-27"
+#: [s] from a kernel's kill to its page's notice (tests/test_launch_browser.py's NOTICE_S).
+NOTICE_S = float(os.environ.get("AVPVIZ_NOTICE_BOUND_S") or 10.0)
 
 CELL = """\
 import ipywidgets as W
@@ -83,6 +89,7 @@ def _start(notebook: Path, port: int, log: Path, *args: str, token_file: Path | 
     # sees pytest (PYTEST_CURRENT_TEST).
     env = {k: v for k, v in os.environ.items() if k not in ("AVPVIZ_TOKEN", "PYTEST_CURRENT_TEST")}
     env["AVPVIZ_APP"] = str(notebook)
+    env["AVPVIZ_FORK_WARM"] = "0"  # the fork parent skips the app's page: this is not it
     cmd = [sys.executable, "-m", "avpviz.cli", "app", "--port", str(port), "--no-browser"]
     if token_file is not None:
         cmd += ["--token-file", str(token_file)]
@@ -256,7 +263,10 @@ def _state(msg) -> dict | None:
 
 
 def _run(coro, timeout: float = 60):
-    return asyncio.run(asyncio.wait_for(coro, timeout))
+    """Run ``coro`` to its end, in a thread of its own: once the module's browser has
+    started, playwright's sync API keeps an event loop running in this one."""
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        return pool.submit(asyncio.run, asyncio.wait_for(coro, timeout)).result()
 
 
 # --------------------------------------------------------------------------- 1. the port
@@ -463,3 +473,47 @@ def test_logout_answers_and_same_site_pages_start_no_kernel(server):
         assert _get(f"{server['url']}?token={TOKEN}", headers)[0] == 403, dest
     link = {"Sec-Fetch-Site": "same-site", "Sec-Fetch-Dest": "document"}
     assert _get(f"{server['url']}?token={TOKEN}", {**link, "Sec-Fetch-Mode": "navigate"})[0] == 200
+
+
+# --------------------------------------------------------------------------- 7. no silent page
+
+
+def _kernel_pid(server_pid: int, kernel_id: str) -> int:
+    for pid in _tree(server_pid):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"ipykernel" in cmd and kernel_id.encode() in cmd:
+            return pid
+    raise LookupError(kernel_id)
+
+
+@pytest.mark.browser
+def test_a_kernel_killed_while_its_page_connects_is_announced(server, browser):
+    """In the issue, 7 of 11 pages whose kernel died within about 0.3 s of the page
+    completing showed nothing for 60 s. Here the page's kernel is killed the moment its
+    page has completed, repeatedly, and each page must show the notice
+    (``avp-disconnected``) within the bound."""
+    url, proc = server["url"], server["proc"]
+    delays = []
+    for _ in range(4):
+        page = browser.new_page()
+        page.set_default_timeout(60_000)
+        page.goto(f"{url}?token={TOKEN}", wait_until="commit", timeout=60_000)
+        # the kernel id is in the page's head, before the page completes
+        page.wait_for_selector("#jupyter-config-data", state="attached")
+        kernel_id = page.evaluate(
+            "JSON.parse(document.getElementById('jupyter-config-data').textContent).kernelId"
+        )
+        pid = _kernel_pid(proc.pid, kernel_id)
+        page.wait_for_function("window.avpPageComplete === true", polling=20)
+        os.kill(pid, signal.SIGKILL)  # as an OOM kill would, while the page connects
+        t0 = time.monotonic()
+        page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_S * 1000 + 500)
+        delays.append(time.monotonic() - t0)
+        assert "session was interrupted" in page.locator(".avp-disconnected").inner_text()
+        page.close()
+    said = ", ".join(f"{d:.2f}" for d in delays)
+    print(f"kernel killed as its page connects -> notice after {said} s (bound {NOTICE_S:g} s)")
+    assert max(delays) <= NOTICE_S, delays
