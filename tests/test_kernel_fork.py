@@ -127,8 +127,12 @@ def _run(coro):
 # --------------------------------------------------------------------------- the kernel
 
 
-def test_forked_kernel_is_the_kernel_the_launcher_would_start(forking, tmp_path):
-    """Same environment, folder, argv, sys.path, widget targets as an ordinary kernel."""
+def test_forked_kernel_is_the_kernel_the_launcher_would_start(forking, tmp_path, caplog):
+    """Same environment, folder, argv, sys.path, widget targets as an ordinary kernel.
+
+    The ordinary kernel is the provisioner's fallback when it has no template: that
+    launch says so in one line (and the kernel works, as the probe shows).
+    """
     cwd = tmp_path / "work dir"
     cwd.mkdir()
     env = {**os.environ, "AVPVIZ_TEST_VAR": "forked \u00e9", "QUERY_STRING": "T=0.4"}
@@ -150,7 +154,11 @@ def test_forked_kernel_is_the_kernel_the_launcher_would_start(forking, tmp_path)
             await _stop(forked)
             await _stop(ordinary)
 
-    f, o = _run(both())
+    with caplog.at_level(logging.WARNING):
+        f, o = _run(both())
+    assert [r.getMessage() for r in caplog.records if "not forked" in r.getMessage()] == [
+        "avpviz: kernel not forked (no template process): ordinary launch"
+    ]
     assert f["ppid"] == forking.pid and o["ppid"] == os.getpid()
     assert f["sid"] == f["pid"]  # its own session, as start_new_session=True gives
     # everything else as the ordinary launch gives it; only the connection file differs
@@ -224,6 +232,9 @@ def test_preloaded_data_are_kept_only_while_the_files_are_unchanged(tmp_path, mo
     shutil.copytree(avpviz.dataset.data_dir(), data)
     monkeypatch.setattr(avpviz.dataset, "data_dir", lambda: data)
     monkeypatch.setattr(avpviz.store, "shipped_dir", lambda: data / "results")
+    # the data only: building the default page ahead (the fork parent's warm-up, about
+    # 3 s here) is not what this test is about (tests/test_page_cache.py checks it)
+    monkeypatch.setenv(kernel_fork.WARM_ENV, "0")
     assert kernel_fork._preload_data()
     first = avpviz.dataset.bundled_dataset()
     assert avpviz.dataset.bundled_dataset() is first  # read once, kept
@@ -364,7 +375,13 @@ def test_a_silent_connection_does_not_hold_the_template(template):
     assert waited < 3 * kernel_fork.FIRST_MESSAGE_TIMEOUT_S + 3.0, waited
 
 
-def test_threaded_template_refuses_and_the_kernel_starts_as_usual(tmp_path, caplog):
+def test_threaded_template_refuses_the_kernel_starts_as_usual_and_stopped_it_says_so(
+    tmp_path, caplog
+):
+    """A template with a second thread forks nothing (the kernel is launched the ordinary
+    way, one line logged); once stopped, a fork request says it exited and its folder is
+    gone. One template for both: the stopped-template report does not depend on why the
+    template refused before (each start costs about 2 CPU-s of imports)."""
     helper = tmp_path / "helper_mod"
     helper.mkdir()
     (helper / "avpviz_test_thread.py").write_text(
@@ -374,13 +391,14 @@ def test_threaded_template_refuses_and_the_kernel_starts_as_usual(tmp_path, capl
     env = {
         **os.environ,
         kernel_fork.PRELOAD_ENV: "avpviz_test_thread",
+        kernel_fork.WARM_ENV: "0",  # about processes, not the page built ahead
         "PYTHONPATH": os.pathsep.join([str(helper), os.environ.get("PYTHONPATH", "")]),
     }
     handle = kernel_fork.start_template(cwd=str(REPO), env=env)
+    argv = [sys.executable, "-m", "ipykernel_launcher", "-f", str(tmp_path / "c.json")]
     try:
         handle.wait_ready()
         assert handle.ping()["threads"] == 2
-        argv = [sys.executable, "-m", "ipykernel_launcher", "-f", str(tmp_path / "c.json")]
         with pytest.raises(kernel_fork.ForkRefused, match="the template has 2 threads"):
             handle.fork(argv, env, str(tmp_path))
         kernel_fork.register_provisioner()
@@ -405,38 +423,7 @@ def test_threaded_template_refuses_and_the_kernel_starts_as_usual(tmp_path, capl
         kernel_fork.use_template(None)
         KernelProvisionerFactory.instance().default_provisioner_name = "local-provisioner"
         handle.stop()
-
-
-def test_absent_template_falls_back_with_one_line(tmp_path, caplog):
-    kernel_fork.register_provisioner()
-    kernel_fork.use_template(None)
-    factory = KernelProvisionerFactory.instance()
-    factory.default_provisioner_name = kernel_fork.PROVISIONER_NAME
-
-    async def go():
-        k = await _start(tmp_path)
-        try:
-            out, _ = await k.run("print(1 + 1)")
-            return k.km.provisioner.forked, out
-        finally:
-            await _stop(k)
-
-    try:
-        with caplog.at_level(logging.WARNING):
-            forked, out = _run(go())
-    finally:
-        factory.default_provisioner_name = "local-provisioner"
-    assert not forked and out.strip() == "2"
-    assert [r.getMessage() for r in caplog.records if "not forked" in r.getMessage()] == [
-        "avpviz: kernel not forked (no template process): ordinary launch"
-    ]
-
-
-def test_stopped_template_is_reported(tmp_path):
-    handle = kernel_fork.start_template(cwd=str(REPO))
-    handle.wait_ready()
-    handle.stop()
-    argv = [sys.executable, "-m", "ipykernel_launcher", "-f", str(tmp_path / "c.json")]
+    # the stopped template is reported as such
     with pytest.raises(kernel_fork.ForkRefused, match=r"the template exited \(0\)"):
         handle.fork(argv, dict(os.environ), str(tmp_path))
     assert not Path(handle.folder).exists()
@@ -501,10 +488,16 @@ def _answers(url: str) -> bool:
 
 
 @contextlib.contextmanager
-def _app(*args: str, notebook: Path | None = None):
-    """``avpviz app`` on a free port: yields (url, app process, Voila pid)."""
+def _app(*args: str, notebook: Path | None = None, warm: bool = True):
+    """``avpviz app`` on a free port: yields (url, app process, Voila pid).
+
+    ``warm=False``: the fork parent does not build the app's page ahead
+    (:data:`kernel_fork.WARM_ENV`), for a test about processes, not that page.
+    """
     port = _free_port()
     env = {**os.environ}
+    if not warm:
+        env[kernel_fork.WARM_ENV] = "0"
     if notebook is not None:
         env["AVPVIZ_APP"] = str(notebook)
     proc = subprocess.Popen(
@@ -545,12 +538,35 @@ def _app_shape(html: str) -> dict:
     return {"classes": classes, "views": html.count("application/vnd.jupyter.widget-view+json")}
 
 
+def _no_orphan_when_voila_stops(signum: int, proc, voila: int) -> None:
+    """Stop Voila with ``signum``: its fork parent (the template), every kernel forked from
+    it and the template's private folder must go with it, and ``avpviz app`` must end."""
+    template, kernels = _template_and_kernels(voila)
+    assert kernels
+    folder = next(a for a in _cmdline(template).split() if a.endswith("template.sock")).rsplit(
+        "/", 1
+    )[0]
+    os.kill(voila, signum)
+    assert _wait_until(lambda: all(_gone(p) for p in [voila, template, *kernels]), 30)
+    proc.wait(timeout=30)
+    for pid in (template, *kernels):
+        assert _gone(pid), _cmdline(pid)
+    assert _wait_until(lambda: not Path(folder).exists(), 10)  # nor its private folder
+
+
 def test_app_page_is_the_same_with_forked_kernels(tmp_path):
-    with _app("--pool", "0") as (url, _proc, voila):
+    """The app's page from a forked kernel is the page an ordinary kernel gives.
+
+    Then that server's Voila is SIGKILLed (nothing of its own clean-up runs): the
+    template and the page's kernel end with it (``PR_SET_PDEATHSIG``). SIGTERM, with a
+    preheated kernel as well, is test_no_orphan_kernel_or_template_when_voila_stops.
+    """
+    with _app("--pool", "0") as (url, proc, voila):
         forked_html = _get(url)
         template, kernels = _template_and_kernels(voila)
         assert len(kernels) == 1  # the page's kernel is the template's child
         assert "ipykernel_launcher -f" in _cmdline(kernels[0])
+        _no_orphan_when_voila_stops(signal.SIGKILL, proc, voila)
     with _app("--pool", "0", "--no-fork") as (url, _proc, voila):
         plain_html = _get(url)
         assert not any("avpviz.server.kernel_fork" in _cmdline(p) for p in _children(voila))
@@ -561,8 +577,9 @@ def test_app_page_is_the_same_with_forked_kernels(tmp_path):
     assert _app_shape(forked_html)["views"] >= 6
 
 
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL])
-def test_no_orphan_kernel_or_template_when_voila_stops(tmp_path, signum):
+def test_no_orphan_kernel_or_template_when_voila_stops(tmp_path):
+    """SIGTERM to Voila with a preheated kernel and a page's kernel, both forked: nothing
+    is left (SIGKILL: at the end of test_app_page_is_the_same_with_forked_kernels)."""
     one = tmp_path / "one.ipynb"
     one.write_text(
         json.dumps(
@@ -582,7 +599,7 @@ def test_no_orphan_kernel_or_template_when_voila_stops(tmp_path, signum):
             }
         )
     )
-    with _app("--pool", "1", notebook=one) as (url, proc, voila):
+    with _app("--pool", "1", notebook=one, warm=False) as (url, proc, voila):
         # the preheated kernel is forked without any page request
         assert _wait_until(
             lambda: (
@@ -592,17 +609,7 @@ def test_no_orphan_kernel_or_template_when_voila_stops(tmp_path, signum):
             90,
         )
         _get(url)  # and one page's kernel
-        template, kernels = _template_and_kernels(voila)
-        assert kernels
-        folder = next(a for a in _cmdline(template).split() if a.endswith("template.sock")).rsplit(
-            "/", 1
-        )[0]
-        os.kill(voila, signum)
-        assert _wait_until(lambda: all(_gone(p) for p in [voila, template, *kernels]), 30)
-        proc.wait(timeout=30)
-    for pid in (template, *kernels):
-        assert _gone(pid), _cmdline(pid)
-    assert _wait_until(lambda: not Path(folder).exists(), 10)  # nor its private folder
+        _no_orphan_when_voila_stops(signal.SIGTERM, proc, voila)
 
 
 def test_serve_starts_no_template_with_no_fork():
