@@ -37,6 +37,7 @@ pytestmark = [pytest.mark.slow]
 TOKEN = "class-token-attack-27"
 #: [s] from a kernel's kill to its page's notice (tests/test_launch_browser.py's NOTICE_S).
 NOTICE_S = float(os.environ.get("AVPVIZ_NOTICE_BOUND_S") or 10.0)
+NOTICE_WAIT_MS = (NOTICE_S + 10.0) * 1000  # [ms] a late notice is measured, not only missed
 
 CELL = """\
 import ipywidgets as W
@@ -510,7 +511,7 @@ def test_a_kernel_killed_while_its_page_connects_is_announced(server, browser):
         page.wait_for_function("window.avpPageComplete === true", polling=20)
         os.kill(pid, signal.SIGKILL)  # as an OOM kill would, while the page connects
         t0 = time.monotonic()
-        page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_S * 1000 + 500)
+        page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_WAIT_MS)
         delays.append(time.monotonic() - t0)
         assert "session was interrupted" in page.locator(".avp-disconnected").inner_text()
         page.close()

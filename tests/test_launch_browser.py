@@ -37,6 +37,9 @@ TIMEOUT = 60_000  # ms: a kernel start on a busy 2-core machine
 #: [s] from the cut to the notice on screen: 2 s alone (benchmarks/bench_notice.py);
 #: in the suite, beside another worker on two cores, a loose bound far from 60 s.
 NOTICE_S = float(os.environ.get("AVPVIZ_NOTICE_BOUND_S") or 10.0)
+#: [ms] how long a test waits for it: 10 s past the bound, so a late notice is measured
+#: (and printed) rather than only missed.
+NOTICE_WAIT_MS = (NOTICE_S + 10.0) * 1000
 #: The servers' fork parent skips building the app's default page: these pages are not it.
 SERVER_ENV = {"AVPVIZ_FORK_WARM": "0"}
 
@@ -272,7 +275,7 @@ def test_killed_kernel_is_announced_within_the_notice_bound(browser, plain):
     (kernel,) = _kernel_pids(server_pid(url), _kernel_id(page))
     os.kill(kernel, signal.SIGKILL)  # as the kernel OOM killer would
     t0 = time.monotonic()
-    page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_S * 1000 + 500)
+    page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_WAIT_MS)
     elapsed = time.monotonic() - t0
     page.screenshot(path=str(ARTIFACTS / "serve-kernel-killed.png"))
     box = page.locator(".avp-disconnected")
@@ -319,7 +322,7 @@ def test_token_gates_the_page_and_its_server_stopping_is_announced(browser, note
         page = _open(browser, f"{url}?token={token}")
         os.killpg(server_pid(url), signal.SIGTERM)
         t0 = time.monotonic()
-        page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_S * 1000 + 500)
+        page.wait_for_selector(".avp-disconnected", state="visible", timeout=NOTICE_WAIT_MS)
         elapsed = time.monotonic() - t0
         assert "connection to the server was lost" in page.locator(".avp-disconnected").inner_text()
         print(f"server stopped -> notice after {elapsed:.2f} s (bound {NOTICE_S:g} s)")
