@@ -90,7 +90,6 @@ def _start(notebook: Path, port: int, log: Path, *args: str, token_file: Path | 
     # sees pytest (PYTEST_CURRENT_TEST).
     env = {k: v for k, v in os.environ.items() if k not in ("AVPVIZ_TOKEN", "PYTEST_CURRENT_TEST")}
     env["AVPVIZ_APP"] = str(notebook)
-    env["AVPVIZ_FORK_WARM"] = "0"  # the fork parent skips the app's page: this is not it
     cmd = [sys.executable, "-m", "avpviz.cli", "app", "--port", str(port), "--no-browser"]
     if token_file is not None:
         cmd += ["--token-file", str(token_file)]

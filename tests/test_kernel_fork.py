@@ -488,16 +488,10 @@ def _answers(url: str) -> bool:
 
 
 @contextlib.contextmanager
-def _app(*args: str, notebook: Path | None = None, warm: bool = True):
-    """``avpviz app`` on a free port: yields (url, app process, Voila pid).
-
-    ``warm=False``: the fork parent does not build the app's page ahead
-    (:data:`kernel_fork.WARM_ENV`), for a test about processes, not that page.
-    """
+def _app(*args: str, notebook: Path | None = None):
+    """``avpviz app`` on a free port: yields (url, app process, Voila pid)."""
     port = _free_port()
     env = {**os.environ}
-    if not warm:
-        env[kernel_fork.WARM_ENV] = "0"
     if notebook is not None:
         env["AVPVIZ_APP"] = str(notebook)
     proc = subprocess.Popen(
@@ -599,7 +593,7 @@ def test_no_orphan_kernel_or_template_when_voila_stops(tmp_path):
             }
         )
     )
-    with _app("--pool", "1", notebook=one, warm=False) as (url, proc, voila):
+    with _app("--pool", "1", notebook=one) as (url, proc, voila):
         # the preheated kernel is forked without any page request
         assert _wait_until(
             lambda: (

@@ -40,8 +40,6 @@ NOTICE_S = float(os.environ.get("AVPVIZ_NOTICE_BOUND_S") or 10.0)
 #: [ms] how long a test waits for it: 10 s past the bound, so a late notice is measured
 #: (and printed) rather than only missed.
 NOTICE_WAIT_MS = (NOTICE_S + 10.0) * 1000
-#: The servers' fork parent skips building the app's default page: these pages are not it.
-SERVER_ENV = {"AVPVIZ_FORK_WARM": "0"}
 
 CELL = """\
 import ipywidgets as w
@@ -147,7 +145,7 @@ def _get(url, headers=None):
 
 def test_kernel_limit_answers_server_full_and_security_checks_hold(browser, notebook):
     # Two kernels: the test helper's readiness probe holds one, the page the other.
-    with serve(notebook, args=("--pool", "0", "--max-kernels", "2"), env=SERVER_ENV) as url:
+    with serve(notebook, args=("--pool", "0", "--max-kernels", "2")) as url:
         page = _open(browser, url)
         status, headers, body = _get(url)
         assert status == 503 and headers["Retry-After"] == "15"
@@ -235,7 +233,7 @@ async def _ws_try_execute(ws_url: str, marker: Path) -> list[str]:
 def plain(notebook):
     """One ``avpviz app --pool 0`` server for the tests that leave it usable (a kernel
     killed or dying is that page's; the next page gets a kernel of its own)."""
-    with serve(notebook, args=("--pool", "0"), env=SERVER_ENV) as url:
+    with serve(notebook, args=("--pool", "0")) as url:
         yield url
 
 
@@ -311,8 +309,7 @@ def test_kernel_dying_while_the_page_renders_is_announced(browser, plain):
 
 def test_token_gates_the_page_and_its_server_stopping_is_announced(browser, notebook):
     token = "class-token-123"
-    env = {**SERVER_ENV, "AVPVIZ_TOKEN": token}
-    with serve(notebook, args=("--pool", "0"), env=env) as url:
+    with serve(notebook, args=("--pool", "0"), env={"AVPVIZ_TOKEN": token}) as url:
         status, _, body = _get(url)
         assert status in (401, 403) or "login" in body.lower()
         assert "avp-echo" not in body  # no page, so no kernel, without the token
