@@ -17,17 +17,15 @@ install-test:
 
 # The whole suite on both cores (pytest-xdist; each test file stays on one worker, so the
 # servers and fitted results a module shares are made once; the costliest files start
-# first, tests/conftest.py, so that none runs alone at the end), then the tests that assert a
-# wall-clock bound, alone (a second worker's load would make them measure it, not the app).
-# The 15 slowest tests are listed.
+# first, tests/conftest.py, so that none runs alone at the end). Wall-clock bounds are
+# benchmarks (benchmarks/bench_notice.py), run alone. The 15 slowest tests are listed.
 TEST_WORKERS ?= 2
 test: install-test
 	$(PYTHON) -m ruff check avpviz tests benchmarks
 	$(PYTHON) -m ruff format --check avpviz tests benchmarks
 	$(PYTHON) -m mypy  # avpviz/, lenient settings in pyproject.toml
 	$(PYTHON) -c "import sys; from importlinter.cli import lint_imports_command; sys.exit(lint_imports_command())"
-	$(PYTHON) -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=15 -m "not timing"
-	$(PYTHON) -m pytest -m timing -q
+	$(PYTHON) -m pytest -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=15
 
 # The edit loop (under a minute): lint, format, types, layers, and the fast tier (no
 # browser, no server, no spawned worker: tests marked neither slow nor browser).

@@ -15,6 +15,7 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -57,6 +58,10 @@ def wait_http(url: str, timeout: float = 60.0, proc=None) -> None:
             with urllib.request.urlopen(url, timeout=2) as r:
                 if r.status < 500:
                     return
+        except urllib.error.HTTPError as exc:  # an answer all the same (e.g. 404, 403)
+            if exc.code < 500:
+                return
+            time.sleep(0.2)
         except OSError:
             time.sleep(0.2)
     raise TimeoutError(f"{url} did not answer within {timeout} s")
@@ -85,7 +90,9 @@ def serve(
     )
     url = f"http://127.0.0.1:{port}/"
     try:
-        wait_http(url, proc=proc)
+        # /api answers once the server listens; GET / would render a page (a kernel and a
+        # whole notebook run that no test asked for)
+        wait_http(url + "api", proc=proc)
         yield url
     finally:
         stop_group(proc)

@@ -367,6 +367,7 @@ def test_kernel_budget_lets_a_request_take_a_preheated_kernel_when_full():
 def test_server_full_page_asks_to_retry_and_starts_nothing():
     page = guards.server_full_page(30)
     assert 'class="avp-server-full"' in page and "All 30 sessions" in page
+    assert "The one session this server runs is in use" in guards.server_full_page(1)
     assert 'http-equiv="refresh" content="15"' in page and "avp-reload" in page
 
 

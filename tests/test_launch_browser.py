@@ -144,17 +144,20 @@ def _get(url, headers=None):
 
 
 def test_kernel_limit_answers_server_full_and_security_checks_hold(browser, notebook):
-    # Two kernels: the test helper's readiness probe holds one, the page the other.
-    with serve(notebook, args=("--pool", "0", "--max-kernels", "2")) as url:
+    # One kernel, the page's: the next page request finds the server full.
+    with serve(notebook, args=("--pool", "0", "--max-kernels", "1")) as url:
         page = _open(browser, url)
         status, headers, body = _get(url)
         assert status == 503 and headers["Retry-After"] == "15"
         assert 'class="avp-server-full"' in body
-        assert len(_kernel_pids(server_pid(url))) == 2  # the refused request started none
+        assert len(_kernel_pids(server_pid(url))) == 1  # the refused request started none
         full = browser.new_page()
         full.goto(url)
         assert "The server is full" in full.locator(".avp-server-full").inner_text()
-        assert "All 2 sessions" in full.locator(".avp-server-full").inner_text()
+        assert (
+            "The one session this server runs is in use"
+            in full.locator(".avp-server-full").inner_text()
+        )
         full.close()
         # A foreign Host (DNS rebinding) is refused, the page and the kernel API alike.
         kernel_id = _kernel_id(page)

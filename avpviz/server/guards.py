@@ -136,6 +136,12 @@ class KernelBudget:
 
 def server_full_page(max_kernels: int, retry_after: int = RETRY_AFTER_S) -> str:
     """The HTML answer to a page request beyond the kernel bound (no kernel started)."""
+    n = int(max_kernels)
+    in_use = (
+        "The one session this server runs is in use."
+        if n == 1
+        else f"All {n} sessions this server runs at once are in use."
+    )
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1.0">
@@ -145,7 +151,7 @@ def server_full_page(max_kernels: int, retry_after: int = RETRY_AFTER_S) -> str:
 padding: 0 1em; }} button {{ font: inherit; padding: 4px 14px; cursor: pointer; }}</style>
 </head><body><div class="avp-server-full" role="alert">
 <h1>The server is full</h1>
-<p>All {int(max_kernels)} sessions this server runs at once are in use. Retry in a moment:
+<p>{in_use} Retry in a moment:
 this page tries again by itself in {int(retry_after)} s. A session is freed when its tab
 closes, or {CULL_IDLE_S // 60} minutes after its page was lost.</p>
 <p><button type="button" class="avp-reload" onclick="window.location.reload()">Retry now</button></p>
