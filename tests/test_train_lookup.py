@@ -28,7 +28,8 @@ def bundled():
 
 
 @pytest.fixture
-def train(bundled):
+def train(bundled, monkeypatch, tmp_path):
+    monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path / "cache"))  # trained here, not found
     ds, results = bundled
     state = AppState(dataset=ds, dataset_label="bundled simulated QCar data", results=dict(results))
     return TrainPanel(state, isolated=False)
