@@ -108,14 +108,58 @@ class _Log:
         self.d = frame["d_obs"].to_numpy(float)
         self.no_d = ~(self.d > 0)  # 0 or empty
         self.v = frame["v_x"].to_numpy(float)
+        self._cols: dict[str, np.ndarray] = {}
+        self._orders: dict[str, np.ndarray] = {}
+        self._parts: dict[str, Any] = {}
 
     def col(self, name: str) -> np.ndarray:
-        return self.frame[name].to_numpy(float)
+        """The column as floats (read once; the metrics do not write to it)."""
+        if name not in self._cols:
+            self._cols[name] = self.frame[name].to_numpy(float)
+        return self._cols[name]
+
+    def order(self, name: str) -> np.ndarray:
+        """``np.argsort`` of :meth:`col` (sorted once for the autocorrelations at every lag)."""
+        if name not in self._orders:
+            self._orders[name] = np.argsort(self.col(name))
+        return self._orders[name]
+
+    def finite(self, name: str) -> np.ndarray:
+        """The finite values of :meth:`col`, sorted once for all its quantiles
+        (``"valid d_obs"``: the distances above 0)."""
+        key = "finite " + name
+        if key not in self._cols:
+            x = self.d[self.d > 0] if name == "valid d_obs" else self.col(name)
+            self._cols[key] = np.sort(x[np.isfinite(x)])
+        return self._cols[key]
+
+    @property
+    def runs(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Each run's rows (a mask) and times, in the order of its label."""
+        if "runs" not in self._parts:
+            self._parts["runs"] = [
+                (sel, self.t[sel]) for sel in (self.run == k for k in self.labels)
+            ]
+        return self._parts["runs"]
+
+    @property
+    def labels(self) -> np.ndarray:
+        """The run labels, sorted (``np.unique``)."""
+        if "labels" not in self._parts:
+            self._parts["labels"] = np.unique(self.run)
+        return self._parts["labels"]
 
 
 def _q(x: np.ndarray, q: float) -> float:
     x = np.asarray(x, float)
     x = x[np.isfinite(x)]
+    return float(np.quantile(x, q)) if x.size else float("nan")
+
+
+def _qc(g: _Log, name: str, q: float) -> float:
+    """:func:`_q` of a column, from its values sorted once (the same quantile: the order
+    statistics it interpolates do not depend on the order of the input)."""
+    x = g.finite(name)
     return float(np.quantile(x, q)) if x.size else float("nan")
 
 
@@ -152,9 +196,8 @@ def _zero_share(g: _Log, column: str) -> float:
 def _stretches(g: _Log, mask: np.ndarray) -> np.ndarray:
     """Durations [s] of the in-run stretches where ``mask`` holds."""
     out = []
-    for k in np.unique(g.run):
-        sel = g.run == k
-        m, t = mask[sel], g.t[sel]
+    for sel, t in g.runs:
+        m = mask[sel]
         if not m.any():
             continue
         edge = np.diff(np.concatenate([[0], m.astype(np.int8), [0]]))
@@ -163,23 +206,43 @@ def _stretches(g: _Log, mask: np.ndarray) -> np.ndarray:
     return np.concatenate(out) if out else np.empty(0)
 
 
-def _acf(x: np.ndarray, run: np.ndarray, lag: int) -> float:
+def _acf(x: np.ndarray, run: np.ndarray, lag: int, order: np.ndarray | None = None) -> float:
     """Rank autocorrelation at ``lag`` rows over pairs inside one run; NaN for a constant signal.
 
     Ranks, so that a few spikes (the servo's -0.5 rad at start-up) do not
-    decide it.
+    decide it. ``order``: ``np.argsort(x)``, if already computed.
     """
     if x.size <= lag:
         return float("nan")
-    a, b = x[:-lag], x[lag:]
-    ok = (run[:-lag] == run[lag:]) & np.isfinite(a) & np.isfinite(b)
-    a, b = a[ok], b[ok]
-    if a.size:
-        r = pd.Series(np.concatenate([a, b])).rank().to_numpy()
-        a, b = r[: a.size], r[a.size :]
+    ok = (run[:-lag] == run[lag:]) & np.isfinite(x[:-lag]) & np.isfinite(x[lag:])
+    if ok.any():
+        rank = _pair_ranks(x, ok, lag, np.argsort(x) if order is None else order)
+        a, b = rank[:-lag][ok], rank[lag:][ok]
+    else:
+        a = b = x[:0]
     if a.size < 10 or np.std(a) < 1e-9 or np.std(b) < 1e-9:
         return float("nan")
     return float(np.corrcoef(a, b)[0, 1])
+
+
+def _pair_ranks(x: np.ndarray, ok: np.ndarray, lag: int, order: np.ndarray) -> np.ndarray:
+    """Each row's rank among the pairs' values ``x[:-lag][ok]`` and ``x[lag:][ok]`` together.
+
+    The ranks of pandas' ``Series.rank()`` of the two concatenated (ties get
+    their mean rank, the same floats: a half-integer is exact), from one sort
+    of ``x`` instead of a sort of twice as many values: a row counts once for
+    each side of a pair it is on. Rows on no pair get a rank that is not read.
+    """
+    weight = np.zeros(x.size)
+    weight[:-lag] += ok
+    weight[lag:] += ok
+    xs = x[order]
+    group = np.cumsum(np.concatenate([[True], xs[1:] != xs[:-1]])) - 1  # ties: one group
+    count = np.bincount(group, weights=weight[order])
+    before = np.cumsum(count) - count  # pair values below the group
+    rank = np.empty(x.size)
+    rank[order] = (before + (count + 1) / 2)[group]
+    return rank
 
 
 def _dropout_onsets(g: _Log) -> np.ndarray:
@@ -303,11 +366,11 @@ METRICS: tuple[Metric, ...] = (
     ),
     # --- runs
     Metric("runs per 10,000 rows", "-",
-           lambda g: 1e4 * np.unique(g.run).size / g.t.size, 2.0,
+           lambda g: 1e4 * g.labels.size / g.t.size, 2.0,
            "a file of 16k rows with 5 runs reads 3.1; +/-2 allows a few runs more or fewer "
            "but not a continuous log (0.4) against one cut into many runs (3.1)"),
     Metric("run duration (median)", "s",
-           lambda g: _median([g.t[g.run == k][-1] - g.t[g.run == k][0] for k in np.unique(g.run)]),
+           lambda g: _median([t[-1] - t[0] for _, t in g.runs]),
            2.5, "real runs last 1.3-12 s; the median of about 5 runs spreads by ~2 s",
            testbed=False),
     Metric("gap between runs (median)", "s",
@@ -348,21 +411,21 @@ METRICS: tuple[Metric, ...] = (
     Metric("valid reading, autocorrelation at 0.5 s", "-",
            lambda g: _acf((~g.no_d).astype(float), g.run, _LAG_05S), 0.15,
            "dropouts come in bursts, shuffled blocks break them; halves differ by 0.1"),
-    Metric("valid distance min", "m", lambda g: _q(g.d[g.d > 0], 0.0), 0.10,
+    Metric("valid distance min", "m", lambda g: _qc(g, "valid d_obs", 0.0), 0.10,
            "the camera's minimum range, ~0.96 m"),
     *(
         Metric(f"valid distance {p}th percentile", "m",
-               lambda g, p=p: _q(g.d[g.d > 0], p / 100), 0.2,
+               lambda g, p=p: _qc(g, "valid d_obs", p / 100), 0.2,
                "the scene; 0.2 m is a seventh of the camera's 1.5 m window", testbed=False)
         for p in (5, 25, 50, 75, 95)
     ),
-    Metric("valid distance max", "m", lambda g: _q(g.d[g.d > 0], 1.0), 0.15,
+    Metric("valid distance max", "m", lambda g: _qc(g, "valid d_obs", 1.0), 0.15,
            "the camera's maximum range, ~2.44 m", testbed=False),
     # --- speed and throttle
     Metric("moving (|v_x| > 0.05 m/s)", "share", lambda g: float(np.mean(np.abs(g.v) > 0.05)),
            0.12, "how much the car drives; the halves of the real file differ by ~0.1"),
     *(
-        Metric(f"speed {name}", "m/s", lambda g, q=q: _q(g.v, q), tol, why, testbed=tb)
+        Metric(f"speed {name}", "m/s", lambda g, q=q: _qc(g, "v_x", q), tol, why, testbed=tb)
         for name, q, tol, why, tb in (
             ("1st percentile", 0.01, 0.1, "rolling back after hard stops (real: -0.03)", True),
             ("90th percentile", 0.9, 0.3, "cruise share; the halves differ by 0.01", True),
@@ -370,7 +433,7 @@ METRICS: tuple[Metric, ...] = (
         )
     ),
     *(
-        Metric(f"throttle {name}", "-", lambda g, q=q: _q(g.col("throttle"), q), tol, why)
+        Metric(f"throttle {name}", "-", lambda g, q=q: _qc(g, "throttle", q), tol, why)
         for name, q, tol, why in (
             ("min", 0.0, 0.25, "hardest braking; an extreme, so loose"),
             ("5th percentile", 0.05, 0.1, "braking; the halves differ by 0.04"),
@@ -381,7 +444,7 @@ METRICS: tuple[Metric, ...] = (
     ),
     *(
         Metric(f"{c} autocorrelation at {lag_name}", "-",
-               lambda g, c=c, lag=lag: _acf(g.col(c), g.run, lag), tol,
+               lambda g, c=c, lag=lag: _acf(g.col(c), g.run, lag, g.order(c)), tol,
                "how smooth the signal is; noise in place of a signal drops it to ~0" + why,
                testbed=tb)
         for c, lag_name, lag, tol, why, tb in (
@@ -411,7 +474,7 @@ METRICS: tuple[Metric, ...] = (
            "holds on 99.96 % of real armed rows: the perception gate"),
     # --- steering
     *(
-        Metric(f"steering {name}", "rad", lambda g, q=q: _q(g.col("delta"), q), tol, why,
+        Metric(f"steering {name}", "rad", lambda g, q=q: _qc(g, "delta", q), tol, why,
                testbed=False)
         for name, q, tol, why in (
             ("1st percentile", 0.01, 0.1, "the track's sharpest opposite curve"),
@@ -421,7 +484,7 @@ METRICS: tuple[Metric, ...] = (
         )
     ),
     Metric("steering interquartile range", "rad",
-           lambda g: _q(g.col("delta"), 0.75) - _q(g.col("delta"), 0.25), 2.0,
+           lambda g: _qc(g, "delta", 0.75) - _qc(g, "delta", 0.25), 2.0,
            "the spread of steering on its own scale (real: 0.13 rad moving, 2.8 mrad "
            "parked), where a 0.1 rad tolerance on quantiles says nothing", kind="factor",
            testbed=False),

@@ -348,3 +348,34 @@ def test_compare_cli_bad_input(files, tmp_path, capsys):
     assert cli.main(["compare", str(missing), str(good)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nope.csv" in err[0]
+
+
+def test_the_rank_autocorrelation_is_pandas_ranks_to_the_bit():
+    """realism._acf ranks each row once for both sides of its pairs (one sort of the log);
+    it gives the float of the rank correlation of pandas' ranks of the two sides together:
+    ties (held signals, 0/1), empty readings, -0.0 beside 0.0, runs, with or without the
+    sort passed in."""
+
+    def reference(x, run, lag):  # the definition: pandas' ranks of the pairs' values
+        a, b = x[:-lag], x[lag:]
+        ok = (run[:-lag] == run[lag:]) & np.isfinite(a) & np.isfinite(b)
+        r = pd.Series(np.concatenate([a[ok], b[ok]])).rank().to_numpy()
+        a, b = r[: ok.sum()], r[ok.sum() :]
+        if a.size < 10 or np.std(a) < 1e-9 or np.std(b) < 1e-9:
+            return float("nan")
+        return float(np.corrcoef(a, b)[0, 1])
+
+    rng = np.random.default_rng(0)
+    for i in range(60):
+        n = int(rng.integers(30, 3000))
+        x = [
+            rng.standard_normal(n),
+            np.round(np.cumsum(rng.standard_normal(n)) / 3),  # held levels: many ties
+            (rng.random(n) < 0.6).astype(float),  # two values
+            np.where(rng.random(n) < 0.2, np.nan, rng.choice([-0.0, 0.0, 1.0, 2.5], n)),
+        ][i % 4]
+        run = np.repeat(np.arange(4), -(-n // 4))[:n] if i % 3 else np.zeros(n, int)
+        lag = int(rng.integers(1, n // 2))
+        want = reference(x, run, lag)
+        for got in (realism._acf(x, run, lag), realism._acf(x, run, lag, np.argsort(x))):
+            assert got == want or (np.isnan(got) and np.isnan(want)), (i, got, want)
