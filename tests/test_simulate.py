@@ -495,8 +495,11 @@ def test_default_data_is_not_trivially_separable():
     cv = StratifiedKFold(5, shuffle=True, random_state=0)
     nb = cross_val_score(GaussianNB(), X, y, cv=cv, scoring="f1").mean()
     # 3 folds of the 5 keep the test under a minute on 2 cores; the data card
-    # reports the full 5-fold figure.
-    rf = RandomForestClassifier(n_estimators=100, random_state=0, n_jobs=2)
+    # reports the full 5-fold figure. 30 trees, not 100: a third of the cost, and the
+    # forest is as good at it (F1 on these folds 0.9898 with 30 trees, 0.9901 with 100,
+    # 0.9872 with 10; measured 2026-12-22), so both bounds keep their margins (0.009 below
+    # 0.999, 0.09 above 0.9).
+    rf = RandomForestClassifier(n_estimators=30, random_state=0, n_jobs=2)
     folds = list(cv.split(X, y))[:3]
     rf_scores = cross_val_score(rf, X, y, cv=folds, scoring="f1")
     assert 0.9 <= rf_scores.mean() < 0.999
