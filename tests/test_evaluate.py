@@ -470,7 +470,12 @@ def test_cache_key_includes_the_gap(small, tmp_path, monkeypatch):
 
 @pytest.fixture(scope="module")
 def parked_files(tmp_path_factory):
-    """Three small logs sharing one parked stretch (identical rows under both labels)."""
+    """Three small logs sharing one parked stretch (identical rows under both labels).
+
+    750 rows each, 300 of them parked (the 1,500 and 600 of before cost half as much again
+    for the same finding: every model's F1 the same in all six orders, to the bit, at
+    either size, and the order-dependent k-NN's moving by 0.21 at either size; 2026-12-22).
+    """
     from conftest import synthetic_log, to_real_csv
 
     d = tmp_path_factory.mktemp("parked")
@@ -480,9 +485,9 @@ def parked_files(tmp_path_factory):
     for i, (name, label) in enumerate(
         [("normal.csv", 0), ("attack-1.csv", 1), ("attack-2.csv", 1)]
     ):
-        f = synthetic_log(n=1500, seed=i, label=None)
+        f = synthetic_log(n=750, seed=i, label=None)
         for c, v in parked.items():
-            f.loc[f.index[400:1000], c] = v
+            f.loc[f.index[200:500], c] = v
         to_real_csv(f, d / name)
         files.append((d / name, label))
     return files
