@@ -195,14 +195,15 @@ def test_a_broken_real_log_is_rejected(name):
     assert expected <= _failed(rows), _failed(rows)
 
 
-@pytest.mark.slow  # two forests' two-sample tests, ~4 s
+@pytest.mark.slow  # two forests' two-sample tests, ~3 s
 def test_the_two_sample_test_sees_a_broken_log(sim_attack):
-    # 2,000 of each log's rows (default 6,000: the CLI test and the bundled-data verdicts
-    # run that): AUC 0.96 here, 0.97 with 6,000; a third of the forests' cost
+    # 1,000 of each log's rows (default 6,000: the CLI test and the bundled-data verdicts
+    # run that): AUC 0.960 here, 0.959 with 2,000, 0.97 with 6,000, and 0.5 for the log
+    # against itself at every size (2026-12-22); a sixth of the forests' cost
     broken = _noise_speed(sim_attack)
-    assert realism.two_sample_auc(broken, sim_attack, max_rows=2000)["auc"] > 0.9
+    assert realism.two_sample_auc(broken, sim_attack, max_rows=1000)["auc"] > 0.9
     # the same log against itself: the forest cannot do better than chance
-    assert realism.two_sample_auc(sim_attack, sim_attack, max_rows=2000)["auc"] < 0.6
+    assert realism.two_sample_auc(sim_attack, sim_attack, max_rows=1000)["auc"] < 0.6
 
 
 # --------------------------------------------------------------------------- real halves
@@ -320,14 +321,16 @@ def test_two_sample_bad_input(sim_attack):
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     d = tmp_path_factory.mktemp("cmp")
-    paths = simulate.write_dataset(d, rows={"normal": 400, "attack1": 4000, "attack2": 400})
+    # 2,000 moving rows: the CLI's forests cost a third of what 4,000 cost, with the same
+    # margins (AUC of the file against itself 0.5, its halves 0.67; 0.66 with 4,000)
+    paths = simulate.write_dataset(d, rows={"normal": 400, "attack1": 2000, "attack2": 400})
     good = paths["attack1"]
     broken = d / "broken.csv"
     to_real_csv(_frozen_steering(read_log(good)).drop(columns="run"), broken)
     return good, broken
 
 
-@pytest.mark.slow  # the CLI's two-sample test and halves on 4,000 rows, ~6 s
+@pytest.mark.slow  # the CLI's two-sample test and halves on 2,000 rows, ~3 s
 def test_compare_cli_exit_status_and_json(files, capsys):
     good, broken = files
     assert cli.main(["compare", str(good), str(good), "--json"]) == 0
