@@ -31,13 +31,32 @@ def sim_dir(tmp_path_factory):
 
 @pytest.fixture
 def env(sim_dir, tmp_path, monkeypatch):
+    """The small files, and an empty result cache of the test's own."""
     monkeypatch.setenv("AVPVIZ_DATA", str(sim_dir))
     monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path / "cache"))
     return tmp_path
 
 
+@pytest.fixture(scope="module")
+def shared_cache(tmp_path_factory):
+    """One result cache (``AVPVIZ_CACHE``; its entries in ``results/``) for the tests that
+    check what a run prints and writes, not what it computes or looks up: the first run
+    (the whole grid, three models) fills it, the others find their cells there. Reading an
+    entry back gives the computed numbers (test_repeat_is_cached_and_identical,
+    tests/test_evaluate.py)."""
+    return tmp_path_factory.mktemp("shared-cache")
+
+
+@pytest.fixture
+def warm(env, shared_cache, monkeypatch):
+    """As ``env``, with the module's shared result cache."""
+    monkeypatch.setenv("AVPVIZ_CACHE", str(shared_cache))
+    return env
+
+
 @pytest.mark.slow  # every scheme, both feature sets, three models (~5 s)
-def test_reproduce_simulated_writes_tables_json_scores(env, capsys):
+def test_reproduce_simulated_writes_tables_json_scores(warm, capsys):
+    env = warm
     js, sc = env / "out.json", env / "scores.csv"
     code = cli.main(
         [
@@ -113,10 +132,10 @@ def test_repeat_is_cached_and_identical(env, capsys):
     capsys.readouterr()
 
 
-@pytest.mark.slow  # the report's grid of 8 CVs (~4 s)
-def test_findings_are_sentences(sim_dir):
+@pytest.mark.slow  # the report's grid of 8 CVs (~4 s; looked up after the first test)
+def test_findings_are_sentences(sim_dir, shared_cache):
     ds = bundled_dataset(sim_dir)
-    rep = reproduce.protocol_report(ds, ["lr", "nb"], cache=False)
+    rep = reproduce.protocol_report(ds, ["lr", "nb"], cache_dir=shared_cache / "results")
     assert len(rep["findings"]) >= 5
     for f in rep["findings"]:
         assert f.text.endswith(".") and f.text.count(". ") <= 1  # one sentence (decimals aside)
@@ -171,18 +190,25 @@ def test_missing_real_files_exit_2(env, capsys, tmp_path):
 
 
 @pytest.mark.slow
-def test_unwritable_json_exit_2(env, capsys):
+def test_unwritable_json_exit_2(warm, capsys):
     code = cli.main(
-        ["reproduce", "--simulated", "--models", "nb", "--json", str(env / "no" / "dir" / "x.json")]
+        [
+            "reproduce",
+            "--simulated",
+            "--models",
+            "nb",
+            "--json",
+            str(warm / "no" / "dir" / "x.json"),
+        ]
     )
     assert code == 2
     assert "cannot write JSON" in capsys.readouterr().err
 
 
 @pytest.mark.slow  # two reproduce runs, one with the report's grid
-def test_cv_runs_only_the_asked_schemes_and_names_sources(env, capsys):
+def test_cv_runs_only_the_asked_schemes_and_names_sources(warm, capsys):
     """The issue's 'done when': --cv stratified,runs prints both tables and sourced findings."""
-    js = env / "o.json"
+    js = warm / "o.json"
     code = cli.main(
         [
             "reproduce",
