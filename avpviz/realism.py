@@ -623,41 +623,66 @@ def resample_runs(frame: pd.DataFrame, rng: np.random.Generator) -> pd.DataFrame
     AVPDataError
         A log of fewer than 2 runs (a continuous log has no run-level resample).
     """
-    g = _Log(_check(frame, "the"))
-    labels, first = np.unique(g.run, return_index=True)
-    order = np.argsort(first)  # runs in time order
-    rows = [np.flatnonzero(g.run == labels[i]) for i in order]
-    if len(rows) < 2:
-        raise AVPDataError(
-            f"resampling runs needs a log of at least 2 runs, got {len(rows)} "
-            "(a continuous log has no run-to-run spread)"
-        )
-    gaps = [g.t[b[0]] - g.t[a[-1]] for a, b in zip(rows[:-1], rows[1:], strict=True)]
-    pick = rng.integers(0, len(rows), len(rows))
-    index, times, slot, start = [], [], [], g.t[rows[0][0]]
-    for j, i in enumerate(pick.tolist()):
-        r = rows[i]
-        tr = g.t[r] - g.t[r[0]] + start
-        index.append(r)
-        times.append(tr)
-        slot.append(np.full(r.size, j))
-        if j < len(gaps):
-            start = tr[-1] + gaps[j]
-    out = frame.iloc[np.concatenate(index)].reset_index(drop=True)
-    out["t"] = np.concatenate(times)
-    out["run"] = np.concatenate(slot)
-    return out
+    runs = _Runs(frame)
+    return runs.resample(rng.integers(0, len(runs.rows), len(runs.rows)))
+
+
+class _Runs:
+    """A log's runs in time order and the gaps between them, for :func:`resample_runs`."""
+
+    def __init__(self, frame: pd.DataFrame) -> None:
+        g = _Log(_check(frame, "the"))
+        labels, first = np.unique(g.run, return_index=True)
+        order = np.argsort(first)  # runs in time order
+        self.rows = [np.flatnonzero(g.run == labels[i]) for i in order]
+        if len(self.rows) < 2:
+            raise AVPDataError(
+                f"resampling runs needs a log of at least 2 runs, got {len(self.rows)} "
+                "(a continuous log has no run-to-run spread)"
+            )
+        self.frame, self.t = frame, g.t
+        pairs = zip(self.rows[:-1], self.rows[1:], strict=True)
+        self.gaps = [g.t[b[0]] - g.t[a[-1]] for a, b in pairs]
+
+    def resample(self, pick: np.ndarray) -> pd.DataFrame:
+        """The log whose slot ``j`` holds run ``pick[j]`` (the whole resample: nothing else
+        is drawn)."""
+        t, rows, gaps = self.t, self.rows, self.gaps
+        index, times, slot, start = [], [], [], t[rows[0][0]]
+        for j, i in enumerate(pick.tolist()):
+            r = rows[i]
+            tr = t[r] - t[r[0]] + start
+            index.append(r)
+            times.append(tr)
+            slot.append(np.full(r.size, j))
+            if j < len(gaps):
+                start = tr[-1] + gaps[j]
+        out = self.frame.iloc[np.concatenate(index)].reset_index(drop=True)
+        out["t"] = np.concatenate(times)
+        out["run"] = np.concatenate(slot)
+        return out
 
 
 def run_bootstrap(real: pd.DataFrame, n_resamples: int = 200, seed: int = 0) -> list[dict]:
     """:func:`measure` of ``n_resamples`` logs from :func:`resample_runs` of ``real``.
 
-    About 0.05 s a resample for the real moving-attack file (16k rows).
+    About 0.01-0.02 s a resample for the real moving-attack file (16k rows). A resample
+    that draws the same runs in the same slots as an earlier one is the same log: it is
+    measured once (a log of 2 runs has 4 resamples, one of 5 runs 3,125).
     """
     if isinstance(n_resamples, bool) or not isinstance(n_resamples, int) or n_resamples < 1:
         raise AVPDataError(f"n_resamples must be a positive integer, got {n_resamples!r}")
     rng = np.random.default_rng(seed)
-    return [measure(resample_runs(real, rng)) for _ in range(n_resamples)]
+    runs = _Runs(real)
+    measured: dict[tuple[int, ...], dict] = {}
+    out = []
+    for _ in range(n_resamples):
+        pick = rng.integers(0, len(runs.rows), len(runs.rows))  # the draw of resample_runs
+        key = tuple(pick.tolist())
+        if key not in measured:
+            measured[key] = measure(runs.resample(pick))
+        out.append(dict(measured[key]))
+    return out
 
 
 def _deviation(m: Metric, a: float, b: float) -> float:

@@ -180,23 +180,10 @@ def test_a_precomputed_spread_is_used_as_is(one_run):
     assert [r["spread"] for r in a] == pytest.approx([r["spread"] for r in b], nan_ok=True)
 
 
-@pytest.mark.slow  # the CLI's spread (200 resamples), ~2 s
-def test_cli_spread(one_run, tmp_path, capsys, monkeypatch):
+@pytest.mark.slow  # the CLI's spread twice (2 x 200 resamples), ~6 s
+def test_cli_spread(one_run, tmp_path, capsys):
     real = tmp_path / "real.csv"
     to_real_csv(_log([one_run, _slow(one_run), one_run.iloc[:1500]], [10.0, 15.0]), real)
-    # The JSON and the text output of one file: its spread is computed by the first call
-    # and handed to the second (the same numbers: test_same_seed_same_spread).
-    spreads: list[tuple[pd.DataFrame, dict, dict]] = []
-
-    def once(frame, **kwargs):
-        for seen, kw, spread in spreads:
-            if kw == kwargs and frame.equals(seen):
-                return spread
-        spreads.append((frame, kwargs, run_spread(frame, **kwargs)))
-        return spreads[-1][2]
-
-    run_spread = realism.run_spread
-    monkeypatch.setattr(realism, "run_spread", once)
     assert cli.main(["compare", str(real), str(real), "--no-two-sample", "--spread", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert all("spread" in r and r["within_spread"] for r in out["metrics"])
@@ -214,4 +201,3 @@ def test_cli_spread(one_run, tmp_path, capsys, monkeypatch):
     assert captured.err == ""
     assert "The real log is one continuous run: no runs to resample" in captured.out
     assert "real runs' spread" not in captured.out.splitlines()[0]  # no spread columns
-    assert len(spreads) == 1  # both outputs of the three-run file read one spread
