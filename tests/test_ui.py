@@ -259,10 +259,19 @@ def test_train_panel_offers_every_scheme_and_physics_for_detectors(
 # --------------------------------------------------------------------------- training in the panel
 
 
+@pytest.fixture(scope="module")
+def trained_cache(tmp_path_factory):
+    """The result cache of ``trained``, one for the module: the first test that asks for it
+    trains NB and LR on the small files, the next ones find the same entries (no test of
+    ``trained`` asks whether its result was looked up; test_training_more_models_keeps_the_
+    earlier_ones does, with a cache of its own)."""
+    return tmp_path_factory.mktemp("trained-cache")
+
+
 @pytest.fixture
-def trained(small_state, tmp_path, monkeypatch):
-    """small_state with NB and LR trained under stratified CV (cache in tmp_path)."""
-    monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path / "cache"))
+def trained(small_state, trained_cache, monkeypatch):
+    """small_state with NB and LR trained under stratified CV (the module's cache)."""
+    monkeypatch.setenv("AVPVIZ_CACHE", str(trained_cache))
     train = TrainPanel(small_state)
     train.models.value = ("nb", "lr")
     train.button.click()
@@ -825,7 +834,11 @@ def test_a_worker_killed_mid_training_leaves_the_panel_usable(small_state, tmp_p
     monkeypatch.setenv("AVPVIZ_CACHE", str(tmp_path / "cache"))
     panel = TrainPanel(small_state, isolated=True)
     panel.models.value = ("nb",)
+    # the results the kill must leave alone: trained here, in this process (a worker's
+    # result is the in-process one: test_train_panel_in_a_worker_gives_the_in_process_numbers)
+    panel.isolated = False
     panel.button.click()
+    panel.isolated = True
     assert panel.error.value == ""
     before = dict(small_state.results)
     (label,) = before
