@@ -418,9 +418,10 @@ def test_shipped_results_round_trip(small_recordings_dir, tmp_path, monkeypatch)
     shutil.copytree(small_recordings_dir, data)
     monkeypatch.setenv("AVPVIZ_DATA", str(data))
     # the report's other-normal-mix table simulates data of the default size; a smaller
-    # one (recordings enough for 5 folds) writes the same files and sections
+    # one (recordings enough for 5 folds: every scheme runs on 6,000/3,000/1,000 rows as on
+    # 12,000/6,000/2,000, at three quarters of the cost) writes the same files and sections
     monkeypatch.setattr(
-        simulate, "DEFAULT_ROWS", {"normal": 12000, "attack1": 6000, "attack2": 2000}
+        simulate, "DEFAULT_ROWS", {"normal": 6000, "attack1": 3000, "attack2": 1000}
     )
     out = ship(models=FAST)
     assert out == data / "results"
