@@ -645,8 +645,11 @@ def test_to_svg_returns_svg_text(tmp_path):
 @pytest.mark.slow  # a fresh interpreter importing altair: several seconds here
 def test_import_has_no_side_effects():
     # altair itself may pull in ipywidgets (JupyterChart); charts must add nothing UI-side.
+    # First what avpviz's own import does before altair's (avpviz._imports, as in the app):
+    # jsonschema without rfc3987_syntax, 2-4 s of this interpreter's start otherwise.
     code = (
-        "import altair as alt, sys; r = alt.renderers.active; d = alt.data_transformers.active;"
+        "import sys; sys.modules['rfc3987_syntax'] = None;"
+        "import altair as alt; r = alt.renderers.active; d = alt.data_transformers.active;"
         "w = 'ipywidgets' in sys.modules; import avpviz.charts;"
         "print(('ipywidgets' in sys.modules) == w, 'avpviz.ui' in sys.modules,"
         " alt.renderers.active == r, alt.data_transformers.active == d)"
