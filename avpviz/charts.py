@@ -1389,7 +1389,7 @@ def to_png(chart: Any, path: str | Path | None = None, scale: float = 2) -> byte
     if scale <= 0:
         raise AVPDataError(f"scale must be > 0; got {scale}")
     png = vlc.vegalite_to_png(
-        chart.to_dict(), vl_version=_vl_version(), scale=scale, allowed_base_urls=[]
+        _export_spec(chart), vl_version=_vl_version(), scale=scale, allowed_base_urls=[]
     )
     if path is not None:
         Path(path).write_bytes(png)
@@ -1397,13 +1397,37 @@ def to_png(chart: Any, path: str | Path | None = None, scale: float = 2) -> byte
 
 
 def to_svg(chart: Any, path: str | Path | None = None) -> str:
-    """Render a chart to SVG text with vl-convert (offline); optionally write it to ``path``."""
+    """Render a chart to SVG text with vl-convert (offline); optionally write it to ``path``.
+
+    A chart of :func:`memoized` is rendered once (the export's SVG and the report's are the
+    same chart); its SVG is kept with it.
+    """
     import vl_convert as vlc
 
-    svg = vlc.vegalite_to_svg(chart.to_dict(), vl_version=_vl_version(), allowed_base_urls=[])
+    svg = chart.__dict__.get("_avp_svg")
+    if svg is None:
+        svg = vlc.vegalite_to_svg(
+            _export_spec(chart), vl_version=_vl_version(), allowed_base_urls=[]
+        )
+        if "_avp_memo" in chart.__dict__:
+            object.__setattr__(chart, "_avp_svg", svg)
     if path is not None:
         Path(path).write_text(svg, encoding="utf-8")
     return svg
+
+
+def _export_spec(chart: Any) -> dict:
+    """``chart.to_dict()``, validated as an export's must be; built once for a chart of
+    :func:`memoized` (an export renders each chart as SVG and as PNG).
+
+    Callers must not change the returned dict (vl-convert reads it).
+    """
+    spec = chart.__dict__.get("_avp_export_spec")
+    if spec is None:
+        spec = chart.to_dict()
+        if "_avp_memo" in chart.__dict__:
+            object.__setattr__(chart, "_avp_export_spec", spec)
+    return spec
 
 
 # --------------------------------------------------------------------------- free run

@@ -642,6 +642,26 @@ def test_to_svg_returns_svg_text(tmp_path):
         C.to_png(chart, scale=0)
 
 
+@pytest.mark.slow
+def test_a_memoized_chart_is_rendered_once_as_a_fresh_render_would(sw):
+    """The export renders each chart as SVG and PNG and the report as SVG again: a chart of
+    the memo keeps its validated spec and its SVG, the render of the spec as built anew;
+    a chart built without the memo (``__wrapped__``) keeps nothing and renders the same."""
+    import vl_convert as vlc
+
+    args = ("roc", {"m": TH.roc_points(sw)}, [(0.1, 0.5)], 0.4)
+    chart = C.operating_curves(*args)
+    assert "_avp_memo" in chart.__dict__
+    svg = C.to_svg(chart)
+    assert C.to_svg(chart) is svg  # rendered once
+    version = C._vl_version()
+    assert svg == vlc.vegalite_to_svg(chart.to_dict(), vl_version=version, allowed_base_urls=[])
+    png = vlc.vegalite_to_png(chart.to_dict(), vl_version=version, scale=1, allowed_base_urls=[])
+    assert C.to_png(chart, scale=1) == png
+    fresh = C.operating_curves.__wrapped__(*args)
+    assert C.to_svg(fresh) == svg and not {"_avp_svg", "_avp_export_spec"} & set(fresh.__dict__)
+
+
 @pytest.mark.slow  # a fresh interpreter importing altair: several seconds here
 def test_import_has_no_side_effects():
     # altair itself may pull in ipywidgets (JupyterChart); charts must add nothing UI-side.
