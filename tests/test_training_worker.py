@@ -84,11 +84,34 @@ def test_worker_gives_the_in_process_result_and_progress(small, models, cv, feat
     assert all(0 <= fold <= n for _k, fold, n in pa)
 
 
+@pytest.fixture(scope="module")
+def nb_in_a_worker(small, tmp_path_factory):
+    """NB trained in a worker into an empty cache, and what this process saw of the worker:
+    its ``oom_score_adj`` at each progress call, then the children and the resource tracker
+    left once the call returned (one worker start for the cache and the clean-up tests)."""
+    import multiprocessing as mp
+
+    cache = tmp_path_factory.mktemp("worker-cache")
+    seen = []
+
+    def progress(*_a):
+        (worker,) = mp.active_children()
+        if sys.platform.startswith("linux"):
+            with open(f"/proc/{worker.pid}/oom_score_adj") as f:
+                seen.append(int(f.read()))
+
+    result = cross_validate_isolated(
+        small, models=["nb"], cache_dir=cache, use_shipped=False, progress=progress
+    )
+    left = {"children": mp.active_children(), "tracker": training_worker._tracker_running()}
+    return result, cache, seen, left
+
+
 @pytest.mark.slow
-def test_worker_reads_and_writes_the_same_cache(small, tmp_path):
-    first = cross_validate_isolated(small, models=["nb"], cache_dir=tmp_path, use_shipped=False)
-    assert not first.cached["nb"] and any(tmp_path.iterdir())
-    again = evaluate.cross_validate(small, models=["nb"], cache_dir=tmp_path, use_shipped=False)
+def test_worker_reads_and_writes_the_same_cache(small, nb_in_a_worker):
+    first, cache, _seen, _left = nb_in_a_worker
+    assert not first.cached["nb"] and any(cache.iterdir())
+    again = evaluate.cross_validate(small, models=["nb"], cache_dir=cache, use_shipped=False)
     assert again.cached["nb"]  # the worker's entry, found in this process
     _same(first, again)
 
@@ -198,24 +221,14 @@ def test_crash_and_exit_messages():
 
 
 @pytest.mark.slow
-def test_no_process_is_left_behind_and_the_worker_goes_first(small):
-    import multiprocessing as mp
-
-    seen = []
-
-    def progress(*_a):
-        (worker,) = mp.active_children()
-        if sys.platform.startswith("linux"):
-            with open(f"/proc/{worker.pid}/oom_score_adj") as f:
-                seen.append(int(f.read()))
-
-    cross_validate_isolated(small, models=["nb"], cache=False, progress=progress)
+def test_no_process_is_left_behind_and_the_worker_goes_first(nb_in_a_worker):
+    _result, _cache, seen, left = nb_in_a_worker
     # the out-of-memory killer picks the worker before any kernel within its budget (linux)
     want = training_worker.worker_oom_score_adj()
     assert set(seen) <= {want} and (seen or not sys.platform.startswith("linux"))
-    assert mp.active_children() == []
+    assert left["children"] == []
     # nor the resource tracker that starting a worker started
-    assert not training_worker._tracker_running()
+    assert not left["tracker"]
 
 
 def _run_fresh(script: str, *args: str, timeout: float = 300) -> dict:
