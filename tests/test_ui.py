@@ -23,12 +23,23 @@ def _train_in_process(monkeypatch):
     monkeypatch.setenv("AVPVIZ_TRAIN_IN_PROCESS", "1")
 
 
+@pytest.fixture(scope="module")
+def small_files(tmp_path_factory):
+    """The files of ``small_state``, written once (writing them was most of its cost)."""
+    where = tmp_path_factory.mktemp("small")
+    to_real_csv(synthetic_log(1500, seed=1, label=0, gaps=(700,)), where / "normal.csv")
+    to_real_csv(synthetic_log(1500, seed=2, label=1, gaps=(500,)), where / "attack.csv")
+    return where
+
+
 @pytest.fixture
-def small_state(tmp_path):
-    """Two small subsets (normal and attack), no shipped results."""
+def small_state(tmp_path, small_files):
+    """Two small subsets (normal and attack), no shipped results (the files in tmp_path)."""
+    import shutil
+
     normal, attack = tmp_path / "normal.csv", tmp_path / "attack.csv"
-    to_real_csv(synthetic_log(1500, seed=1, label=0, gaps=(700,)), normal)
-    to_real_csv(synthetic_log(1500, seed=2, label=1, gaps=(500,)), attack)
+    shutil.copyfile(small_files / "normal.csv", normal)
+    shutil.copyfile(small_files / "attack.csv", attack)
     ds = dataset.Dataset().load(normal).load(attack)
     return AppState(dataset=ds, dataset_label="test files")
 
