@@ -195,15 +195,17 @@ def test_a_broken_real_log_is_rejected(name):
     assert expected <= _failed(rows), _failed(rows)
 
 
-@pytest.mark.slow  # two forests' two-sample tests, ~3 s
+@pytest.mark.slow  # two forests' two-sample tests, ~1 s
 def test_the_two_sample_test_sees_a_broken_log(sim_attack):
-    # 1,000 of each log's rows (default 6,000: the CLI test and the bundled-data verdicts
-    # run that): AUC 0.960 here, 0.959 with 2,000, 0.97 with 6,000, and 0.5 for the log
-    # against itself at every size (2026-12-22); a sixth of the forests' cost
+    # 1,000 of each log's rows and 20 trees (default 6,000 and 60: the CLI test and the
+    # bundled-data verdicts run those): AUC 0.958 here, 0.960 with 60 trees, 0.959 with
+    # 2,000 rows, 0.97 with 6,000, and 0.5 for the log against itself in every case
+    # (2026-12-22); a twentieth of the default forests' cost
     broken = _noise_speed(sim_attack)
-    assert realism.two_sample_auc(broken, sim_attack, max_rows=1000)["auc"] > 0.9
+    small = {"max_rows": 1000, "n_estimators": 20}
+    assert realism.two_sample_auc(broken, sim_attack, **small)["auc"] > 0.9
     # the same log against itself: the forest cannot do better than chance
-    assert realism.two_sample_auc(sim_attack, sim_attack, max_rows=1000)["auc"] < 0.6
+    assert realism.two_sample_auc(sim_attack, sim_attack, **small)["auc"] < 0.6
 
 
 # --------------------------------------------------------------------------- real halves
