@@ -195,14 +195,17 @@ def test_a_broken_real_log_is_rejected(name):
     assert expected <= _failed(rows), _failed(rows)
 
 
-@pytest.mark.slow  # two forests' two-sample tests, ~4 s
+@pytest.mark.slow  # two forests' two-sample tests, ~1 s
 def test_the_two_sample_test_sees_a_broken_log(sim_attack):
-    # 2,000 of each log's rows (default 6,000: the CLI test and the bundled-data verdicts
-    # run that): AUC 0.96 here, 0.97 with 6,000; a third of the forests' cost
+    # 1,000 of each log's rows and 20 trees (default 6,000 and 60: the CLI test and the
+    # bundled-data verdicts run those): AUC 0.958 here, 0.960 with 60 trees, 0.959 with
+    # 2,000 rows, 0.97 with 6,000, and 0.5 for the log against itself in every case
+    # (2026-12-22); a twentieth of the default forests' cost
     broken = _noise_speed(sim_attack)
-    assert realism.two_sample_auc(broken, sim_attack, max_rows=2000)["auc"] > 0.9
+    small = {"max_rows": 1000, "n_estimators": 20}
+    assert realism.two_sample_auc(broken, sim_attack, **small)["auc"] > 0.9
     # the same log against itself: the forest cannot do better than chance
-    assert realism.two_sample_auc(sim_attack, sim_attack, max_rows=2000)["auc"] < 0.6
+    assert realism.two_sample_auc(sim_attack, sim_attack, **small)["auc"] < 0.6
 
 
 # --------------------------------------------------------------------------- real halves
@@ -320,14 +323,16 @@ def test_two_sample_bad_input(sim_attack):
 @pytest.fixture(scope="module")
 def files(tmp_path_factory):
     d = tmp_path_factory.mktemp("cmp")
-    paths = simulate.write_dataset(d, rows={"normal": 400, "attack1": 4000, "attack2": 400})
+    # 2,000 moving rows: the CLI's forests cost a third of what 4,000 cost, with the same
+    # margins (AUC of the file against itself 0.5, its halves 0.67; 0.66 with 4,000)
+    paths = simulate.write_dataset(d, rows={"normal": 400, "attack1": 2000, "attack2": 400})
     good = paths["attack1"]
     broken = d / "broken.csv"
     to_real_csv(_frozen_steering(read_log(good)).drop(columns="run"), broken)
     return good, broken
 
 
-@pytest.mark.slow  # the CLI's two-sample test and halves on 4,000 rows, ~6 s
+@pytest.mark.slow  # the CLI's two-sample test and halves on 2,000 rows, ~3 s
 def test_compare_cli_exit_status_and_json(files, capsys):
     good, broken = files
     assert cli.main(["compare", str(good), str(good), "--json"]) == 0
@@ -348,3 +353,34 @@ def test_compare_cli_bad_input(files, tmp_path, capsys):
     assert cli.main(["compare", str(missing), str(good)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "nope.csv" in err[0]
+
+
+def test_the_rank_autocorrelation_is_pandas_ranks_to_the_bit():
+    """realism._acf ranks each row once for both sides of its pairs (one sort of the log);
+    it gives the float of the rank correlation of pandas' ranks of the two sides together:
+    ties (held signals, 0/1), empty readings, -0.0 beside 0.0, runs, with or without the
+    sort passed in."""
+
+    def reference(x, run, lag):  # the definition: pandas' ranks of the pairs' values
+        a, b = x[:-lag], x[lag:]
+        ok = (run[:-lag] == run[lag:]) & np.isfinite(a) & np.isfinite(b)
+        r = pd.Series(np.concatenate([a[ok], b[ok]])).rank().to_numpy()
+        a, b = r[: ok.sum()], r[ok.sum() :]
+        if a.size < 10 or np.std(a) < 1e-9 or np.std(b) < 1e-9:
+            return float("nan")
+        return float(np.corrcoef(a, b)[0, 1])
+
+    rng = np.random.default_rng(0)
+    for i in range(60):
+        n = int(rng.integers(30, 3000))
+        x = [
+            rng.standard_normal(n),
+            np.round(np.cumsum(rng.standard_normal(n)) / 3),  # held levels: many ties
+            (rng.random(n) < 0.6).astype(float),  # two values
+            np.where(rng.random(n) < 0.2, np.nan, rng.choice([-0.0, 0.0, 1.0, 2.5], n)),
+        ][i % 4]
+        run = np.repeat(np.arange(4), -(-n // 4))[:n] if i % 3 else np.zeros(n, int)
+        lag = int(rng.integers(1, n // 2))
+        want = reference(x, run, lag)
+        for got in (realism._acf(x, run, lag), realism._acf(x, run, lag, np.argsort(x))):
+            assert got == want or (np.isnan(got) and np.isnan(want)), (i, got, want)
