@@ -297,7 +297,8 @@ class TrainPanel(Panel):
         as computed before (shipped or cached, with this panel's seed and folds), else None.
 
         The state's results belong to the data in use (:meth:`AppState.set_dataset`); a
-        model trained in this session (not read from a store) is trained again, as before.
+        model trained in this session (not read from a store) goes to the training worker,
+        as before (which finds it in the cache).
         """
         result = self.state.results.get(label)
         if (
