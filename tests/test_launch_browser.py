@@ -98,7 +98,7 @@ def _kernel_id(page) -> str:
 
 def _kernel_pids(server_pid: int, kernel_id: str = "") -> list[int]:
     """ipykernel processes descended from the server (kernels run in their own session),
-    only ``kernel_id``'s when given (the test helper's readiness probe starts one too)."""
+    only ``kernel_id``'s when given (other pages of the server have theirs)."""
     pids = []
     for proc in Path("/proc").iterdir():
         if not proc.name.isdigit():
