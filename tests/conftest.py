@@ -50,12 +50,16 @@ def pytest_collection_modifyitems(config, items):
     alone at the end while the other worker idles. A file's cost is guessed from its
     marks (a browser test costs a page, a slow one about a second or more).
     """
+
+    def file_of(item) -> str:
+        return item.nodeid.split("::")[0]
+
     cost: dict[str, float] = {}
     for item in items:
         weight = 4.0 if item.get_closest_marker("browser") else 0.0
         weight += 1.0 if item.get_closest_marker("slow") else 0.0
-        cost[item.nodeid.split("::")[0]] = cost.get(item.nodeid.split("::")[0], 0.0) + weight
-    items.sort(key=lambda item: -cost[item.nodeid.split("::")[0]])  # stable: order kept
+        cost[file_of(item)] = cost.get(file_of(item), 0.0) + weight
+    items.sort(key=lambda item: -cost[file_of(item)])  # stable: each file's order kept
 
 
 @pytest.fixture
