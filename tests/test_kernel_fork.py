@@ -43,7 +43,9 @@ print(_j.dumps({"env": dict(_o.environ), "cwd": _o.getcwd(), "argv": _s.argv,
   "path": _s.path, "ppid": _o.getppid(), "pid": _o.getpid(),
   "cmdline": open("/proc/self/cmdline").read().split(chr(0))[:-1],
   "targets": sorted(get_ipython().kernel.comm_manager.targets),
-  "sid": _o.getsid(0), "orig": _s.orig_argv}))
+  "sid": _o.getsid(0), "orig": _s.orig_argv,
+  "debugger": hasattr(get_ipython().kernel, "debugger"),
+  "debugpy": _s.modules.get("debugpy") is not None}))
 """
 
 
@@ -128,7 +130,8 @@ def _run(coro):
 
 
 def test_forked_kernel_is_the_kernel_the_launcher_would_start(forking, tmp_path, caplog):
-    """Same environment, folder, argv, sys.path, widget targets as an ordinary kernel.
+    """Same environment, folder, argv, sys.path, widget targets as an ordinary kernel,
+    without the debugger no page can reach.
 
     The ordinary kernel is the provisioner's fallback when it has no template: that
     launch says so in one line (and the kernel works, as the probe shows).
@@ -162,7 +165,8 @@ def test_forked_kernel_is_the_kernel_the_launcher_would_start(forking, tmp_path,
     assert f["ppid"] == forking.pid and o["ppid"] == os.getpid()
     assert f["sid"] == f["pid"]  # its own session, as start_new_session=True gives
     # everything else as the ordinary launch gives it; only the connection file differs
-    assert f["env"] == o["env"]
+    # (debugpy, imported by the ordinary kernel only, sets one variable for pydevd)
+    assert f["env"] == {k: v for k, v in o["env"].items() if k != "PYDEVD_USE_FRAME_EVAL"}
     assert f["env"]["AVPVIZ_TEST_VAR"] == "forked \u00e9"
     assert f["env"]["JPY_PARENT_PID"] == str(os.getpid())
     assert f["cwd"] == o["cwd"] == str(cwd)
@@ -173,6 +177,10 @@ def test_forked_kernel_is_the_kernel_the_launcher_would_start(forking, tmp_path,
     )
     assert f["orig"][:4] == o["orig"][:4] == f["cmdline"][:4]
     assert f["targets"] == o["targets"] == ["jupyter.widget", "jupyter.widget.control"]
+    # The one intended difference: no debugger in the forked kernel (Voila lets no
+    # debug_request through), where the ordinary launch imports debugpy for one.
+    assert (f["debugger"], f["debugpy"]) == (False, False)
+    assert (o["debugger"], o["debugpy"]) == (True, True)
 
 
 def test_two_forked_kernels_are_independent(forking, tmp_path):

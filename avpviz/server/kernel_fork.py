@@ -472,6 +472,20 @@ def _remove(sock_path: str) -> None:
         os.rmdir(os.path.dirname(sock_path))
 
 
+def _without_debugger() -> None:
+    """Start the kernel without ipykernel's debugger (debugpy).
+
+    Voila passes only the comm, kernel-info and shutdown messages of a page to its kernel
+    (its ``allowed_message_types``), so a ``debug_request`` never arrives. Importing
+    debugpy and pydevd for it took about a sixth of a page's kernel CPU (0.24 of 1.9 s
+    profiled) and memory of its own in every kernel. ipykernel offers no switch: it makes
+    the debugger whenever ``import debugpy`` works, and ``None`` in :data:`sys.modules`
+    is how Python makes an import fail on purpose. Only this forked kernel is touched.
+    """
+    if "ipykernel.debugger" not in sys.modules:  # the template never imports it
+        sys.modules["debugpy"] = None  # type: ignore[assignment]
+
+
 def _become_kernel(request: _KernelRequest) -> None:
     """Run the kernel as ``python -m ipykernel_launcher ...`` would, in this forked child."""
     os.environ.clear()
@@ -491,6 +505,7 @@ def _become_kernel(request: _KernelRequest) -> None:
         pass
     from ipykernel.kernelapp import IPKernelApp
 
+    _without_debugger()
     # IPKernelApp's defaults for these two are read from the environment when ipykernel is
     # imported, which in the template was before this kernel's environment existed.
     app = IPKernelApp.instance(
