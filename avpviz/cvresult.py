@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -60,8 +61,9 @@ class CVResult:
         without it), else None.
     fold : numpy.ndarray of int
         Test fold of each sample (-1: never tested).
-    scores : dict of str -> numpy.ndarray
-        Out-of-fold attack scores in [0, 1] per model (NaN where not tested).
+    scores : mapping of str -> numpy.ndarray
+        Out-of-fold attack scores in [0, 1] per model (NaN where not tested): a dict,
+        or for shipped results a :class:`avpviz.store.StoredScores`.
     per_fold : dict of str -> list of dict
         Metrics per fold (see :func:`fold_metrics`), with ``fit_seconds``,
         ``predict_seconds`` and ``n_train``, ``n_test``.
@@ -103,7 +105,7 @@ class CVResult:
     t: np.ndarray
     laser: np.ndarray | None
     fold: np.ndarray
-    scores: dict[str, np.ndarray]
+    scores: Mapping[str, np.ndarray]
     per_fold: dict[str, list[dict]]
     summary: dict[str, dict]
     fit_seconds: dict[str, float]

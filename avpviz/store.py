@@ -24,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -35,7 +36,9 @@ __all__ = [
     "CACHE_VERSION",
     "SCORE_GRID",
     "Entry",
+    "StoredScores",
     "default_cache_dir",
+    "dequantize",
     "entry_name",
     "find_entry",
     "fold_hash",
@@ -119,31 +122,75 @@ class Entry(NamedTuple):
     info: dict
 
 
-def load_entry(path: str | os.PathLike) -> Entry | None:
-    """Scores, fold hash and info of a stored entry (None when missing or damaged)."""
+def dequantize(q: np.ndarray) -> np.ndarray:
+    """Scores [0, 1] from their stored integers: ``q / SCORE_GRID``, NaN where ``q > SCORE_GRID``."""
+    q = q.astype(float)
+    return np.where(q > SCORE_GRID, np.nan, q / SCORE_GRID)
+
+
+def load_entry(path: str | os.PathLike, stored: bool = False) -> Entry | None:
+    """Scores, fold hash and info of a stored entry (None when missing or damaged).
+
+    With ``stored``, the scores are the stored integers (:func:`dequantize` makes them
+    the scores).
+    """
     try:
         with np.load(Path(path)) as z:
-            q = z["scores"].astype(float)
+            q = z["scores"]
             info = json.loads(z["info"].tobytes().decode())
         fh = str(info.pop("fold_hash"))
     except (OSError, ValueError, KeyError, json.JSONDecodeError):
         return None  # a damaged entry is recomputed
-    scores = np.where(q > SCORE_GRID, np.nan, q / SCORE_GRID)
-    return Entry(scores, fh, json_unclean(info))
+    return Entry(q if stored else dequantize(q), fh, json_unclean(info))
+
+
+class StoredScores(Mapping):
+    """Scores per model, kept as stored (16-bit integers) until a model's are first read.
+
+    The shipped results hold every set-up (8 of them, 12 models each): 68 MB as
+    float64, 17 MB as stored. The server's fork parent reads them once and every
+    kernel it forks counts them in its memory, while a page reads a handful (the
+    shown set-up's models). A model's scores are made on first read, by
+    :func:`dequantize` (the arrays :func:`load_entry` gives, bit for bit), and kept:
+    the same array on every read, as a dict gives.
+    """
+
+    def __init__(self, stored: dict[str, np.ndarray]):
+        self._stored = stored
+        self._made: dict[str, np.ndarray] = {}
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        made = self._made.get(key)
+        if made is None:
+            made = self._made[key] = dequantize(self._stored[key])
+        return made
+
+    def __contains__(self, key: object) -> bool:  # without making the scores
+        return key in self._stored
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._stored)
+
+    def __len__(self) -> int:
+        return len(self._stored)
+
+    def __repr__(self) -> str:
+        return f"StoredScores({list(self._stored)})"
 
 
 def find_entry(
-    name: str, fold: np.ndarray, directories: list[Path]
+    name: str, fold: np.ndarray, directories: list[Path], stored: bool = False
 ) -> tuple[np.ndarray, dict] | None:
     """The first stored entry ``name`` whose folds and length match ``fold``.
 
     Returns
     -------
     (scores, info) or None
+        The scores as stored with ``stored`` (:func:`load_entry`).
     """
     want = fold_hash(fold)
     for d in directories:
-        hit = load_entry(Path(d) / name)
+        hit = load_entry(Path(d) / name, stored=stored)
         if hit is not None and hit.fold_hash == want and hit.scores.size == np.asarray(fold).size:
             return hit.scores, hit.info
     return None
@@ -220,7 +267,7 @@ def _read_shipped(d: Path, fingerprint: str | None) -> dict:
         scores, per_fold, fit_s, pred_s = {}, {}, {}, {}
         ok = True
         for key, file in entry["files"].items():
-            hit = find_entry(file, fold, [d])
+            hit = find_entry(file, fold, [d], stored=True)
             if hit is None:
                 ok = False
                 break
@@ -237,7 +284,7 @@ def _read_shipped(d: Path, fingerprint: str | None) -> dict:
             seed=int(entry["seed"]),
             models=keys,
             fold=fold,
-            scores=scores,
+            scores=StoredScores(scores),
             per_fold=per_fold,
             summary={k: summarize(per_fold[k]) for k in keys},
             fit_seconds=fit_s,

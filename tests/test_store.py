@@ -25,6 +25,32 @@ def test_entry_round_trip_on_the_score_grid(tmp_path):
     assert store.find_entry("e.npz", np.zeros(4, int), [tmp_path]) is None
 
 
+def test_stored_scores_are_the_entries_scores_made_on_first_read(tmp_path):
+    """The shipped results' scores (StoredScores): load_entry's arrays, bit for bit, each
+    made once when first read; asking which models there are makes none."""
+    rng = np.random.default_rng(0)
+    entries = {}
+    for key, scores in {
+        "a": rng.random(50),
+        "b": np.where(rng.random(50) < 0.2, np.nan, rng.random(50)),
+    }.items():
+        store.save_entry(tmp_path / f"{key}.npz", scores, np.zeros(50, int), {})
+        entries[key] = store.load_entry(tmp_path / f"{key}.npz", stored=True).scores
+        # kept as stored: 2 bytes a score, 4 where NaN (never tested) needs SCORE_GRID + 1
+        assert entries[key].dtype == (np.uint32 if key == "b" else np.uint16)
+    got = store.StoredScores(entries)
+    assert "a" in got and "c" not in got and list(got) == ["a", "b"] and len(got) == 2
+    assert got._made == {}  # listing and asking made nothing
+    for key in ("a", "b"):
+        want = store.load_entry(tmp_path / f"{key}.npz").scores
+        assert got[key].dtype == want.dtype and got[key].tobytes() == want.tobytes()
+        assert got[key] is got[key]  # the same array on every read, as a dict gives
+    assert set(got._made) == {"a", "b"}
+    assert dict(got).keys() == {"a", "b"}
+    with pytest.raises(KeyError):
+        got["c"]
+
+
 def test_damaged_entry_is_none(tmp_path):
     (tmp_path / "bad.npz").write_bytes(b"not a zip")
     assert store.load_entry(tmp_path / "bad.npz") is None
