@@ -7,7 +7,10 @@ lands everywhere. Depends on numpy and :mod:`avpviz.errors` only (layer 0).
 
 from __future__ import annotations
 
+import functools
 import math
+import weakref
+from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
@@ -211,3 +214,66 @@ def files_stamp(paths) -> tuple:
             continue
         out.append((path, st.st_size, st.st_mtime_ns, st.st_ino))
     return tuple(out)
+
+
+# --------------------------------------------------------------------------- memo
+
+#: Argument kinds a memo key holds by value; anything else (arrays, frames, results,
+#: datasets) is held by identity.
+_BY_VALUE = (str, int, float, bool, bytes, type(None))
+
+
+def _identity_key(obj: Any, held: list) -> Any:
+    """A hashable key of ``obj``: scalars by value, containers item by item, other
+    objects by identity (appended to ``held``). None when an object cannot be weakly
+    referenced (then the call is not memoized)."""
+    if isinstance(obj, _BY_VALUE):
+        return (type(obj).__name__, obj)
+    if isinstance(obj, (tuple, list)):
+        items = [_identity_key(o, held) for o in obj]
+        return None if None in items else (type(obj).__name__, *items)
+    if isinstance(obj, dict):
+        pairs = [(_identity_key(k, held), _identity_key(v, held)) for k, v in obj.items()]
+        return None if any(None in p for p in pairs) else ("dict", *pairs)
+    try:
+        weakref.ref(obj)
+    except TypeError:
+        return None
+    held.append(obj)
+    return ("id", id(obj))
+
+
+def memo_on_identity(maxsize: int = 32) -> Callable:
+    """Memoize a pure function on the identity of its array, frame and result arguments.
+
+    For functions of inputs that are never changed in place (the app's datasets and
+    cross-validation results): a call with the same objects (scalars and containers
+    compared by value) returns the result computed before, the same object, which
+    callers must not change. The server's fork parent computes the default page's once
+    and every kernel forked from it finds them (:mod:`avpviz.ui.warm`). Entries hold
+    their objects weakly: an object gone (an upload replaced) is never matched by a new
+    one that got its ``id``, and is not kept alive. ``fn.__wrapped__`` computes anew.
+    """
+
+    def decorate(fn: Callable) -> Callable:
+        memo: OrderedDict = OrderedDict()
+
+        @functools.wraps(fn)
+        def memoized(*args: Any, **kwargs: Any) -> Any:
+            held: list = []
+            key = _identity_key((args, kwargs), held)
+            if key is None:
+                return fn(*args, **kwargs)
+            hit = memo.get(key)
+            if hit is not None and all(ref() is not None for ref in hit[0]):
+                memo.move_to_end(key)
+                return hit[1]
+            out = fn(*args, **kwargs)
+            memo[key] = ([weakref.ref(o) for o in held], out)
+            while len(memo) > maxsize:
+                memo.popitem(last=False)
+            return out
+
+        return memoized
+
+    return decorate

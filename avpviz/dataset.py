@@ -767,6 +767,7 @@ def derived_findings(
     }
 
 
+@_utils.memo_on_identity()
 def audit(frame: pd.DataFrame, name: str | None = None) -> dict:
     """Audit one log: size, timing, runs, empty and zero readings, labels, derived columns.
 

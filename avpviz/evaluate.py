@@ -413,6 +413,7 @@ def recording_plan(
     return {"strata": out, "text": " ".join(parts)}
 
 
+@_utils.memo_on_identity()
 def fold_coverage(y: Any, subset: Any, fold: Any) -> dict:
     """Which attack subsets each test fold holds.
 

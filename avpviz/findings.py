@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 
 from avpviz import catalog  # the registry: no scikit-learn import
+from avpviz._utils import memo_on_identity
 from avpviz.dataset import Dataset
 from avpviz.errors import AVPDataError
 
@@ -597,6 +598,7 @@ def _verdict_cell(grid):
     return None
 
 
+@memo_on_identity(maxsize=16)
 def verdict(grid, data) -> Finding | None:
     """The detector judged where it matters: laser on a moving car, with the most honest folds.
 

@@ -42,6 +42,7 @@ from avpviz._utils import (
     div_array,
     div_scalar,
     labels_scores,
+    memo_on_identity,
     positive_int,
     precision_recall_f1,
     py_scalar,
@@ -55,6 +56,7 @@ __all__ = [
     "Rates",
     "Sweep",
     "ThresholdView",
+    "threshold_view",
     "fold_bands",
     "histograms",
     "margin_table",
@@ -756,3 +758,14 @@ class ThresholdView:
         if (lo, hi) not in margins:
             margins.insert(0, (lo, hi))
         return margin_table(self.y, self.scores, margins=margins)
+
+
+@memo_on_identity(maxsize=4)
+def threshold_view(result, key: str, bins: int = 50) -> ThresholdView:
+    """The :class:`ThresholdView` of model ``key`` in ``result``, built once per result.
+
+    The panel, Export and the lesson page show the same model's view; the server's fork
+    parent builds the default page's, which its kernels then share. A view holds a few
+    MB (the sweep over every score), so only the last four are kept.
+    """
+    return ThresholdView(result, key, bins=bins)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -103,7 +105,9 @@ def test_blocked_spread_names_the_folds_that_test_one_subset():
     assert "F1 per fold (paper features) swings: 0.90, 0.10" in f.text
     assert "LR's F1 is 0.600 ± 0.000 against 0.500 ± 0.566" in f.text
     # every fold holds every attack subset: nothing to explain
-    grid[("paper", "blocked")].fold[:] = [0, 1, 0, 1, 0, 1]
+    # (a result is a record, never changed in place: the findings memoize on it)
+    b = grid[("paper", "blocked")]
+    grid[("paper", "blocked")] = dataclasses.replace(b, fold=np.array([0, 1, 0, 1, 0, 1]))
     assert findings.blocked_spread(grid, None, "paper") is None
 
 

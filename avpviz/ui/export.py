@@ -20,7 +20,7 @@ import traitlets
 
 from avpviz._imports import lazy_module
 from avpviz.errors import AVPDataError
-from avpviz.threshold import ThresholdView
+from avpviz.threshold import threshold_view
 from avpviz.ui.chooser import ModelChooser
 from avpviz.ui.labels import model_name, pretty_label
 from avpviz.ui.panel import Panel
@@ -267,7 +267,7 @@ class ExportPanel(Panel):
             keys.append(other[1])
         if self.all_scores.value:
             keys = [k for k in result.models if k in result.scores]
-        view = ThresholdView(result, key)
+        view = threshold_view(result, key)
         lo, hi = self.state.margin
         T_ = self.state.threshold
         setting = f"{result.feature_set}-{result.scheme}" + (
@@ -308,7 +308,7 @@ class ExportPanel(Panel):
     def report(self) -> Download:
         """The HTML report of the current state, as a download link."""
         label, key, result = self._selected()
-        view = ThresholdView(result, key)
+        view = threshold_view(result, key)
         svgs = {name: charts.to_svg(c) for name, c in self._charts(view).items()}
         page = report_html(self.state, view, result, key, svgs).encode()
         link = Download(

@@ -23,7 +23,7 @@ from typing import Any
 
 from avpviz import slider
 from avpviz.errors import AVPDataError
-from avpviz.threshold import PAPER_MARGINS, ThresholdView, margin_table
+from avpviz.threshold import PAPER_MARGINS, ThresholdView, margin_table, threshold_view
 from avpviz.ui import vega
 from avpviz.ui.labels import model_name
 from avpviz.ui.tables import html_table, margin_html, metrics_table
@@ -155,7 +155,7 @@ def _margins_html(view: ThresholdView) -> str:
 def _model_payload(result, key: str, name: str, threshold: float) -> dict[str, Any]:
     from avpviz import charts
 
-    view = ThresholdView(result, key)
+    view = threshold_view(result, key)
     scen = [slider.scenario_rates_of(result, key)]
     table = slider.slider_table([view.sweep], [name], scen if scen[0] is not None else None)
     built = charts.threshold_charts([view], [name], threshold, PAPER_MARGINS[0])

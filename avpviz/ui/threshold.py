@@ -12,7 +12,7 @@ from avpviz import threshold as th
 from avpviz._imports import lazy_module
 from avpviz.errors import AVPDataError
 from avpviz.slider import GRID_STEPS, scenario_rates_of, slider_table
-from avpviz.threshold import ThresholdView, operating_xy
+from avpviz.threshold import ThresholdView, operating_xy, threshold_view
 from avpviz.ui.chooser import ModelChooser
 from avpviz.ui.labels import distinct_names
 from avpviz.ui.live import ParamBus, ThresholdSlider, live_chart
@@ -249,10 +249,10 @@ class ThresholdPanel(Panel):
             self.slider.empty = self.fpfn.value
             self.slider.show(None, {})
             return
-        self.view = ThresholdView(results[current[0]], current[1])
+        self.view = threshold_view(results[current[0]], current[1])
         self.compared_view = None
         if other and other != current and other[0] in results:
-            self.compared_view = ThresholdView(results[other[0]], other[1])
+            self.compared_view = threshold_view(results[other[0]], other[1])
         views = self._views()
         picks = [p for p in (current, other if self.compared_view is not None else None) if p]
         names = distinct_names(picks, results)  # the setting where two could be confused
