@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from avpviz import events
-from avpviz._utils import memo_on_identity, threshold_value
+from avpviz._utils import threshold_value
 from avpviz.errors import AVPDataError
 
 __all__ = [
@@ -152,7 +152,6 @@ class ScenarioRates:
         return np.stack([s.size - np.searchsorted(s, g, side="right") for s in self.sorted_scores])
 
 
-@memo_on_identity(maxsize=64)
 def scenario_rates(result, key: str) -> ScenarioRates:
     """Split ``key``'s out-of-fold scores by scenario (see :class:`ScenarioRates`).
 

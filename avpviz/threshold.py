@@ -742,11 +742,13 @@ class ThresholdView:
     """
 
     def __init__(self, result, key: str, bins: int = 50):
-        mask = np.isfinite(result.scores[key])
+        scores = result.scores[key]
+        mask = np.isfinite(scores)
         self.key = key
-        self.y = result.y[mask]
-        self.scores = result.scores[key][mask]
-        self.folds = result.fold[mask]
+        if mask.all():  # every row scored: the result's own arrays, not copies of them
+            self.y, self.scores, self.folds = result.y, scores, result.fold
+        else:
+            self.y, self.scores, self.folds = result.y[mask], scores[mask], result.fold[mask]
         self.sweep = sweep(self.y, self.scores)
         self.hist = histograms(self.y, self.scores, bins=bins, range=(0.0, 1.0))
         self.roc = roc_points(self.sweep)

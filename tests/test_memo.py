@@ -1,8 +1,9 @@
 """The identity memo (``avpviz._utils.memo_on_identity``) and the functions that use it.
 
-A kernel forked from the server's fork parent finds the default page's audit, verdict,
-scenario rates and threshold views computed; that is only right if a call with other
-inputs never gets a result computed for different ones.
+A kernel forked from the server's fork parent finds the default page's audit, fold
+coverage, verdict and threshold views computed (not the scenario rates: 0.7 MB each, for
+about a millisecond). That is only right if a call with other inputs never gets a result
+computed for different ones.
 """
 
 from __future__ import annotations
@@ -78,7 +79,7 @@ def test_the_default_pages_memoized_results_are_those_computed_anew():
     """On the bundled data and shipped results: each memoized function's result for the
     app's default state equals the function's own (``__wrapped__``) result."""
     from avpviz import dataset as ds
-    from avpviz import evaluate, findings, scenarios, threshold
+    from avpviz import evaluate, findings, threshold
     from avpviz.ui import AppState
 
     state = AppState.default()
@@ -100,8 +101,6 @@ def test_the_default_pages_memoized_results_are_those_computed_anew():
     cov = evaluate.fold_coverage(result.y, result.subset, result.fold)
     assert cov == evaluate.fold_coverage.__wrapped__(result.y, result.subset, result.fold)
     key = result.models[0]
-    memo = scenarios.scenario_rates(result, key).at(0.5)
-    assert same(memo, scenarios.scenario_rates.__wrapped__(result, key).at(0.5))
     view = threshold.threshold_view(result, key)
     assert view is threshold.threshold_view(result, key)
     fresh = threshold.ThresholdView(result, key)
