@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 import weakref
 from collections import OrderedDict
 from collections.abc import Callable
@@ -257,6 +258,7 @@ def memo_on_identity(maxsize: int = 32) -> Callable:
 
     def decorate(fn: Callable) -> Callable:
         memo: OrderedDict = OrderedDict()
+        lock = threading.Lock()  # a kernel's training thread may call it too
 
         @functools.wraps(fn)
         def memoized(*args: Any, **kwargs: Any) -> Any:
@@ -264,14 +266,16 @@ def memo_on_identity(maxsize: int = 32) -> Callable:
             key = _identity_key((args, kwargs), held)
             if key is None:
                 return fn(*args, **kwargs)
-            hit = memo.get(key)
-            if hit is not None and all(ref() is not None for ref in hit[0]):
-                memo.move_to_end(key)
-                return hit[1]
-            out = fn(*args, **kwargs)
-            memo[key] = ([weakref.ref(o) for o in held], out)
-            while len(memo) > maxsize:
-                memo.popitem(last=False)
+            with lock:
+                hit = memo.get(key)
+                if hit is not None and all(ref() is not None for ref in hit[0]):
+                    memo.move_to_end(key)
+                    return hit[1]
+            out = fn(*args, **kwargs)  # outside the lock: it may call other memoized ones
+            with lock:
+                memo[key] = ([weakref.ref(o) for o in held], out)
+                while len(memo) > maxsize:
+                    memo.popitem(last=False)
             return out
 
         return memoized
